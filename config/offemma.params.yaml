@@ -1,0 +1,63 @@
+# Parameters of the OFF-EMMA graph, in the ROS 2 params-file format: load with
+# `--ros-args --params-file config/offemma.params.yaml` (Jazzy), `offemma-graph --params`,
+# or `offemma-replay --config`. Every parameter is declared, with its description and range,
+# by its node; `ros2 param describe` shows them.
+
+segment_node:
+  ros__parameters:
+    image_topic: /pylon_camera_node/image_raw
+    image_transport: raw            # raw (sensor_msgs/Image) | compressed (CompressedImage)
+    legend_file: legend.yaml
+    stage1.backend: builtin         # builtin | segformer | torchscript
+    stage1.weights: ''              # checkpoint directory (segformer) or .pt file (torchscript)
+    stage1.class_map: rellis_to_groups.yaml
+    stage1.device: cpu              # cpu | cuda | cuda:N
+    stage2.enabled: true
+    stage2.clusters: 4
+    stage2.sample_pixels: 20000
+    stage2.seed: 0
+
+planner_node:
+  ros__parameters:
+    # inputs
+    visual_prompt: overlay          # overlay | mask | raw | none (the ablations)
+    odometry_topic: /odometry/filtered
+    base_frame: base_link
+    # ego history (paper: speed m/s and curvature 1/m)
+    history.step_s: 1.0
+    history.steps: 5
+    history.min_speed_mps: 0.3      # below it curvature is taken as 0
+    history.wait_s: 0.5             # how long a frame waits for odometry to cover its stamp
+    history.buffer_s: 30.0
+    # method
+    method: cot-sc                  # zero-shot | cot | cot-sc
+    samples: 5                      # N chains for cot-sc (cot and zero-shot use 1)
+    fusion.rule: sigma              # sigma (paper eq. 6-10) | robust (median/MAD, rejects)
+    fusion.eps: 0.01
+    fusion.mad_k: 3.0
+    horizon.steps: 5
+    horizon.dt_s: 1.0
+    prompts_file: prompts/offroad.yaml
+    legend_file: legend.yaml
+    # limits that a parsed action must respect
+    limits.max_speed_mps: 15.0
+    limits.min_speed_mps: -3.0
+    limits.max_abs_curvature: 1.0
+    # backend
+    backend: kinematic              # transformers | openai | kinematic | recorded
+    model: Qwen/Qwen2.5-VL-7B-Instruct
+    generation.max_new_tokens: 512
+    generation.temperature: 0.7
+    generation.top_p: 0.9
+    generation.seed: 0
+    transformers.dtype: auto        # auto | bfloat16 | float16 | float32
+    transformers.device_map: auto   # auto | cpu | cuda | cuda:0 ...
+    transformers.attn_implementation: sdpa
+    transformers.max_image_pixels: 1003520   # images are resized to at most this many pixels
+    openai.base_url: http://127.0.0.1:8000/v1
+    openai.api_key_env: OPENAI_API_KEY   # the name of the variable, never the key
+    openai.timeout_s: 60.0
+    openai.retries: 2
+    openai.use_n: true              # ask for n choices in one request; else concurrent requests
+    record.path: ''                 # JSONL of every reply (any backend); '' = off
+    recorded.path: ''               # JSONL to replay replies from (backend: recorded)

@@ -1,0 +1,94 @@
+"""Where the project's config/ lives and how its files are read.
+
+Order: $OFFEMMA_CONFIG_DIR, the repository's config/ (editable install, tests), then the
+share/offemma_msgs_py/config of an installed (colcon or pip) package.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+_MARKER = 'legend.yaml'
+
+
+def config_dir() -> Path:
+    """The config directory; raises FileNotFoundError saying where it looked."""
+    tried: list[Path] = []
+    env = os.environ.get('OFFEMMA_CONFIG_DIR')
+    if env:
+        tried.append(Path(env))
+    here = Path(__file__).resolve()
+    tried.extend(parent / 'config' for parent in here.parents)
+    tried.append(Path(sys.prefix) / 'share' / 'offemma_msgs_py' / 'config')
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        tried.append(Path(get_package_share_directory('offemma_msgs_py')) / 'config')
+    except Exception:  # noqa: BLE001 - ament index absent or package not registered
+        pass
+    for candidate in tried:
+        if (candidate / _MARKER).is_file():
+            return candidate
+    raise FileNotFoundError(
+        'OFF-EMMA config directory not found; set OFFEMMA_CONFIG_DIR. Looked in: '
+        + ', '.join(str(p) for p in tried))
+
+
+def config_path(name: str | os.PathLike[str]) -> Path:
+    """A path given by the user, or else a file of that name in config_dir()."""
+    path = Path(name)
+    if path.is_file():
+        return path
+    candidate = config_dir() / path
+    if candidate.is_file():
+        return candidate
+    raise FileNotFoundError(f'config file {str(name)!r} not found (nor in {config_dir()})')
+
+
+def load_yaml(name: str | os.PathLike[str]) -> Any:
+    """Parse a YAML file from config_path(name); errors name the file."""
+    path = config_path(name)
+    try:
+        with open(path, encoding='utf-8') as stream:
+            return yaml.safe_load(stream)
+    except yaml.YAMLError as exc:
+        raise ValueError(f'{path}: not valid YAML: {exc}') from exc
+
+
+DEFAULT_PARAMS_FILE = 'offemma.params.yaml'
+
+
+def load_node_params(node_name: str, params_file: str | os.PathLike[str] | None = None,
+                     namespace: str = '') -> dict[str, Any]:
+    """The ros__parameters a params file gives a node, as `--params-file` would apply them.
+
+    Honours the `/**` wildcard and fully qualified names (`/ns/node`); later, more specific
+    entries win. Nested dicts are flattened to dotted names, as ROS 2 does.
+    """
+    data = load_yaml(params_file or DEFAULT_PARAMS_FILE) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f'{params_file}: a params file maps node names to ros__parameters')
+    ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
+    keys = ['/**', '**', node_name, f'/{node_name}', f'{ns}/{node_name}']
+    params: dict[str, Any] = {}
+    for key in keys:
+        entry = data.get(key)
+        if isinstance(entry, dict) and isinstance(entry.get('ros__parameters'), dict):
+            params.update(_flatten(entry['ros__parameters']))
+    return params
+
+
+def _flatten(tree: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        name = f'{prefix}{key}'
+        if isinstance(value, dict):
+            flat.update(_flatten(value, name + '.'))
+        else:
+            flat[name] = value
+    return flat

@@ -1,0 +1,36 @@
+"""QoS profiles of the graph's topics, in one place (imports rclpy).
+
+Raw 1920x1200 camera frames are 6.9 MB; see the README's Transport section for why images
+are RELIABLE with a shallow history (BEST_EFFORT lost almost every large frame between two
+processes here), and bench/bench_transport.py for the measurement.
+"""
+
+from __future__ import annotations
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+# Camera and segmentation images: reliable so that large frames arrive whole; depth 1 so a
+# slow consumer gets the newest frame rather than a backlog. A stock `ros2 topic echo`
+# (reliable, volatile) matches these publishers.
+IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+
+# Odometry is small and the history needs every sample.
+ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+
+# Planner outputs: every plan matters to a recorder or the replay scorer.
+PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)

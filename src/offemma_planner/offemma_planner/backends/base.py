@@ -1,0 +1,56 @@
+"""What every model backend takes and returns.
+
+A backend turns one frame's prompt into N sampled replies. It never parses them: the planner
+parses every reply the same way, whichever backend wrote it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from ..history import EgoHistory
+
+
+class BackendError(RuntimeError):
+    """The backend could not produce replies (server down, timeout, model error)."""
+
+
+@dataclass(frozen=True)
+class GenerationRequest:
+    """One frame's question to the model.
+
+    images: RGB uint8 arrays (empty for a text-only run). samples: how many independent
+    chains to sample (COT-SC's N). history is given so that model-free backends (kinematic)
+    can answer; model backends only see it through the prompt text.
+    """
+
+    system_prompt: str
+    user_prompt: str
+    images: tuple[np.ndarray, ...]
+    samples: int
+    history: EgoHistory
+    stamp: float
+    prompt_hash: str
+    max_new_tokens: int = 512
+    temperature: float = 0.7
+    top_p: float = 0.9
+    seed: int = 0
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+class Backend(Protocol):
+    """A source of replies; `name` is the backend kind, `model` the model it runs."""
+
+    name: str
+    model: str
+
+    def generate(self, request: GenerationRequest) -> list[str]:
+        """Exactly request.samples reply texts; raises BackendError when none can be had."""
+        ...
+
+    def close(self) -> None:
+        """Release the model or connections."""
+        ...
