@@ -15,7 +15,10 @@ from .types import MsgTypes
 def make_header(types: MsgTypes, stamp_sec: float, frame_id: str) -> Any:
     """A std_msgs/Header at float seconds."""
     sec, nanosec = sec_to_sec_nanosec(stamp_sec)
-    return types.Header(stamp=types.Time(sec=sec, nanosec=nanosec), frame_id=frame_id)
+    stamp = types.Time(sec=sec, nanosec=nanosec)
+    if 'seq' in getattr(types.Header, '__dataclass_fields__', {}):  # ROS 1 typestore Header
+        return types.Header(seq=0, stamp=stamp, frame_id=frame_id)
+    return types.Header(stamp=stamp, frame_id=frame_id)
 
 
 def trajectory_to_path(types: MsgTypes, xy: np.ndarray, stamp_sec: float, frame_id: str,
