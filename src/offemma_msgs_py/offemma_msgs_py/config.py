@@ -1,7 +1,7 @@
 """Where the project's config/ lives and how its files are read.
 
 Order: $OFFEMMA_CONFIG_DIR, the repository's config/ (editable install, tests), then the
-share/offemma_msgs_py/config of an installed (colcon or pip) package.
+share/offemma_msgs_py/config of an installed (colcon or pip) package, then the ament index.
 """
 
 from __future__ import annotations
@@ -24,6 +24,8 @@ def config_dir() -> Path:
         tried.append(Path(env))
     here = Path(__file__).resolve()
     tried.extend(parent / 'config' for parent in here.parents)
+    # colcon (install/<pkg>/share/...) and pip (<prefix>/share/...) put data_files here
+    tried.extend(parent / 'share' / 'offemma_msgs_py' / 'config' for parent in here.parents)
     tried.append(Path(sys.prefix) / 'share' / 'offemma_msgs_py' / 'config')
     try:
         from ament_index_python.packages import get_package_share_directory
