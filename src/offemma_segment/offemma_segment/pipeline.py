@@ -1,0 +1,245 @@
+"""The VP-Block as a plain module: camera RGB -> label ids, colour mask and overlay.
+
+No ROS here: the CLI, the segment_node and the replay tool all call
+`VisualPromptPipeline.segment()`. Stage 1 gives the four groups at a reduced working
+resolution, stage 2 splits the traversable group into surfaces, and the labels are coloured
+with config/legend.yaml and upsampled to the camera's size.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import cv2
+import numpy as np
+
+from offemma_msgs_py.config import config_path
+from offemma_msgs_py.legend import GROUPS, Legend, load_legend
+
+from .class_map import IDENTITY, UNKNOWN, load_class_map
+from .stage1 import (
+    IMAGENET_MEAN,
+    IMAGENET_STD,
+    TRAVERSABLE,
+    BuiltinHeuristic,
+    SegformerStage1,
+    Stage1,
+    Stage1Error,
+    TorchScriptStage1,
+)
+from .stage2 import OTHER, SURFACES, split_surfaces
+
+BACKENDS = ('builtin', 'segformer', 'torchscript')
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Everything the pipeline needs; the segment_node's parameters, flattened, say the same."""
+
+    legend_file: str = 'legend.yaml'
+    stage1_backend: str = 'builtin'
+    stage1_weights: str = ''
+    stage1_class_map: str = 'rellis_to_groups.yaml'
+    stage1_device: str = 'cpu'
+    stage1_input_width: int = 1024
+    stage1_input_height: int = 640
+    work_width: int = 320
+    stage2_enabled: bool = True
+    stage2_clusters: int = 4
+    stage2_sample_pixels: int = 20000
+    stage2_seed: int = 0
+    overlay_alpha: float = 0.5
+    overlay_names: bool = True
+    overlay_min_region: float = 0.02
+
+    # params-file name -> field name
+    PARAMS: ClassVar[dict[str, str]] = {
+        'legend_file': 'legend_file',
+        'stage1.backend': 'stage1_backend',
+        'stage1.weights': 'stage1_weights',
+        'stage1.class_map': 'stage1_class_map',
+        'stage1.device': 'stage1_device',
+        'stage1.input_width': 'stage1_input_width',
+        'stage1.input_height': 'stage1_input_height',
+        'work_width': 'work_width',
+        'stage2.enabled': 'stage2_enabled',
+        'stage2.clusters': 'stage2_clusters',
+        'stage2.sample_pixels': 'stage2_sample_pixels',
+        'stage2.seed': 'stage2_seed',
+        'overlay.alpha': 'overlay_alpha',
+        'overlay.names': 'overlay_names',
+        'overlay.min_region': 'overlay_min_region',
+    }
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> PipelineConfig:
+        """From flattened segment_node params; unknown keys (topics etc.) are ignored."""
+        defaults = cls()
+        values: dict[str, Any] = {}
+        for key, attr in cls.PARAMS.items():
+            if key in params:
+                kind = type(getattr(defaults, attr))
+                value = params[key]
+                if kind is bool and not isinstance(value, bool):
+                    raise ValueError(f'parameter {key} must be true or false, got {value!r}')
+                try:
+                    values[attr] = kind(value)
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f'parameter {key}: {value!r} is not a {kind.__name__}'
+                                     ) from exc
+        return cls(**values).checked()
+
+    def checked(self) -> PipelineConfig:
+        if self.stage1_backend not in BACKENDS:
+            raise ValueError(f'stage1.backend {self.stage1_backend!r} is not one of '
+                             f'{", ".join(BACKENDS)}')
+        if not 16 <= self.work_width <= 4096:
+            raise ValueError(f'work_width {self.work_width} must be 16-4096')
+        if not 1 <= self.stage2_clusters <= 16:
+            raise ValueError(f'stage2.clusters {self.stage2_clusters} must be 1-16')
+        if self.stage2_sample_pixels < 100:
+            raise ValueError(f'stage2.sample_pixels {self.stage2_sample_pixels} must be >= 100')
+        if not 0.0 <= self.overlay_alpha <= 1.0:
+            raise ValueError(f'overlay.alpha {self.overlay_alpha} must be 0-1')
+        return self
+
+
+@dataclass
+class SegmentationResult:
+    """One frame's VP-Block output, all at the input image's size."""
+
+    labels: np.ndarray  # HxW uint8 legend ids (mono8)
+    mask: np.ndarray  # HxWx3 uint8 legend colours (rgb8)
+    overlay: np.ndarray  # HxWx3 uint8 camera blended with the mask, names drawn (rgb8)
+    timings_ms: dict[str, float]
+    stage1_name: str
+    clusters: tuple[tuple[Any, str], ...] = field(default=())
+    groups: np.ndarray | None = None  # working-resolution group indices (UNKNOWN = 255)
+
+
+def make_stage1(config: PipelineConfig) -> Stage1:
+    """The configured stage-1 backend; Stage1Error with a clear message when it cannot start."""
+    if config.stage1_backend == 'builtin':
+        return BuiltinHeuristic(work_width=config.work_width)
+    class_map_name = config.stage1_class_map
+    try:
+        class_map = load_class_map(class_map_name if class_map_name == IDENTITY
+                                   else config_path(class_map_name))
+    except (OSError, ValueError) as exc:
+        raise Stage1Error(f'stage1.class_map: {exc}') from exc
+    if config.stage1_backend == 'segformer':
+        return SegformerStage1(config.stage1_weights, class_map, config.stage1_device)
+    return TorchScriptStage1(config.stage1_weights, class_map, config.stage1_device,
+                             input_size=(config.stage1_input_width, config.stage1_input_height),
+                             mean=IMAGENET_MEAN, std=IMAGENET_STD)
+
+
+class VisualPromptPipeline:
+    """Stage 1 + stage 2 + rendering, built once and called per frame."""
+
+    def __init__(self, config: PipelineConfig | None = None,
+                 stage1: Stage1 | None = None) -> None:
+        self.config = (config or PipelineConfig()).checked()
+        self.legend: Legend = load_legend(self.config.legend_file)
+        self.stage1: Stage1 = stage1 if stage1 is not None else make_stage1(self.config)
+        group_label = {
+            'sky': self.legend.by_name('sky').id,
+            'traversable': self.legend.by_name(OTHER).id,
+            'non_traversable': self.legend.by_name('non_traversable').id,
+            'obstacle': self.legend.by_name('obstacle').id,
+        }
+        self._group_lut = np.full(256, self.legend.by_name('unknown').id, dtype=np.uint8)
+        for index, group in enumerate(GROUPS):
+            self._group_lut[index] = group_label[group]
+        self._surface_ids = np.array([self.legend.by_name(s).id for s in SURFACES],
+                                     dtype=np.uint8)
+        self._palette = self.legend.palette
+
+    @classmethod
+    def from_params(cls, params: dict[str, Any]) -> VisualPromptPipeline:
+        """From the flattened segment_node params (offemma_msgs_py.config.load_node_params)."""
+        return cls(PipelineConfig.from_params(params))
+
+    @property
+    def stage1_name(self) -> str:
+        return self.stage1.name
+
+    def segment(self, rgb: np.ndarray) -> SegmentationResult:
+        """Segment one HxWx3 uint8 RGB image."""
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.size == 0:
+            raise ValueError(f'expected a non-empty HxWx3 uint8 RGB image, got {rgb.dtype} '
+                             f'{rgb.shape}')
+        timings: dict[str, float] = {}
+        cfg = self.config
+        height, width = rgb.shape[:2]
+        work_w = min(cfg.work_width, width)
+        work_size = (work_w, max(1, round(height * work_w / width)))
+
+        start = time.perf_counter()
+        groups = self.stage1.segment(rgb, work_size)
+        timings['stage1'] = _ms_since(start)
+
+        start = time.perf_counter()
+        labels_small = self._group_lut[groups]
+        clusters: tuple[tuple[Any, str], ...] = ()
+        if cfg.stage2_enabled:
+            small = cv2.resize(rgb, work_size, interpolation=cv2.INTER_AREA)
+            split = split_surfaces(small, groups == TRAVERSABLE, cfg.stage2_clusters,
+                                   cfg.stage2_sample_pixels, cfg.stage2_seed)
+            inside = split.names >= 0
+            labels_small[inside] = self._surface_ids[split.names[inside]]
+            clusters = split.clusters
+        timings['stage2'] = _ms_since(start)
+
+        start = time.perf_counter()
+        labels = cv2.resize(labels_small, (width, height), interpolation=cv2.INTER_NEAREST)
+        mask = cv2.resize(self._palette[labels_small], (width, height),
+                          interpolation=cv2.INTER_NEAREST)
+        overlay = cv2.addWeighted(rgb, 1.0 - cfg.overlay_alpha, mask, cfg.overlay_alpha, 0.0)
+        if cfg.overlay_names:
+            self._draw_names(overlay, labels_small, width / work_size[0])
+        timings['render'] = _ms_since(start)
+        timings['total'] = sum(timings.values())
+        return SegmentationResult(labels=labels, mask=mask, overlay=overlay, timings_ms=timings,
+                                  stage1_name=self.stage1.name, clusters=clusters,
+                                  groups=groups)
+
+    def _draw_names(self, overlay: np.ndarray, labels_small: np.ndarray, scale: float) -> None:
+        """Set-of-Mark style: the label name at the centre of every large region."""
+        min_pixels = self.config.overlay_min_region * labels_small.size
+        font_scale = max(0.4, overlay.shape[1] / 1600.0)
+        thickness = max(1, round(font_scale * 2))
+        unknown = self.legend.by_name('unknown').id
+        for label_id in np.unique(labels_small):
+            if label_id == unknown:
+                continue
+            count, _, stats, centroids = cv2.connectedComponentsWithStats(
+                (labels_small == label_id).astype(np.uint8), connectivity=8)
+            name = self.legend.by_id(int(label_id)).name.replace('_', ' ')
+            for component in range(1, count):
+                if stats[component, cv2.CC_STAT_AREA] < min_pixels:
+                    continue
+                cx, cy = centroids[component] * scale
+                _put_label(overlay, name, (int(cx), int(cy)), font_scale, thickness)
+
+
+def _put_label(image: np.ndarray, text: str, centre: tuple[int, int], font_scale: float,
+               thickness: int) -> None:
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    (tw, th), base = cv2.getTextSize(text, font, font_scale, thickness)
+    x = int(np.clip(centre[0] - tw // 2, 0, max(0, image.shape[1] - tw)))
+    y = int(np.clip(centre[1] + th // 2, th, max(th, image.shape[0] - base)))
+    pad = max(2, thickness * 2)
+    cv2.rectangle(image, (x - pad, y - th - pad), (x + tw + pad, y + base + pad), (0, 0, 0),
+                  cv2.FILLED)
+    cv2.putText(image, text, (x, y), font, font_scale, (255, 255, 255), thickness, cv2.LINE_AA)
+
+
+def _ms_since(start: float) -> float:
+    return (time.perf_counter() - start) * 1000.0
+
+
+__all__ = ['BACKENDS', 'UNKNOWN', 'PipelineConfig', 'SegmentationResult', 'Stage1Error',
+           'VisualPromptPipeline', 'make_stage1']

@@ -1,0 +1,155 @@
+"""Stage 2: split the traversable region into surfaces by colour clustering.
+
+OFFSEG blanks the non-traversable pixels, runs k-means on raw RGB and assumes that cluster 0
+is the blanked region, which k-means does not promise. Here only traversable pixels enter the
+clustering, in CIE Lab (distances there track perceived colour differences), and every cluster
+is named by what its colour looks like (lightness, chroma, hue angle), never by its index, so
+the result does not depend on the order k-means happens to return its centres in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+GRASS = 'grass'
+DIRT_MUD = 'dirt_mud'
+PUDDLE = 'puddle'
+OTHER = 'other_traversable'
+SURFACES = (GRASS, DIRT_MUD, PUDDLE, OTHER)
+
+
+@dataclass(frozen=True)
+class ClusterStats:
+    """The mean colour of one cluster in CIE Lab (L 0-100, a and b signed)."""
+
+    lightness: float
+    a: float
+    b: float
+    pixels: int
+
+    @property
+    def chroma(self) -> float:
+        return math.hypot(self.a, self.b)
+
+    @property
+    def hue_deg(self) -> float:
+        """Lab hue angle: about 60-100 yellow/brown, 100-180 green, 200-290 blue."""
+        return math.degrees(math.atan2(self.b, self.a)) % 360.0
+
+
+def name_surface(stats: ClusterStats) -> str:
+    """The surface a mean colour looks like.
+
+    - green hue with real chroma -> grass;
+    - blue-ish, or bright and nearly colourless (a reflection of the sky) -> puddle;
+    - dark (wet soil), or coloured but not green, or warm (brown/yellow hue) -> dirt_mud;
+    - anything else (neutral mid grey: gravel, concrete, asphalt) -> other_traversable.
+    """
+    chroma, hue, lightness = stats.chroma, stats.hue_deg, stats.lightness
+    if chroma >= 16.0 and 100.0 <= hue <= 185.0:
+        return GRASS
+    if lightness >= 40.0 and chroma >= 6.0 and 195.0 <= hue <= 300.0:
+        return PUDDLE
+    if lightness >= 58.0 and chroma < 16.0:
+        return PUDDLE
+    if lightness < 45.0 or (lightness < 58.0 and chroma >= 6.0):
+        return DIRT_MUD
+    if chroma >= 8.0 and 20.0 <= hue < 100.0:
+        return DIRT_MUD
+    return OTHER
+
+
+def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
+    """uint8 RGB (any shape ...x3) -> float32 Lab with L in 0-100 and a, b centred on 0."""
+    flat = np.ascontiguousarray(rgb.reshape(-1, 1, 3), dtype=np.uint8)
+    lab = cv2.cvtColor(flat, cv2.COLOR_RGB2LAB).reshape(rgb.shape).astype(np.float32)
+    lab[..., 0] *= 100.0 / 255.0
+    lab[..., 1:] -= 128.0
+    return lab
+
+
+def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -> np.ndarray:
+    """Lloyd's k-means with k-means++ seeding from a seeded generator; returns the centres.
+
+    Deterministic for a given seed and input order. Fewer distinct colours than clusters give
+    fewer centres.
+    """
+    rng = np.random.default_rng(seed)
+    points = np.asarray(points, dtype=np.float32)
+    k = max(1, min(clusters, len(points)))
+    centres = np.empty((k, points.shape[1]), dtype=np.float32)
+    centres[0] = points[rng.integers(len(points))]
+    nearest = ((points - centres[0]) ** 2).sum(axis=1)
+    for i in range(1, k):
+        total = float(nearest.sum())
+        if total <= 1e-6:  # fewer distinct colours than clusters
+            centres = centres[:i]
+            break
+        index = int(np.searchsorted(np.cumsum(nearest), rng.random() * total))
+        centres[i] = points[min(index, len(points) - 1)]
+        nearest = np.minimum(nearest, ((points - centres[i]) ** 2).sum(axis=1))
+    for _ in range(iterations):
+        assignment = assign(points, centres)
+        counts = np.bincount(assignment, minlength=len(centres)).astype(np.float32)
+        moved = centres.copy()
+        for dim in range(points.shape[1]):
+            sums = np.bincount(assignment, weights=points[:, dim], minlength=len(centres))
+            filled = counts > 0
+            moved[filled, dim] = sums[filled] / counts[filled]
+        converged = bool(np.abs(moved - centres).max() < 1e-3)
+        centres = moved
+        if converged:
+            break
+    return centres
+
+
+def assign(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Index of the nearest centre for every point (squared Euclidean distance)."""
+    distances = (centres ** 2).sum(axis=1)[None, :] - 2.0 * (points @ centres.T)
+    return distances.argmin(axis=1)
+
+
+@dataclass(frozen=True)
+class SurfaceSplit:
+    """Stage 2's answer: a surface name per traversable pixel, and the clusters behind it."""
+
+    names: np.ndarray  # int index into SURFACES per pixel of the region, -1 outside
+    clusters: tuple[tuple[ClusterStats, str], ...]
+
+
+def split_surfaces(rgb: np.ndarray, region: np.ndarray, clusters: int = 4,
+                   sample_pixels: int = 20000, seed: int = 0) -> SurfaceSplit:
+    """Cluster the colours of `region` (HxW bool) of `rgb` and name each pixel's surface.
+
+    The centres are fitted on at most `sample_pixels` region pixels drawn with `seed`; every
+    region pixel then takes its nearest centre's name.
+    """
+    names = np.full(region.shape, -1, dtype=np.int8)
+    count = int(region.sum())
+    if count == 0:
+        return SurfaceSplit(names=names, clusters=())
+    lab = rgb_to_lab(rgb[region])
+    rng = np.random.default_rng(seed)
+    sample = lab if count <= sample_pixels else lab[rng.choice(count, sample_pixels,
+                                                               replace=False)]
+    centres = kmeans(sample, clusters, seed)
+    assignment = assign(lab, centres)
+    described: list[tuple[ClusterStats, str]] = []
+    cluster_names = np.empty(len(centres), dtype=np.int8)
+    for i in range(len(centres)):
+        members = lab[assignment == i]
+        if len(members) == 0:
+            cluster_names[i] = SURFACES.index(OTHER)
+            continue
+        mean = members.mean(axis=0)
+        stats = ClusterStats(float(mean[0]), float(mean[1]), float(mean[2]), len(members))
+        name = name_surface(stats)
+        cluster_names[i] = SURFACES.index(name)
+        described.append((stats, name))
+    names[region] = cluster_names[assignment]
+    described.sort(key=lambda item: -item[0].pixels)
+    return SurfaceSplit(names=names, clusters=tuple(described))
