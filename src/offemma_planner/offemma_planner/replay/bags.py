@@ -1,0 +1,242 @@
+"""Reading RELLIS-3D bags (ROS1 .bag as distributed) and ROS 2 bags (mcap, sqlite3).
+
+rosbags reads them all without a conversion step. A replay first indexes every bag on its own
+(so that an error can name the file), reading the whole file once: odometry is kept in memory
+(it is small and the lockstep runner publishes it ahead of each frame), camera frames are
+indexed by their header stamps read from the serialised bytes, without decoding the pixels.
+Every problem (no such file, not a bag, truncated, a topic missing, empty or of the wrong
+type) is a BagError with one line that names the file and the topic, raised before the
+replay creates any output.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.highlevel import AnyReader
+
+from offemma_msgs_py import odometry_to_ego_state, stamp_to_ns
+from offemma_msgs_py import topics as topic_names
+
+from .scoring import OdometryTrack
+
+IMAGE_TYPES = ('sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage')
+CAMERA_INFO_TYPE = 'sensor_msgs/msg/CameraInfo'
+ODOMETRY_TYPE = 'nav_msgs/msg/Odometry'
+
+
+class BagError(Exception):
+    """A bag that cannot be replayed; str() is one line naming the file and the topic."""
+
+
+@dataclass(frozen=True)
+class TopicSelection:
+    """Which bag topics are the camera, its camera_info and the odometry (RELLIS defaults)."""
+
+    camera: str = topic_names.CAMERA_IMAGE
+    camera_info: str = topic_names.CAMERA_INFO
+    odometry: str = topic_names.ODOMETRY
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """One camera message: its ordinal in the merged bags, image stamp and bag log time."""
+
+    index: int
+    stamp_ns: int
+    log_ns: int
+
+    @property
+    def stamp(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+@dataclass
+class BagIndex:
+    """What a replay needs to know about its bags before it starts."""
+
+    paths: list[Path]
+    topics: TopicSelection
+    camera_type: str
+    frames: list[FrameRef]
+    odometry_msgs: list[Any]
+    odometry: OdometryTrack
+    camera_info: Any
+    ros1: bool
+    per_file: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def compressed(self) -> bool:
+        return self.camera_type.endswith('CompressedImage')
+
+    def describe(self) -> dict[str, Any]:
+        return {'paths': [str(p) for p in self.paths], 'topics': vars(self.topics).copy(),
+                'camera_type': self.camera_type, 'frames': len(self.frames),
+                'odometry': len(self.odometry_msgs), 'format': 'ros1' if self.ros1 else 'ros2',
+                'per_file': self.per_file,
+                'odometry_span_s': [float(self.odometry.t[0]), float(self.odometry.t[-1])]}
+
+
+def _names(paths: Sequence[Path]) -> str:
+    return ', '.join(str(p) for p in paths)
+
+
+def _header_stamp_ns(raw: bytes | memoryview, ros1: bool) -> int:
+    """The header stamp of a serialised Image/CompressedImage, from its first bytes.
+
+    ROS1: uint32 seq, uint32 sec, uint32 nsec. CDR: 4-byte encapsulation header (byte 1 says
+    the endianness), then int32 sec, uint32 nanosec.
+    """
+    data = bytes(raw[:12])
+    if ros1:
+        sec, nsec = struct.unpack_from('<II', data, 4)
+    else:
+        order = '<' if data[1] & 1 else '>'
+        sec, nsec = struct.unpack_from(order + 'iI', data, 4)
+    return int(sec) * 1_000_000_000 + int(nsec)
+
+
+def _open_error(path: Path, exc: Exception) -> BagError:
+    text = str(exc).strip() or type(exc).__name__
+    return BagError(f'{path}: not a readable bag ({text})')
+
+
+def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None) -> BagIndex:
+    """Validate and index the bags (one bag, or the split parts of one recording)."""
+    topics = topics or TopicSelection()
+    bag_paths = [Path(p) for p in paths]
+    if not bag_paths:
+        raise BagError('no bag given')
+    for path in bag_paths:
+        if not path.exists():
+            raise BagError(f'{path}: no such file or directory')
+    wanted = {'camera': topics.camera, 'camera_info': topics.camera_info,
+              'odometry': topics.odometry}
+    expected = {'camera': IMAGE_TYPES, 'camera_info': (CAMERA_INFO_TYPE,),
+                'odometry': (ODOMETRY_TYPE,)}
+    found: dict[str, list[tuple[Path, str, int]]] = {role: [] for role in wanted}
+    available: dict[Path, list[str]] = {}
+    frames: list[tuple[int, int, int, Path]] = []
+    odometry: list[tuple[int, Any]] = []
+    camera_info: Any = None
+    ros1_flags: set[bool] = set()
+    per_file: dict[str, dict[str, int]] = {}
+    for path in bag_paths:
+        try:
+            reader = AnyReader([path])
+            reader.open()
+        except Exception as exc:
+            raise _open_error(path, exc) from exc
+        try:
+            ros1 = not reader.is2
+            ros1_flags.add(ros1)
+            available[path] = sorted({c.topic for c in reader.connections})
+            conns = {}
+            for role, topic in wanted.items():
+                role_conns = [c for c in reader.connections if c.topic == topic]
+                for conn in role_conns:
+                    if conn.msgtype not in expected[role]:
+                        raise BagError(
+                            f'{path}: topic {topic} has type {conn.msgtype}, expected '
+                            f'{" or ".join(expected[role])}')
+                if role_conns:
+                    found[role].append((path, role_conns[0].msgtype,
+                                        sum(c.msgcount for c in role_conns)))
+                    conns[role] = role_conns
+            by_id = {c.id: role for role, cs in conns.items() for c in cs}
+            counts = {role: 0 for role in wanted}
+            current = topics.camera
+            try:
+                for conn, log_ns, raw in reader.messages(
+                        connections=[c for cs in conns.values() for c in cs]):
+                    role = by_id[conn.id]
+                    current = conn.topic
+                    counts[role] += 1
+                    if role == 'camera':
+                        stamp = _header_stamp_ns(raw, ros1) or log_ns
+                        frames.append((log_ns, stamp, counts[role], path))
+                    elif role == 'odometry':
+                        msg: Any = reader.deserialize(raw, conn.msgtype)
+                        odometry.append((stamp_to_ns(msg.header.stamp) or log_ns, msg))
+                    elif camera_info is None:
+                        camera_info = reader.deserialize(raw, conn.msgtype)
+            except BagError:
+                raise
+            except Exception as exc:
+                raise BagError(f'{path}: topic {current}: cannot read message '
+                               f'({str(exc).strip() or type(exc).__name__})') from exc
+            per_file[str(path)] = {wanted[r]: n for r, n in counts.items()}
+        finally:
+            reader.close()
+    if len(ros1_flags) > 1:
+        raise BagError(f'{_names(bag_paths)}: ROS1 and ROS 2 bags cannot be replayed together')
+    camera_types = {t for _, t, _ in found['camera']}
+    if len(camera_types) > 1:
+        raise BagError(f'{_names(bag_paths)}: topic {topics.camera} has several types '
+                       f'({", ".join(sorted(camera_types))})')
+    for role, topic in wanted.items():
+        if not found[role]:
+            where = _names(bag_paths)
+            have = sorted({t for ts in available.values() for t in ts})
+            raise BagError(f'{where}: topic {topic} not found (topics: {", ".join(have)})')
+        if sum(n for _, _, n in found[role]) == 0:
+            raise BagError(f'{_names([p for p, _, _ in found[role]])}: topic {topic} has no '
+                           'messages')
+    counted = {'camera': len(frames), 'odometry': len(odometry),
+               'camera_info': int(camera_info is not None)}
+    for role, topic in wanted.items():
+        if counted[role] == 0:
+            raise BagError(f'{_names(bag_paths)}: topic {topic} has no messages')
+    frames.sort(key=lambda f: (f[0], f[1]))
+    refs = [FrameRef(index=i, stamp_ns=stamp, log_ns=log_ns)
+            for i, (log_ns, stamp, _, _) in enumerate(frames)]
+    odometry.sort(key=lambda item: item[0])
+    unique: list[tuple[int, Any]] = []
+    for stamp, msg in odometry:
+        if not unique or stamp > unique[-1][0]:
+            unique.append((stamp, msg))
+    try:
+        states = [odometry_to_ego_state(msg) for _, msg in unique]
+    except ValueError as exc:
+        raise BagError(f'{_names(bag_paths)}: topic {topics.odometry}: {exc}') from exc
+    track = OdometryTrack(
+        t=np.array([s.stamp for s in states]), x=np.array([s.x for s in states]),
+        y=np.array([s.y for s in states]), yaw=np.unwrap(np.array([s.yaw for s in states])),
+        speed=np.array([s.speed for s in states]),
+        yaw_rate=np.array([s.yaw_rate for s in states]))
+    return BagIndex(paths=bag_paths, topics=topics, camera_type=camera_types.pop(),
+                    frames=refs, odometry_msgs=[m for _, m in unique], odometry=track,
+                    camera_info=camera_info, ros1=ros1_flags.pop(), per_file=per_file)
+
+
+def iter_frames(index: BagIndex, wanted: set[int]) -> Iterator[tuple[FrameRef, Any]]:
+    """The camera messages whose ordinal is in `wanted`, deserialised, in order."""
+    by_log: dict[int, list[FrameRef]] = {}
+    for ref in index.frames:
+        by_log.setdefault(ref.log_ns, []).append(ref)
+    seen: dict[int, int] = {}
+    with AnyReader(index.paths) as reader:
+        conns = [c for c in reader.connections if c.topic == index.topics.camera]
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            refs = by_log.get(log_ns, [])
+            k = seen.get(log_ns, 0)
+            seen[log_ns] = k + 1
+            if k >= len(refs):
+                continue
+            ref = refs[k]
+            if ref.index in wanted:
+                yield ref, reader.deserialize(raw, conn.msgtype)
+
+
+def select_frames(frames: Sequence[FrameRef], stride: int = 1, max_frames: int | None = None
+                  ) -> list[FrameRef]:
+    """Every stride-th frame, at most max_frames of them."""
+    if stride < 1:
+        raise ValueError('stride must be at least 1')
+    chosen = list(frames[::stride])
+    return chosen[:max_frames] if max_frames is not None else chosen
