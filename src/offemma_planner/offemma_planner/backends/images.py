@@ -1,0 +1,83 @@
+"""Image preparation shared by the model backends (in-process and HTTP).
+
+Both backends get RGB uint8 arrays from the planner and must hand the model at most
+`max_pixels` pixels (Qwen2.5-VL's own processor limit is 28*28*1280 = 1003520; a 1920x1200
+camera frame is more than twice that). Resizing keeps the aspect ratio, so the colour-labelled
+overlay keeps its geometry.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+
+import numpy as np
+from PIL import Image
+
+from .base import BackendError
+
+DEFAULT_MAX_PIXELS = 1003520
+IMAGE_FORMATS = ('png', 'jpeg')
+
+
+def to_pil(image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
+    """An RGB PIL image of at most max_pixels pixels from an HxWx3 uint8 array.
+
+    Raises BackendError for anything else (wrong dtype, shape or an empty image), so that a bad
+    frame is reported by the planner as a backend failure rather than crashing a model call.
+    """
+    if not isinstance(image, np.ndarray):
+        raise BackendError(f'image must be a numpy array, got {type(image).__name__}')
+    if image.dtype != np.uint8:
+        raise BackendError(f'image must be uint8 RGB, got dtype {image.dtype}')
+    if image.ndim != 3 or image.shape[2] != 3:
+        raise BackendError(f'image must be HxWx3 RGB, got shape {image.shape}')
+    height, width = image.shape[:2]
+    if height == 0 or width == 0:
+        raise BackendError(f'image is empty (shape {image.shape})')
+    if max_pixels <= 0:
+        raise BackendError(f'max_pixels must be positive, got {max_pixels}')
+    pil = Image.fromarray(np.ascontiguousarray(image))
+    new_size = fitted_size(width, height, max_pixels)
+    if new_size != (width, height):
+        pil = pil.resize(new_size, Image.Resampling.BICUBIC)
+    return pil
+
+
+def fitted_size(width: int, height: int, max_pixels: int) -> tuple[int, int]:
+    """(width, height) scaled down, aspect kept, so that width * height <= max_pixels."""
+    if width * height <= max_pixels:
+        return width, height
+    scale = math.sqrt(max_pixels / (width * height))
+    new_width = max(1, math.floor(width * scale))
+    new_height = max(1, math.floor(height * scale))
+    # floor() already keeps the product under the limit; the loop guards rounding at the edge.
+    while new_width * new_height > max_pixels:
+        if new_width >= new_height:
+            new_width -= 1
+        else:
+            new_height -= 1
+    return new_width, new_height
+
+
+def to_data_url(
+    image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS, image_format: str = 'png'
+) -> str:
+    """A base64 data URL (PNG, lossless, by default; JPEG on request) for the chat API.
+
+    PNG is the default because the visual prompt's label colours must reach the model exactly.
+    """
+    fmt = image_format.lower()
+    if fmt == 'jpg':
+        fmt = 'jpeg'
+    if fmt not in IMAGE_FORMATS:
+        raise BackendError(f'image_format must be one of {IMAGE_FORMATS}, got {image_format!r}')
+    pil = to_pil(image, max_pixels)
+    buffer = io.BytesIO()
+    if fmt == 'png':
+        pil.save(buffer, format='PNG', compress_level=1)
+    else:
+        pil.save(buffer, format='JPEG', quality=95)
+    encoded = base64.b64encode(buffer.getvalue()).decode('ascii')
+    return f'data:image/{fmt};base64,{encoded}'

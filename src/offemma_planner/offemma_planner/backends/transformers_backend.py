@@ -1,0 +1,307 @@
+"""In-process VLM through the transformers library (Qwen2.5-VL, Llama-3.2-Vision, ...).
+
+Any image-text-to-text checkpoint loads through the library's own code paths
+(AutoProcessor + AutoModelForImageTextToText), from a hub id in the local cache or from a
+directory. The N chains of one frame are sampled in ONE batched generate call
+(num_return_sequences=N): the prompt and image are encoded once and the N sequences decode
+side by side, which is what makes COT-SC affordable (see bench/bench_batched_sampling.py).
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+import threading
+from pathlib import Path
+from typing import Any
+
+from .base import BackendError, GenerationRequest
+from .images import DEFAULT_MAX_PIXELS, to_pil
+
+LOGGER = logging.getLogger(__name__)
+
+DTYPE_NAMES = {
+    'bfloat16': 'bfloat16',
+    'bf16': 'bfloat16',
+    'float16': 'float16',
+    'fp16': 'float16',
+    'half': 'float16',
+    'float32': 'float32',
+    'fp32': 'float32',
+    'float': 'float32',
+}
+
+
+def _offline() -> bool:
+    return any(
+        os.environ.get(name, '').strip().lower() in ('1', 'true', 'yes', 'on')
+        for name in ('HF_HUB_OFFLINE', 'TRANSFORMERS_OFFLINE')
+    )
+
+
+def _looks_like_path(model: str) -> bool:
+    return model.startswith(('/', './', '../', '~')) or model.count('/') > 1 or '\\' in model
+
+
+def _not_local_message(model: str) -> str:
+    return (
+        f"weights for model '{model}' are not available locally (the hub is offline or "
+        'unreachable and the hub cache has no copy). Download them on a connected machine '
+        f'(e.g. `hf download {model}`) and copy the cache, or set `model` to a local '
+        'directory that holds config.json, the processor/tokenizer files and the weights '
+        '(a save_pretrained directory).'
+    )
+
+
+class TransformersBackend:
+    """A transformers image-text-to-text model run in this process."""
+
+    name = 'transformers'
+
+    def __init__(
+        self,
+        model: str,
+        *,
+        dtype: str = 'auto',
+        device_map: str = 'auto',
+        attn_implementation: str = 'sdpa',
+        max_image_pixels: int = DEFAULT_MAX_PIXELS,
+        trust_remote_code: bool = False,
+    ) -> None:
+        if not model:
+            raise BackendError('transformers backend: `model` is empty (hub id or directory)')
+        if max_image_pixels <= 0:
+            raise BackendError(f'max_image_pixels must be positive, got {max_image_pixels}')
+        self.model = model
+        self.max_image_pixels = int(max_image_pixels)
+        self._lock = threading.Lock()
+        self._closed = False
+
+        try:
+            import torch
+            import transformers
+        except ImportError as exc:  # pragma: no cover - both are in requirements.txt
+            raise BackendError(f'transformers backend needs torch and transformers: {exc}') from exc
+        self._torch = torch
+
+        cuda = torch.cuda.is_available()
+        self.torch_dtype = self._resolve_dtype(dtype, cuda)
+        self.device_map = self._resolve_device_map(device_map, cuda)
+        self.attn_implementation = attn_implementation or None
+        source = self._resolve_source(model)
+
+        LOGGER.info(
+            'loading %s (dtype %s, device_map %s, attention %s)',
+            model,
+            self.torch_dtype,
+            self.device_map,
+            self.attn_implementation,
+        )
+        try:
+            self._processor = transformers.AutoProcessor.from_pretrained(
+                source, trust_remote_code=trust_remote_code
+            )
+            self._model = self._load_model(transformers, source, trust_remote_code)
+        except BackendError:
+            raise
+        except OSError as exc:
+            if _offline() or 'offline' in str(exc).lower() or 'connect' in str(exc).lower():
+                raise BackendError(f'{_not_local_message(model)} Cause: {exc}') from exc
+            raise BackendError(f'cannot load model {model!r}: {exc}') from exc
+        except ImportError as exc:
+            raise BackendError(
+                f'cannot load model {model!r}: a package it needs is missing: {exc}'
+            ) from exc
+        except Exception as exc:
+            raise BackendError(f'cannot load model {model!r}: {type(exc).__name__}: {exc}') from exc
+        self._model.eval()
+        tokenizer = getattr(self._processor, 'tokenizer', None)
+        self._tokenizer = tokenizer if tokenizer is not None else self._processor
+        self._pad_token_id = self._find_pad_token_id()
+
+    # -- loading -------------------------------------------------------------------------------
+
+    def _resolve_dtype(self, dtype: str, cuda: bool) -> Any:
+        key = (dtype or 'auto').strip().lower()
+        if key == 'auto':
+            return self._torch.bfloat16 if cuda else self._torch.float32
+        if key not in DTYPE_NAMES:
+            raise BackendError(
+                f'unknown dtype {dtype!r}: use auto, bfloat16, float16 or float32'
+            )
+        return getattr(self._torch, DTYPE_NAMES[key])
+
+    @staticmethod
+    def _resolve_device_map(device_map: str, cuda: bool) -> str:
+        key = (device_map or 'auto').strip()
+        if key == 'auto':
+            return 'auto' if cuda else 'cpu'
+        if key.startswith('cuda') and not cuda:
+            raise BackendError(f'device_map {device_map!r} asks for CUDA but no GPU is available')
+        return key
+
+    def _resolve_source(self, model: str) -> str:
+        path = Path(model).expanduser()
+        if path.is_dir():
+            if not (path / 'config.json').is_file():
+                raise BackendError(
+                    f"model directory '{path}' has no config.json: point `model` at a "
+                    'save_pretrained directory (config.json, weights, processor files)'
+                )
+            return str(path)
+        if _looks_like_path(model):
+            raise BackendError(f"model directory '{path}' does not exist")
+        if _offline():
+            from huggingface_hub import try_to_load_from_cache
+
+            try:
+                cached = try_to_load_from_cache(repo_id=model, filename='config.json')
+            except Exception as exc:  # an invalid repo id, for one
+                raise BackendError(f'{_not_local_message(model)} Cause: {exc}') from exc
+            if not isinstance(cached, str):
+                raise BackendError(_not_local_message(model))
+        return model
+
+    def _load_model(self, transformers: Any, source: str, trust_remote_code: bool) -> Any:
+        auto = transformers.AutoModelForImageTextToText
+        kwargs: dict[str, Any] = {'dtype': self.torch_dtype, 'trust_remote_code': trust_remote_code}
+        attn = self.attn_implementation
+        try:
+            return auto.from_pretrained(
+                source, device_map=self.device_map, attn_implementation=attn, **kwargs
+            )
+        except (ValueError, ImportError, NotImplementedError, RuntimeError) as exc:
+            text = str(exc).lower()
+            if attn and attn != 'eager' and (attn.lower() in text or 'attn_implementation' in text):
+                LOGGER.warning('%s cannot use attention %r (%s); using eager', source, attn, exc)
+                self.attn_implementation = 'eager'
+                return self._load_model(transformers, source, trust_remote_code)
+            if 'device_map' not in text and 'accelerate' not in text:
+                raise
+            # accelerate's dispatch cannot apply (model class or environment): load whole and move.
+            device = 'cuda' if self.device_map == 'auto' else self.device_map
+            LOGGER.warning(
+                'device_map %r cannot apply (%s); loading on %s', self.device_map, exc, device
+            )
+            model = auto.from_pretrained(source, attn_implementation=attn, **kwargs)
+            self.device_map = device
+            return model.to(device)
+
+    def _find_pad_token_id(self) -> int | None:
+        config = getattr(self._model, 'generation_config', None)
+        for candidate in (
+            getattr(config, 'pad_token_id', None),
+            getattr(self._tokenizer, 'pad_token_id', None),
+            getattr(config, 'eos_token_id', None),
+            getattr(self._tokenizer, 'eos_token_id', None),
+        ):
+            value = candidate[0] if isinstance(candidate, list) and candidate else candidate
+            if isinstance(value, int):
+                return value
+        return None
+
+    # -- generation ----------------------------------------------------------------------------
+
+    @property
+    def hf_model(self) -> Any:
+        """The loaded transformers model (for tests and diagnostics)."""
+        return self._model
+
+    @property
+    def processor(self) -> Any:
+        return self._processor
+
+    def messages(self, request: GenerationRequest) -> list[dict[str, Any]]:
+        """The chat: system, then user with one image part per image followed by the text.
+
+        Content is always a list of typed parts: the form every multimodal chat template in
+        transformers accepts (Llama-3.2-Vision's requires it even for the system message).
+        """
+        chat: list[dict[str, Any]] = []
+        if request.system_prompt:
+            chat.append(
+                {'role': 'system', 'content': [{'type': 'text', 'text': request.system_prompt}]}
+            )
+        parts: list[dict[str, Any]] = [{'type': 'image'} for _ in request.images]
+        parts.append({'type': 'text', 'text': request.user_prompt})
+        chat.append({'role': 'user', 'content': parts})
+        return chat
+
+    def generate(self, request: GenerationRequest) -> list[str]:
+        """request.samples replies from one batched generate call (one call, N sequences)."""
+        if request.samples < 1:
+            raise BackendError(f'samples must be >= 1, got {request.samples}')
+        with self._lock:
+            if self._closed:
+                raise BackendError(f'transformers backend for {self.model} is closed')
+            images = [to_pil(image, self.max_image_pixels) for image in request.images]
+            try:
+                return self._generate(request, images)
+            except BackendError:
+                raise
+            except Exception as exc:
+                raise BackendError(
+                    f'generation with {self.model} failed: {type(exc).__name__}: {exc}'
+                ) from exc
+
+    def _generate(self, request: GenerationRequest, images: list[Any]) -> list[str]:
+        torch = self._torch
+        prompt = self._processor.apply_chat_template(
+            self.messages(request), add_generation_prompt=True, tokenize=False
+        )
+        if isinstance(prompt, list):
+            prompt = prompt[0]
+        inputs = self._processor(
+            text=[prompt],
+            images=images or None,
+            return_tensors='pt',
+            add_special_tokens=False,  # the chat template already wrote BOS where the model has one
+        )
+        inputs = inputs.to(self._model.device, dtype=self._model.dtype)
+        sampling = request.temperature > 0
+        generate_kwargs: dict[str, Any] = {
+            'max_new_tokens': int(request.max_new_tokens),
+            'num_return_sequences': int(request.samples) if sampling else 1,
+            'do_sample': sampling,
+        }
+        if sampling:
+            generate_kwargs['temperature'] = float(request.temperature)
+            generate_kwargs['top_p'] = float(request.top_p)
+        if self._pad_token_id is not None:
+            generate_kwargs['pad_token_id'] = self._pad_token_id
+        devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
+        with torch.random.fork_rng(devices=devices), torch.inference_mode():
+            torch.manual_seed(int(request.seed))
+            output = self._model.generate(**inputs, **generate_kwargs)
+        sequences = getattr(output, 'sequences', output)
+        new_tokens = sequences[:, inputs['input_ids'].shape[1] :]
+        texts = self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)
+        texts = [str(text) for text in texts]
+        if not sampling:
+            # Greedy decoding has one answer; the N chains are that answer N times.
+            texts = texts[:1] * int(request.samples)
+        if len(texts) != request.samples:
+            raise BackendError(
+                f'{self.model} returned {len(texts)} sequences, expected {request.samples}'
+            )
+        return texts
+
+    def close(self) -> None:
+        """Free the model; later generate calls raise BackendError."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._model = None
+            self._processor = None
+            self._tokenizer = None
+            gc.collect()
+            if self._torch.cuda.is_available():
+                self._torch.cuda.empty_cache()
+
+    def __repr__(self) -> str:
+        return (
+            f'TransformersBackend(model={self.model!r}, dtype={self.torch_dtype}, '
+            f'device_map={self.device_map!r}, attn_implementation={self.attn_implementation!r})'
+        )
