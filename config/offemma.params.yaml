@@ -10,12 +10,20 @@ segment_node:
     legend_file: legend.yaml
     stage1.backend: builtin         # builtin | segformer | torchscript
     stage1.weights: ''              # checkpoint directory (segformer) or .pt file (torchscript)
-    stage1.class_map: rellis_to_groups.yaml
+    stage1.class_map: rellis_to_groups.yaml   # network class id -> group; 'groups' = 4-group model
     stage1.device: cpu              # cpu | cuda | cuda:N
+    stage1.input_width: 1024        # torchscript input size (segformer: its image processor's)
+    stage1.input_height: 640
+    work_width: 320                 # stage-2 (and builtin stage-1) working width, pixels
     stage2.enabled: true
     stage2.clusters: 4
     stage2.sample_pixels: 20000
     stage2.seed: 0
+    overlay.alpha: 0.5              # weight of the mask in the overlay
+    overlay.names: true             # draw label names on large regions (Set-of-Mark style)
+    overlay.min_region: 0.02        # smallest named region, fraction of the image
+    diagnostics_period_s: 1.0
+    warn_throttle_s: 5.0            # at most one bad-frame warning per this many seconds
 
 planner_node:
   ros__parameters:

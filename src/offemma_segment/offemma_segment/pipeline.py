@@ -215,14 +215,18 @@ class VisualPromptPipeline:
         for label_id in np.unique(labels_small):
             if label_id == unknown:
                 continue
-            count, _, stats, centroids = cv2.connectedComponentsWithStats(
+            count, components, stats, _ = cv2.connectedComponentsWithStats(
                 (labels_small == label_id).astype(np.uint8), connectivity=8)
             name = self.legend.by_id(int(label_id)).name.replace('_', ' ')
             for component in range(1, count):
                 if stats[component, cv2.CC_STAT_AREA] < min_pixels:
                     continue
-                cx, cy = centroids[component] * scale
-                _put_label(overlay, name, (int(cx), int(cy)), font_scale, thickness)
+                # the most interior point: a region's centroid may lie outside it
+                inside = np.pad((components == component).astype(np.uint8), 1)
+                depth = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
+                cy, cx = np.unravel_index(int(depth.argmax()), depth.shape)
+                _put_label(overlay, name, (int((cx + 0.5) * scale), int((cy + 0.5) * scale)),
+                           font_scale, thickness)
 
 
 def _put_label(image: np.ndarray, text: str, centre: tuple[int, int], font_scale: float,
