@@ -1,0 +1,248 @@
+#!/usr/bin/env python3
+"""Raw camera frames between two processes: delivered fraction and latency per QoS/transport.
+
+RELLIS-3D frames are 1920x1200 rgb8 (6.9 MB). This script publishes N such frames at a fixed
+rate from a child process and receives them in this one, for each variant of reliability,
+history depth and Fast DDS profile, and prints a Markdown table (medians over --repeats).
+
+    .venv/bin/python bench/bench_transport.py [--frames 50] [--rate 10] [--repeats 3]
+                                              [--variants NAME,...] [--json OUT]
+
+It runs in its own DDS domain (ROS_DOMAIN_ID, default random 101-200) with localhost
+discovery, so it never talks to a running graph. Latency is receive wall time minus the
+header stamp the publisher set right before publish (one machine, one clock), so it
+includes serialisation, transport and deserialisation into a Python message.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+PROFILES = {
+    'builtin': None,
+    'shm': REPO / 'config' / 'fastdds_shm.xml',
+    'udp': REPO / 'config' / 'fastdds_udp.xml',
+}
+
+
+@dataclass(frozen=True)
+class Variant:
+    name: str
+    reliability: str            # reliable | best_effort
+    depth: int
+    pub_profile: str            # key of PROFILES
+    sub_profile: str
+    sub_reliability: str | None = None   # default: as the publisher
+    sub_depth: int | None = None
+
+
+VARIANTS = [
+    Variant('builtin-best-effort-1', 'best_effort', 1, 'builtin', 'builtin'),
+    Variant('builtin-reliable-1', 'reliable', 1, 'builtin', 'builtin'),
+    Variant('builtin-reliable-10', 'reliable', 10, 'builtin', 'builtin'),
+    Variant('udp-bigbuf-reliable-1', 'reliable', 1, 'udp', 'udp'),
+    Variant('shm-best-effort-1', 'best_effort', 1, 'shm', 'shm'),
+    Variant('shm-reliable-1', 'reliable', 1, 'shm', 'shm'),
+    # A stock subscriber (no profile, `ros2 topic echo`'s reliable depth 10) of a graph node.
+    Variant('shm-pub-to-stock-echo', 'reliable', 1, 'shm', 'builtin', 'reliable', 10),
+    Variant('shm-pub-to-stock-best-effort', 'reliable', 1, 'shm', 'builtin', 'best_effort', 1),
+]
+
+
+def _role_env(profile: str, domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env.pop('ROS_LOCALHOST_ONLY', None)
+    env.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+    env.pop('FASTDDS_DEFAULT_PROFILES_FILE', None)
+    path = PROFILES[profile]
+    if path is not None:
+        env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(path)
+    return env
+
+
+def _qos(reliability: str, depth: int) -> Any:
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=depth,
+        reliability=(ReliabilityPolicy.RELIABLE if reliability == 'reliable'
+                     else ReliabilityPolicy.BEST_EFFORT),
+        durability=DurabilityPolicy.VOLATILE)
+
+
+def run_publisher(args: argparse.Namespace) -> int:
+    """Child role: wait for the subscriber, publish the frames, linger for retransmissions."""
+    import numpy as np
+    import rclpy
+    from sensor_msgs.msg import Image
+
+    rclpy.init()
+    node = rclpy.create_node('bench_transport_pub')
+    pub = node.create_publisher(Image, 'bench/image', _qos(args.reliability, args.depth))
+    deadline = time.monotonic() + 15.0
+    while pub.get_subscription_count() < 1 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    if pub.get_subscription_count() < 1:
+        print('publisher: no subscriber matched', file=sys.stderr)
+        return 3
+    time.sleep(0.5)   # let the reliable reader proxy settle
+    msg = Image(height=args.height, width=args.width, encoding='rgb8', is_bigendian=0,
+                step=args.width * 3)
+    pixels = np.random.default_rng(0).integers(0, 256, (args.height, args.width, 3), np.uint8)
+    msg.data = pixels.tobytes()
+    msg.header.frame_id = 'camera'
+    period = 1.0 / args.rate
+    start = time.monotonic()
+    for i in range(args.frames):
+        target = start + i * period
+        delay = target - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        now = time.time()
+        msg.header.stamp.sec = int(now)
+        msg.header.stamp.nanosec = int((now - int(now)) * 1e9)
+        pub.publish(msg)
+    time.sleep(1.5)
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+def run_subscriber(args: argparse.Namespace) -> int:
+    """Child role: receive until the publisher is done (--linger s of silence), print JSON."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    rclpy.init()
+    node = rclpy.create_node('bench_transport_sub')
+    latencies: list[float] = []
+    last = [time.monotonic()]
+
+    def on_image(msg: Image) -> None:
+        sent = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        latencies.append((time.time() - sent) * 1000.0)
+        last[0] = time.monotonic()
+
+    node.create_subscription(Image, 'bench/image', on_image, _qos(args.reliability, args.depth))
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    # The parent writes a line on stdin when the publisher has exited.
+    import select
+    done = False
+    while not done or time.monotonic() - last[0] < 0.5:
+        executor.spin_once(timeout_sec=0.02)
+        if not done and select.select([sys.stdin], [], [], 0)[0]:
+            sys.stdin.readline()
+            done = True
+            last[0] = time.monotonic()
+    print(json.dumps(latencies), flush=True)
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+def run_variant(variant: Variant, args: argparse.Namespace, domain: int) -> dict[str, float]:
+    """One measurement: subscriber and publisher each in a child process of its own.
+
+    Fast DDS reads its XML profile once per process, so each side gets a fresh process
+    with its own FASTRTPS_DEFAULT_PROFILES_FILE.
+    """
+    common = ['--frames', str(args.frames), '--rate', str(args.rate), '--width',
+              str(args.width), '--height', str(args.height)]
+    sub = subprocess.Popen(
+        [sys.executable, __file__, '--role', 'sub', *common,
+         '--reliability', variant.sub_reliability or variant.reliability,
+         '--depth', str(variant.sub_depth or variant.depth)],
+        env=_role_env(variant.sub_profile, domain), stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, text=True)
+    pub = subprocess.Popen(
+        [sys.executable, __file__, '--role', 'pub', *common,
+         '--reliability', variant.reliability, '--depth', str(variant.depth)],
+        env=_role_env(variant.pub_profile, domain))
+    try:
+        pub_rc = pub.wait(timeout=120)
+        out, _ = sub.communicate('done\n', timeout=60)
+    finally:
+        for child in (pub, sub):
+            if child.poll() is None:
+                child.kill()
+                child.wait()
+    latencies = json.loads(out.strip().splitlines()[-1]) if out.strip() else []
+    result = {'received': float(len(latencies)), 'sent': float(args.frames),
+              'publisher_rc': float(pub_rc)}
+    if latencies:
+        ordered = sorted(latencies)
+        result['median_ms'] = statistics.median(ordered)
+        result['p95_ms'] = ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--role', choices=('bench', 'pub', 'sub'), default='bench')
+    parser.add_argument('--frames', type=int, default=50)
+    parser.add_argument('--rate', type=float, default=10.0)
+    parser.add_argument('--width', type=int, default=1920)
+    parser.add_argument('--height', type=int, default=1200)
+    parser.add_argument('--repeats', type=int, default=3)
+    parser.add_argument('--variants', default='',
+                        help='comma-separated variant names (default all): '
+                        + ', '.join(v.name for v in VARIANTS))
+    parser.add_argument('--reliability', default='reliable', help=argparse.SUPPRESS)
+    parser.add_argument('--depth', type=int, default=1, help=argparse.SUPPRESS)
+    parser.add_argument('--json', type=Path, help='also write all runs as JSON here')
+    args = parser.parse_args(argv)
+    if args.role == 'pub':
+        return run_publisher(args)
+    if args.role == 'sub':
+        return run_subscriber(args)
+
+    wanted = [v for v in VARIANTS if not args.variants or v.name in args.variants.split(',')]
+    if not wanted:
+        parser.error(f'no variant named {args.variants!r}')
+    domain = int(os.environ.get('BENCH_ROS_DOMAIN_ID', random.randint(101, 200)))
+    runs: dict[str, list[dict[str, float]]] = {}
+    for variant in wanted:
+        for _ in range(args.repeats):
+            result = run_variant(variant, args, domain)
+            runs.setdefault(variant.name, []).append(result)
+            print(f'{variant.name}: {json.dumps(result)}', file=sys.stderr, flush=True)
+
+    print(f'\n{args.frames} frames {args.width}x{args.height} rgb8 at {args.rate:g} Hz, '
+          f'median of {args.repeats} runs\n')
+    print('| variant | reliability pub/sub | depth pub/sub | profile pub/sub | delivered '
+          '| latency median ms | latency p95 ms |')
+    print('|---|---|---|---|---|---|---|')
+    for variant in wanted:
+        results = runs[variant.name]
+        delivered = statistics.median(r['received'] for r in results)
+        med = [r['median_ms'] for r in results if 'median_ms' in r]
+        p95 = [r['p95_ms'] for r in results if 'p95_ms' in r]
+        print(f'| {variant.name} | {variant.reliability}/'
+              f'{variant.sub_reliability or variant.reliability} | {variant.depth}/'
+              f'{variant.sub_depth or variant.depth} | {variant.pub_profile}/'
+              f'{variant.sub_profile} | {delivered:.0f}/{args.frames} | '
+              + (f'{statistics.median(med):.1f} | {statistics.median(p95):.1f} |'
+                 if med else '- | - |'))
+    if args.json:
+        args.json.write_text(json.dumps({k: v for k, v in runs.items()}, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,393 @@
+"""offemma-graph: start the OFF-EMMA nodes as separate processes where `ros2 launch` is absent.
+
+    offemma-graph [--params FILE] [--namespace NS] [--backend NAME]
+                  [--set NODE:NAME=VALUE ...] [--remap FROM:=TO ...] [--use-sim-time]
+                  [--no-segment] [--log-level LEVEL]
+
+Each node runs as `<python> -m <module> --ros-args --params-file F -r __ns:=/NS -r FROM:=TO
+-p NAME:=VALUE`, the same arguments `ros2 run` and the launch file give it. The launcher
+forwards every line a node prints with a `[node]` prefix, prints
+"offemma-graph: all nodes started" once every node is visible in the ROS graph, and stops
+the nodes on SIGINT/SIGTERM (SIGINT, wait, SIGTERM, then SIGKILL) or as soon as one of
+them dies. Exit status: 0 after a requested stop that every node survived cleanly, 2 for a
+usage error, EXIT_CODES[node] (+1 when it was killed by a signal) when a node died on its
+own, 1 when a node did not stop cleanly after a requested stop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import yaml
+
+from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
+
+READY_LINE = 'offemma-graph: all nodes started'
+
+# Exit status when a node dies on its own: EXIT_CODES[name] when it exited (its own status is
+# printed), EXIT_CODES[name] + 1 when a signal killed it.
+EXIT_CODES = {'segment_node': 10, 'planner_node': 20}
+EXIT_USAGE = 2
+EXIT_UNCLEAN_STOP = 1
+
+# How long a node gets to exit after SIGINT, and after SIGTERM, before the next step.
+STOP_GRACE_S = float(os.environ.get('OFFEMMA_GRAPH_STOP_GRACE_S', '10'))
+
+# Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
+# shared memory with segments that hold whole raw camera frames (see the README, Transport).
+FASTDDS_PROFILE = 'fastdds_shm.xml'
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str          # ROS node name, also the key of its section in the params file
+    module: str        # python -m module
+    script: str        # console script name
+
+
+NODES = (
+    NodeSpec('segment_node', 'offemma_segment.segment_node', 'segment_node'),
+    NodeSpec('planner_node', 'offemma_planner.planner_node', 'planner_node'),
+)
+NODE_NAMES = tuple(spec.name for spec in NODES)
+
+
+class UsageError(ValueError):
+    """A bad command line; the message says what is wrong."""
+
+
+def parse_set(text: str) -> tuple[str, str, str]:
+    """NODE:NAME=VALUE -> (node, name, value); raises UsageError saying what is wrong."""
+    node, sep, rest = text.partition(':')
+    if not sep or not node:
+        raise UsageError(f'--set {text!r}: expected NODE:NAME=VALUE (NODE one of '
+                         f'{", ".join(NODE_NAMES)})')
+    if node not in NODE_NAMES:
+        raise UsageError(f'--set {text!r}: unknown node {node!r} (one of {", ".join(NODE_NAMES)})')
+    name, eq, value = rest.partition('=')
+    name = name.strip()
+    if not eq or not name:
+        raise UsageError(f'--set {text!r}: expected NODE:NAME=VALUE')
+    if any(c.isspace() for c in name) or name.startswith('.') or name.endswith('.'):
+        raise UsageError(f'--set {text!r}: {name!r} is not a parameter name')
+    try:
+        yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise UsageError(f'--set {text!r}: value is not a YAML scalar: {exc}') from exc
+    return node, name, value
+
+
+def parse_remap(text: str) -> str:
+    """FROM:=TO, checked; the remapping rule is passed to every node unchanged."""
+    source, sep, target = text.partition(':=')
+    if not sep or not source.strip() or not target.strip():
+        raise UsageError(f'--remap {text!r}: expected FROM:=TO')
+    return text
+
+
+def _planner_parameter_types() -> dict[str, type]:
+    """The declared type of each planner_node parameter (empty when the table is absent)."""
+    try:
+        from .node_params import planner_node_parameters
+    except ImportError:  # the planner core is not installed: skip type checks
+        return {}
+    return {spec.name: type(spec.default) for spec in planner_node_parameters()}
+
+
+def _coerce(node: str, name: str, value: Any, types: dict[str, type]) -> Any:
+    """Give a value the type its parameter is declared with (1 -> 1.0 for a float).
+
+    ROS 2 refuses an integer for a double parameter at start-up; this turns the common slip
+    into the intended value and any real mismatch into a clear UsageError.
+    """
+    wanted = types.get(name) if node == 'planner_node' else None
+    if wanted is None:
+        return value
+    if wanted is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if wanted is str and not isinstance(value, str):
+        return str(value) if value is not None else ''
+    if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
+        raise UsageError(f'{node}: parameter {name!r} takes a {wanted.__name__}, got {value!r}')
+    return value
+
+
+def build_node_params(node: str, params_file: Path, namespace: str, *,
+                      sets: Sequence[tuple[str, str, str]] = (), use_sim_time: bool = False,
+                      backend: str | None = None) -> dict[str, Any]:
+    """The parameters one node starts with: its params-file section, then --set/--backend.
+
+    Resolved here, with the namespace, because a params-file section named `planner_node`
+    does not apply to `/ns/planner_node` in ROS 2; the launch file does the same.
+    """
+    types = _planner_parameter_types()
+    params = dict(load_node_params(node, params_file, namespace))
+    if types and node == 'planner_node':
+        unknown = sorted(set(params) - set(types) - {'use_sim_time'})
+        if unknown:
+            raise UsageError(f'{params_file}: planner_node has no parameter(s) '
+                             f'{", ".join(unknown)}')
+    overrides: list[tuple[str, str, str]] = []
+    if backend:
+        overrides.append(('planner_node', 'backend', backend))
+    overrides.extend(sets)
+    for target, name, text in overrides:
+        if target != node:
+            continue
+        if types and node == 'planner_node' and name not in types and name != 'use_sim_time':
+            raise UsageError(f'--set {target}:{name}=...: planner_node has no parameter '
+                             f'{name!r}')
+        params[name] = yaml.safe_load(text) if text.strip() else ''
+    if use_sim_time:
+        params['use_sim_time'] = True
+    return {name: _coerce(node, name, value, types) for name, value in params.items()}
+
+
+def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequence[str],
+                 log_level: str | None) -> list[str]:
+    """The argv of one node: its console script next to the interpreter, else -m."""
+    script = Path(sys.executable).with_name(spec.script)
+    head = [str(script)] if script.is_file() and os.access(script, os.X_OK) else [
+        sys.executable, '-m', spec.module]
+    argv = [*head, '--ros-args', '--params-file', str(params_path)]
+    if namespace.strip('/'):
+        argv += ['-r', f'__ns:=/{namespace.strip("/")}']
+    for rule in remaps:
+        argv += ['-r', rule]
+    if log_level:
+        argv += ['--log-level', log_level]
+    return argv
+
+
+def child_environment() -> dict[str, str]:
+    """The launcher's environment plus unbuffered output and the Fast DDS profile."""
+    env = dict(os.environ)
+    env['PYTHONUNBUFFERED'] = '1'
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE') and not env.get(
+            'FASTDDS_DEFAULT_PROFILES_FILE'):
+        with contextlib.suppress(FileNotFoundError):
+            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(config_dir() / FASTDDS_PROFILE)
+    return env
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the launcher dies, even by SIGKILL (Linux)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL('libc.so.6', use_errno=True)
+        libc.prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+class Graph:
+    """The running child processes, their log forwarding and their orderly stop."""
+
+    def __init__(self, out: TextIO) -> None:
+        self.out = out
+        self.lock = threading.Lock()
+        self.children: dict[str, subprocess.Popen[bytes]] = {}
+        self.readers: list[threading.Thread] = []
+        self.stop_requested = threading.Event()
+
+    def say(self, line: str) -> None:
+        with self.lock:
+            self.out.write(line + '\n')
+            self.out.flush()
+
+    def start(self, name: str, argv: list[str], env: dict[str, str]) -> None:
+        self.say(f'offemma-graph: starting {name}: {" ".join(argv)}')
+        # Own session: a terminal's Ctrl-C reaches the launcher only, which forwards it once.
+        # All children are started before any reader thread exists (preexec_fn and threads).
+        process = subprocess.Popen(
+            argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            env=env, start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)  # noqa: PLW1509
+        self.children[name] = process
+
+    def forward_logs(self) -> None:
+        """One thread per child copying its output lines, prefixed with its name."""
+        for name, process in self.children.items():
+            reader = threading.Thread(target=self._forward, args=(name, process), daemon=True,
+                                      name=f'log-{name}')
+            reader.start()
+            self.readers.append(reader)
+
+    def _forward(self, name: str, process: subprocess.Popen[bytes]) -> None:
+        assert process.stdout is not None
+        for raw in iter(process.stdout.readline, b''):
+            self.say(f'[{name}] {raw.decode("utf-8", "replace").rstrip()}')
+
+    def first_dead(self) -> tuple[str, int] | None:
+        for name, process in self.children.items():
+            code = process.poll()
+            if code is not None:
+                return name, code
+        return None
+
+    def stop(self) -> dict[str, int]:
+        """SIGINT every live child, then SIGTERM, then SIGKILL; their exit statuses."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            live = [p for p in self.children.values() if p.poll() is None]
+            if not live:
+                break
+            for process in live:
+                with contextlib.suppress(ProcessLookupError):
+                    process.send_signal(sig)
+            deadline = time.monotonic() + (STOP_GRACE_S if sig != signal.SIGKILL else 5.0)
+            for process in live:
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    process.wait(timeout=max(0.0, deadline - time.monotonic()))
+            if sig != signal.SIGINT and any(p.poll() is None for p in live):
+                continue
+            if sig != signal.SIGINT:
+                names = [n for n, p in self.children.items() if p in live]
+                self.say(f'offemma-graph: had to send {sig.name} to {", ".join(names)}')
+        for reader in self.readers:
+            reader.join(timeout=2.0)
+        return {name: p.returncode for name, p in self.children.items()}
+
+
+def _describe(code: int) -> str:
+    if code < 0:
+        try:
+            return f'killed by {signal.Signals(-code).name}'
+        except ValueError:
+            return f'killed by signal {-code}'
+    return f'exited with status {code}'
+
+
+def wait_until_visible(graph: Graph, names: Sequence[str], namespace: str) -> bool:
+    """Block until every node is in the ROS graph; False when a child died or a stop came."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    ns = '/' + namespace.strip('/')
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        probe = rclpy.create_node('offemma_graph_probe', context=context,
+                                  start_parameter_services=False,
+                                  enable_rosout=False)
+        next_note = time.monotonic() + 30.0
+        while not graph.stop_requested.is_set() and graph.first_dead() is None:
+            seen = {(n, s.rstrip('/') or '/') for n, s in probe.get_node_names_and_namespaces()}
+            missing = [n for n in names if (n, ns if ns != '/' else '/') not in seen]
+            if not missing:
+                return True
+            if time.monotonic() > next_note:
+                graph.say(f'offemma-graph: still waiting for {", ".join(missing)}')
+                next_note = time.monotonic() + 30.0
+            graph.stop_requested.wait(0.1)
+        return False
+    finally:
+        with contextlib.suppress(Exception):
+            probe.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog='offemma-graph',
+        description='Start the OFF-EMMA nodes (segment_node, planner_node) as processes.')
+    parser.add_argument('--params', type=Path, default=None,
+                        help=f'ROS 2 params file (default: config/{DEFAULT_PARAMS_FILE})')
+    parser.add_argument('--namespace', default='', help='namespace of both nodes')
+    parser.add_argument('--backend', default=None,
+                        help='shorthand for --set planner_node:backend=NAME')
+    parser.add_argument('--set', dest='sets', action='append', default=[],
+                        metavar='NODE:NAME=VALUE', help='override one parameter (repeatable)')
+    parser.add_argument('--remap', dest='remaps', action='append', default=[],
+                        metavar='FROM:=TO', help='topic remapping for every node (repeatable)')
+    parser.add_argument('--use-sim-time', action='store_true',
+                        help='nodes follow /clock (use_sim_time:=true)')
+    parser.add_argument('--no-segment', action='store_true',
+                        help='start only planner_node (visual_prompt raw or none)')
+    parser.add_argument('--log-level', default=None,
+                        choices=('debug', 'info', 'warn', 'error', 'fatal',
+                                 'DEBUG', 'INFO', 'WARN', 'ERROR', 'FATAL'))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    out = sys.stdout
+    try:
+        try:
+            params_file = config_path(args.params or DEFAULT_PARAMS_FILE)
+        except FileNotFoundError:
+            raise UsageError(f'params file {str(args.params or DEFAULT_PARAMS_FILE)!r} '
+                             'not found') from None
+        sets = [parse_set(text) for text in args.sets]
+        remaps = [parse_remap(text) for text in args.remaps]
+        specs = [s for s in NODES if not (args.no_segment and s.name == 'segment_node')]
+        if args.no_segment and any(node == 'segment_node' for node, _, _ in sets):
+            print('offemma-graph: --no-segment: ignoring --set segment_node:...', file=out)
+        node_params = {
+            spec.name: build_node_params(spec.name, params_file, args.namespace, sets=sets,
+                                         use_sim_time=args.use_sim_time, backend=args.backend)
+            for spec in specs}
+    except (UsageError, ValueError, FileNotFoundError) as exc:
+        print(f'offemma-graph: error: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+
+    graph = Graph(out)
+
+    def request_stop(signum: int, _frame: Any) -> None:
+        if not graph.stop_requested.is_set():
+            graph.say(f'offemma-graph: {signal.Signals(signum).name}: stopping the nodes')
+        graph.stop_requested.set()
+
+    previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    env = child_environment()
+    with tempfile.TemporaryDirectory(prefix='offemma-graph-') as tmp:
+        try:
+            for spec in specs:
+                path = Path(tmp) / f'{spec.name}.params.yaml'
+                # One section per file, '/**', as launch_ros writes dict parameters.
+                path.write_text(yaml.safe_dump(
+                    {'/**': {'ros__parameters': node_params[spec.name]}}, sort_keys=True))
+                graph.start(spec.name, node_command(spec, path, args.namespace, remaps,
+                                                    args.log_level), env)
+            graph.forward_logs()
+            if wait_until_visible(graph, [s.name for s in specs], args.namespace):
+                graph.say(READY_LINE)
+            while not graph.stop_requested.is_set() and graph.first_dead() is None:
+                graph.stop_requested.wait(0.2)
+        except Exception as exc:  # noqa: BLE001 - never leave children behind
+            graph.say(f'offemma-graph: error: {type(exc).__name__}: {exc}')
+            graph.stop_requested.set()
+        finally:
+            dead = None if graph.stop_requested.is_set() else graph.first_dead()
+            codes = graph.stop()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+    if dead is not None:
+        name, code = dead
+        graph.say(f'offemma-graph: {name} {_describe(code)}; stopped the other nodes')
+        return EXIT_CODES[name] + (1 if code < 0 else 0)
+    clean = {0, -signal.SIGINT, 128 + signal.SIGINT}
+    unclean = {n: c for n, c in codes.items() if c not in clean}
+    for name, code in unclean.items():
+        graph.say(f'offemma-graph: {name} did not stop cleanly: {_describe(code)}')
+    graph.say('offemma-graph: stopped')
+    return EXIT_UNCLEAN_STOP if unclean else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
