@@ -1,0 +1,255 @@
+"""segment_node: the VP-Block as a ROS 2 node (a thin adapter around VisualPromptPipeline).
+
+Subscribes to the front camera (sensor_msgs/Image, or CompressedImage with
+image_transport:=compressed, on `<image_topic>/compressed` as image_transport names it) and
+publishes, with the camera's header, the colour mask and the overlay (rgb8) and the label ids
+(mono8) on offemma/segmentation/{mask,overlay,labels}.
+
+Frames never queue up: the subscription callback only keeps the newest message, a worker
+thread segments it, and the frames overwritten meanwhile are counted as dropped. A frame that
+cannot be decoded is logged (throttled), reported on /diagnostics and skipped.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CompressedImage, Image
+
+from offemma_msgs_py import topics
+from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
+from offemma_msgs_py.image import (
+    ImageConversionError,
+    compressed_to_rgb,
+    image_to_rgb,
+    numpy_to_image,
+)
+from offemma_msgs_py.qos import IMAGE_QOS
+from offemma_msgs_py.types import rclpy_types
+
+from .pipeline import BACKENDS, PipelineConfig, VisualPromptPipeline
+from .stage1 import Stage1Error
+
+NODE_NAME = 'segment_node'
+DIAGNOSTIC_NAME = 'segment_node: VP-Block'
+
+
+@dataclass(frozen=True)
+class Param:
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+
+
+PARAMETERS: dict[str, Param] = {
+    'image_topic': Param(topics.CAMERA_IMAGE, 'Camera topic (raw Image; with image_transport '
+                         'compressed, CompressedImage on <image_topic>/compressed).'),
+    'image_transport': Param('raw', 'raw (sensor_msgs/Image) or compressed '
+                             '(sensor_msgs/CompressedImage).'),
+    'legend_file': Param('legend.yaml', 'Colour legend of the labels (config/ or a path).'),
+    'stage1.backend': Param('builtin', f'Stage-1 segmenter: {" | ".join(BACKENDS)}; builtin '
+                            'is a heuristic with no trained weights.'),
+    'stage1.weights': Param('', 'Checkpoint directory (segformer) or TorchScript file.'),
+    'stage1.class_map': Param('rellis_to_groups.yaml', 'Network class id -> group table; '
+                              "'groups' for a network whose classes are the four groups."),
+    'stage1.device': Param('cpu', 'Torch device of a network stage 1: cpu, cuda, cuda:N.'),
+    'stage1.input_width': Param(1024, 'TorchScript input width, pixels.', (16, 8192)),
+    'stage1.input_height': Param(640, 'TorchScript input height, pixels.', (16, 8192)),
+    'work_width': Param(320, 'Working width of stage 2 and the builtin stage 1, pixels.',
+                        (16, 4096)),
+    'stage2.enabled': Param(True, 'Split the traversable region by colour clustering.'),
+    'stage2.clusters': Param(4, 'k of the k-means in CIE Lab.', (1, 16)),
+    'stage2.sample_pixels': Param(20000, 'Pixels the k-means is fitted on.', (100, 10_000_000)),
+    'stage2.seed': Param(0, 'Seed of the pixel sample and the k-means++ start.', (0, 2**31 - 1)),
+    'overlay.alpha': Param(0.5, 'Weight of the mask in the overlay.', (0.0, 1.0)),
+    'overlay.names': Param(True, 'Draw label names on large regions (Set-of-Mark style).'),
+    'overlay.min_region': Param(0.02, 'Smallest named region, fraction of the image.',
+                                (0.0, 1.0)),
+    'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
+                                  (0.05, 60.0)),
+    'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
+                             'seconds (all are counted and reported on /diagnostics).',
+                             (0.0, 3600.0)),
+}
+
+
+def _descriptor(name: str, param: Param) -> ParameterDescriptor:
+    descriptor = ParameterDescriptor(name=name, description=param.description, read_only=True)
+    if param.range is not None:
+        low, high = param.range
+        if isinstance(param.default, float):
+            descriptor.floating_point_range = [FloatingPointRange(
+                from_value=float(low), to_value=float(high), step=0.0)]
+        else:
+            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                                     step=1)]
+    return descriptor
+
+
+class SegmentNode(Node):
+    """Camera in, mask/overlay/labels out; the newest frame only; diagnostics once a period."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        for name, param in PARAMETERS.items():
+            self.declare_parameter(name, param.default, _descriptor(name, param))
+        params = {name: self.get_parameter(name).value for name in PARAMETERS}
+        transport = str(params['image_transport'])
+        if transport not in ('raw', 'compressed'):
+            raise ValueError(f'image_transport {transport!r} must be raw or compressed')
+        self.pipeline = VisualPromptPipeline(PipelineConfig.from_params(params))
+        self.types = rclpy_types()
+        self.warn_throttle_s = float(params['warn_throttle_s'])
+
+        self._lock = threading.Condition()
+        self._pending: Any = None
+        self._stopping = False
+        self.processed = 0
+        self.dropped = 0
+        self.bad = 0
+        self.last_latency_ms: float | None = None
+        self.last_error = ''
+        self._last_bad_time = float('-inf')
+        self._last_warn_time = float('-inf')
+
+        self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, IMAGE_QOS)
+        self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, IMAGE_QOS)
+        self.pub_labels = self.create_publisher(Image, topics.SEGMENTATION_LABELS, IMAGE_QOS)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        topic = str(params['image_topic'])
+        if transport == 'compressed':
+            if not topic.endswith('/compressed'):
+                topic = topic.rstrip('/') + '/compressed'
+            self.sub = self.create_subscription(CompressedImage, topic, self._on_image,
+                                                IMAGE_QOS)
+        else:
+            self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS)
+        self.transport = transport
+        self.diag_timer = self.create_timer(float(params['diagnostics_period_s']),
+                                            self.publish_diagnostics)
+        self.worker = threading.Thread(target=self._work, name='segment_worker', daemon=True)
+        self.worker.start()
+        self.get_logger().info(
+            f'segmenting {topic} ({transport}); stage 1: {self.pipeline.stage1_name}')
+
+    def _on_image(self, msg: Any) -> None:
+        with self._lock:
+            if self._pending is not None:
+                self.dropped += 1
+            self._pending = msg
+            self._lock.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                while self._pending is None and not self._stopping:
+                    self._lock.wait()
+                if self._stopping:
+                    return
+                msg, self._pending = self._pending, None
+            try:
+                self._process(msg)
+            except Exception as exc:  # noqa: BLE001 - a bad frame must never stop the worker
+                self._report_bad(f'segmentation failed: {type(exc).__name__}: {exc}')
+
+    def _process(self, msg: Any) -> None:
+        start = time.perf_counter()
+        try:
+            if self.transport == 'compressed':
+                rgb = compressed_to_rgb(msg)
+            else:
+                rgb = image_to_rgb(msg)
+        except (ImageConversionError, ValueError, TypeError) as exc:
+            self._report_bad(f'bad camera frame: {exc}')
+            return
+        result = self.pipeline.segment(rgb)
+        header = msg.header
+        self.pub_mask.publish(numpy_to_image(self.types, result.mask, 'rgb8', header))
+        self.pub_overlay.publish(numpy_to_image(self.types, result.overlay, 'rgb8', header))
+        self.pub_labels.publish(numpy_to_image(self.types, result.labels, 'mono8', header))
+        with self._lock:
+            self.processed += 1
+            self.last_latency_ms = (time.perf_counter() - start) * 1000.0
+
+    def _report_bad(self, message: str) -> None:
+        now = time.monotonic()
+        with self._lock:
+            self.bad += 1
+            self.last_error = message
+            self._last_bad_time = now
+            warn = now - self._last_warn_time >= self.warn_throttle_s
+            if warn:
+                self._last_warn_time = now
+        if warn:
+            self.get_logger().warning(f'{message} (bad frames so far: {self.bad}); '
+                                      'skipped, waiting for the next frame')
+        self.publish_diagnostics()
+
+    def status(self) -> dict[str, Any]:
+        """The diagnostics entry: WARN while a bad frame was seen in the last period."""
+        with self._lock:
+            recent_bad = time.monotonic() - self._last_bad_time < max(
+                1.0, 2.0 * self.diag_timer.timer_period_ns * 1e-9)
+            latency = ('' if self.last_latency_ms is None else f'{self.last_latency_ms:.1f}')
+            values = {
+                'stage1_backend': self.pipeline.stage1_name,
+                'image_transport': self.transport,
+                'input_topic': self.sub.topic_name,
+                'frames_processed': self.processed,
+                'frames_dropped': self.dropped,
+                'frames_bad': self.bad,
+                'last_latency_ms': latency,
+                'last_error': self.last_error,
+            }
+        if recent_bad:
+            level, message = WARN, self.last_error
+        else:
+            level, message = OK, f'segmenting; stage 1: {self.pipeline.stage1_name}'
+        return {'name': DIAGNOSTIC_NAME, 'level': level, 'message': message,
+                'hardware_id': self.get_name(), 'values': values}
+
+    def publish_diagnostics(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(make_diagnostic_array(stamp, [self.status()]))
+
+    def stop(self) -> None:
+        with self._lock:
+            self._stopping = True
+            self._lock.notify_all()
+        self.worker.join(timeout=10.0)
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point (`ros2 run offemma_segment segment_node`); exits 0 on SIGINT/SIGTERM."""
+    rclpy.init(args=args)
+    node: SegmentNode | None = None
+    code = 0
+    try:
+        node = SegmentNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (Stage1Error, ValueError, OSError) as exc:
+        # a configuration that cannot work: say why and exit non-zero
+        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
+        code = 1
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

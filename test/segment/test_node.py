@@ -1,0 +1,261 @@
+"""segment_node over real DDS: a separate process, camera frames in, mask/overlay/labels out."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import CompressedImage, Image
+
+from offemma_msgs_py.config import load_node_params
+from offemma_msgs_py.legend import load_legend
+from offemma_msgs_py.qos import IMAGE_QOS
+
+from .conftest import make_scene
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+SCRIPT = Path(sys.executable).with_name('segment_node')
+WIDTH, HEIGHT = 320, 200
+
+
+def node_command(*ros_args: str) -> list[str]:
+    base = [str(SCRIPT)] if SCRIPT.exists() else [sys.executable, '-m',
+                                                   'offemma_segment.segment_node']
+    return [*base, '--ros-args', *ros_args]
+
+
+def start_node(*ros_args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(node_command(*ros_args), stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+
+
+def stop_node(proc: subprocess.Popen[str], sig: int = signal.SIGINT) -> tuple[int, str]:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, _ = proc.communicate(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        return -9, out
+    return proc.returncode, out
+
+
+@dataclass
+class Probe:
+    """The test's side of the graph: a node, its executor and what it has received."""
+
+    node: Any
+    executor: Any
+    received: dict[str, list[Any]] = field(default_factory=dict)
+
+    def listen(self, name: str, msg_type: Any, topic: str, qos: Any = IMAGE_QOS) -> None:
+        self.received[name] = []
+        self.node.create_subscription(msg_type, topic, self.received[name].append, qos)
+
+    def spin_until(self, done: Callable[[], bool], timeout: float,
+                   every: Callable[[], None] | None = None, period: float = 0.5) -> bool:
+        deadline = time.monotonic() + timeout
+        next_call = 0.0
+        while time.monotonic() < deadline:
+            if every is not None and time.monotonic() >= next_call:
+                every()
+                next_call = time.monotonic() + period
+            self.executor.spin_once(timeout_sec=0.05)
+            if done():
+                return True
+        return False
+
+
+@pytest.fixture
+def probe() -> Iterator[Probe]:
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('segment_node_test_probe', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    try:
+        yield Probe(node=node, executor=executor)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def header(sec: int, frame_id: str = 'pylon_camera') -> Any:
+    from std_msgs.msg import Header
+
+    msg = Header(frame_id=frame_id)
+    msg.stamp.sec = sec
+    msg.stamp.nanosec = 123_000_000
+    return msg
+
+
+def raw_image(sec: int, rgb: np.ndarray, encoding: str = 'rgb8') -> Image:
+    if encoding == 'rgb8':
+        data = rgb
+    elif encoding == 'bayer_rggb8':
+        data = np.zeros(rgb.shape[:2], dtype=np.uint8)  # R G / G B mosaic of the scene
+        data[0::2, 0::2] = rgb[0::2, 0::2, 0]
+        data[0::2, 1::2] = rgb[0::2, 1::2, 1]
+        data[1::2, 0::2] = rgb[1::2, 0::2, 1]
+        data[1::2, 1::2] = rgb[1::2, 1::2, 2]
+    else:
+        raise ValueError(encoding)
+    channels = 1 if data.ndim == 2 else 3
+    return Image(header=header(sec), height=data.shape[0], width=data.shape[1],
+                 encoding=encoding, is_bigendian=0, step=data.shape[1] * channels,
+                 data=data.tobytes())
+
+
+def stamps(msgs: list[Any]) -> set[tuple[int, str]]:
+    return {(m.header.stamp.sec, m.header.frame_id) for m in msgs}
+
+
+def outputs_for(probe: Probe, sec: int, prefix: str = '') -> bool:
+    key = (sec, 'pylon_camera')
+    return all(key in stamps(probe.received[f'{prefix}{name}'])
+               for name in ('mask', 'overlay', 'labels'))
+
+
+def warned(probe: Probe, text: str, name: str = 'diag') -> bool:
+    return any(status.level == b'\x01' and text in status.message
+               for array in probe.received[name] for status in array.status
+               if status.name.startswith('segment_node'))
+
+
+def check_outputs(probe: Probe, sec: int, prefix: str = '') -> None:
+    legend = load_legend('legend.yaml')
+    mask = next(m for m in probe.received[f'{prefix}mask'] if m.header.stamp.sec == sec)
+    labels = next(m for m in probe.received[f'{prefix}labels'] if m.header.stamp.sec == sec)
+    overlay = next(m for m in probe.received[f'{prefix}overlay'] if m.header.stamp.sec == sec)
+    assert (mask.encoding, overlay.encoding, labels.encoding) == ('rgb8', 'rgb8', 'mono8')
+    assert mask.header.stamp.nanosec == 123_000_000
+    assert (labels.width, labels.height) == (WIDTH, HEIGHT)
+    ids = np.frombuffer(bytes(labels.data), dtype=np.uint8).reshape(HEIGHT, WIDTH)
+    rgb = np.frombuffer(bytes(mask.data), dtype=np.uint8).reshape(HEIGHT, WIDTH, 3)
+    assert np.array_equal(rgb, legend.colorize(ids))
+    names = {legend.by_id(int(i)).name for i in np.unique(ids)}
+    assert {'sky', 'grass', 'dirt_mud'} <= names
+
+
+def test_raw_and_bayer_frames_then_bad_frames(probe: Probe) -> None:
+    proc = start_node('-p', 'diagnostics_period_s:=0.5', '-p', 'warn_throttle_s:=0.0')
+    try:
+        for name in ('mask', 'overlay', 'labels'):
+            probe.listen(name, Image, f'/offemma/segmentation/{name}')
+        probe.listen('diag', DiagnosticArray, '/diagnostics', 50)
+        camera = probe.node.create_publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+        scene = make_scene(WIDTH, HEIGHT).rgb
+
+        def send(msg: Image) -> Callable[[], None]:
+            return lambda: camera.publish(msg)
+
+        assert probe.spin_until(lambda: outputs_for(probe, 10), 30.0,
+                                send(raw_image(10, scene))), 'no output for an rgb8 frame'
+        check_outputs(probe, 10)
+        assert probe.spin_until(lambda: outputs_for(probe, 11), 10.0,
+                                send(raw_image(11, scene, 'bayer_rggb8')))
+        check_outputs(probe, 11)
+
+        # diagnostics: backend honest, counters present
+        assert probe.spin_until(lambda: any(
+            kv.key == 'frames_processed' and int(kv.value) >= 2
+            for a in probe.received['diag'] for s in a.status for kv in s.values), 5.0)
+        values = {kv.key: kv.value for a in probe.received['diag'] for s in a.status
+                  for kv in s.values}
+        assert values['stage1_backend'] == 'builtin heuristic (no trained weights)'
+        assert {'frames_dropped', 'frames_bad', 'last_latency_ms'} <= set(values)
+
+        unknown = raw_image(12, scene)
+        unknown.encoding = 'yuv_weird'
+        truncated = raw_image(13, scene)
+        truncated.data = truncated.data[: len(truncated.data) // 2]
+        empty = Image(header=header(14), height=0, width=0, encoding='rgb8', step=0)
+        for bad, text in ((unknown, 'unsupported image encoding'),
+                          (truncated, 'truncated image data'), (empty, 'zero size')):
+            assert probe.spin_until(lambda text=text: warned(probe, text), 10.0, send(bad)), text
+            assert proc.poll() is None, 'the node died on a bad frame'
+        assert probe.spin_until(lambda: outputs_for(probe, 15), 10.0,
+                                send(raw_image(15, scene))), 'no output after bad frames'
+        check_outputs(probe, 15)
+        assert not any(outputs_for(probe, sec) for sec in (12, 13, 14))
+    finally:
+        code, out = stop_node(proc, signal.SIGINT)
+    assert code == 0, out
+    assert 'builtin heuristic (no trained weights)' in out
+    assert 'unsupported image encoding' in out  # the warning reached the log
+
+
+def test_compressed_transport_in_a_namespace(probe: Probe) -> None:
+    proc = start_node('-p', 'image_transport:=compressed', '-p', 'image_topic:=/test_cam/image',
+                      '-p', 'diagnostics_period_s:=0.5', '-r', '__ns:=/cam2')
+    try:
+        for name in ('mask', 'overlay', 'labels'):
+            probe.listen(f'c_{name}', Image, f'/cam2/offemma/segmentation/{name}')
+        probe.listen('c_diag', DiagnosticArray, '/diagnostics', 50)
+        camera = probe.node.create_publisher(CompressedImage, '/test_cam/image/compressed',
+                                             IMAGE_QOS)
+        scene = make_scene(WIDTH, HEIGHT).rgb
+        ok, jpeg = cv2.imencode('.jpg', cv2.cvtColor(scene, cv2.COLOR_RGB2BGR),
+                                [cv2.IMWRITE_JPEG_QUALITY, 95])
+        assert ok
+
+        def compressed(sec: int, data: bytes) -> CompressedImage:
+            return CompressedImage(header=header(sec), format='jpeg', data=data)
+
+        def send(msg: CompressedImage) -> Callable[[], None]:
+            return lambda: camera.publish(msg)
+
+        assert probe.spin_until(lambda: outputs_for(probe, 20, 'c_'), 30.0,
+                                send(compressed(20, jpeg.tobytes())))
+        check_outputs(probe, 20, 'c_')
+        broken = compressed(21, b'\xff\xd8\xff\xe0' + b'\x00' * 64)
+        assert probe.spin_until(lambda: warned(probe, 'does not decode', 'c_diag'), 10.0,
+                                send(broken))
+        assert probe.spin_until(lambda: warned(probe, 'no data', 'c_diag'), 10.0,
+                                send(compressed(22, b'')))
+        assert proc.poll() is None
+        assert probe.spin_until(lambda: outputs_for(probe, 23, 'c_'), 10.0,
+                                send(compressed(23, jpeg.tobytes())))
+    finally:
+        code, out = stop_node(proc, signal.SIGTERM)
+    assert code == 0, out
+
+
+def test_missing_weights_fail_at_start_with_a_clear_error() -> None:
+    proc = start_node('-p', 'stage1.backend:=segformer', '-p',
+                      'stage1.weights:=/nonexistent/segformer')
+    try:
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1
+    assert 'stage1.weights' in out and '/nonexistent/segformer' in out
+
+
+def test_declared_defaults_equal_the_params_file() -> None:
+    from offemma_segment.segment_node import PARAMETERS
+
+    params = load_node_params('segment_node')
+    assert set(params) == set(PARAMETERS)
+    for name, param in PARAMETERS.items():
+        assert params[name] == param.default, name
+        assert type(params[name]) is type(param.default), name
+        assert param.description
