@@ -1,0 +1,277 @@
+"""A VLM behind an OpenAI-compatible chat-completions server.
+
+vLLM, Ollama, llama.cpp's server and `transformers serve` all speak POST
+{base_url}/chat/completions with image parts as data URLs. The N chains of a frame are asked
+for with `n` in one request; a server that returns fewer choices (transformers serve returns
+one, whatever `n` is) gets the rest as concurrent single-choice requests, each with its own
+seed, so that a frame costs about one round trip either way.
+
+The API key is read from the environment variable whose NAME is configured, at each request;
+it is never stored on the object, logged, or put into an exception or a repr.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+import time
+import urllib.error
+import urllib.parse
+import urllib.request
+from concurrent.futures import ThreadPoolExecutor
+from http.client import HTTPException
+from typing import Any
+
+from .base import BackendError, GenerationRequest
+from .images import DEFAULT_MAX_PIXELS, to_data_url
+
+LOGGER = logging.getLogger(__name__)
+
+BACKOFF_S = (0.25, 0.5, 1.0, 2.0)
+ERROR_BODY_CHARS = 300
+
+
+class _RetryableError(Exception):
+    """A failure worth another try: no connection, a timeout, a 5xx or 429 answer."""
+
+
+class OpenAIBackend:
+    """Replies from an OpenAI-compatible /chat/completions endpoint."""
+
+    name = 'openai'
+
+    def __init__(
+        self,
+        base_url: str,
+        model: str,
+        *,
+        api_key_env: str = 'OPENAI_API_KEY',
+        timeout_s: float = 60.0,
+        retries: int = 2,
+        use_n: bool = True,
+        max_image_pixels: int = DEFAULT_MAX_PIXELS,
+        image_format: str = 'png',
+        max_concurrency: int = 8,
+    ) -> None:
+        parsed = urllib.parse.urlsplit(base_url or '')
+        if parsed.scheme not in ('http', 'https') or not parsed.netloc:
+            raise BackendError(
+                f'openai base_url {base_url!r} is not an http(s) URL '
+                "(e.g. 'http://127.0.0.1:8000/v1')"
+            )
+        if not model:
+            raise BackendError('openai backend: `model` is empty (the served model name)')
+        if timeout_s <= 0:
+            raise BackendError(f'openai timeout_s must be positive, got {timeout_s}')
+        if retries < 0:
+            raise BackendError(f'openai retries must be >= 0, got {retries}')
+        self.base_url = base_url.rstrip('/')
+        self.endpoint = (
+            self.base_url
+            if self.base_url.endswith('/chat/completions')
+            else f'{self.base_url}/chat/completions'
+        )
+        self.model = model
+        self.api_key_env = api_key_env
+        self.timeout_s = float(timeout_s)
+        self.retries = int(retries)
+        self.use_n = bool(use_n)
+        self.max_image_pixels = int(max_image_pixels)
+        self.image_format = image_format
+        self.max_concurrency = max(1, int(max_concurrency))
+        self._n_refused = False  # the server answered 400 to n > 1 once: stop asking
+        self._closed = False
+        self._opener = urllib.request.build_opener()
+
+    # -- secrets -------------------------------------------------------------------------------
+
+    def _api_key(self) -> str:
+        return os.environ.get(self.api_key_env, '') if self.api_key_env else ''
+
+    def _scrub(self, text: str) -> str:
+        """text with the API key (should a server echo it) replaced."""
+        key = self._api_key()
+        return text.replace(key, '***') if key else text
+
+    def __repr__(self) -> str:
+        return (
+            f'OpenAIBackend(base_url={self.base_url!r}, model={self.model!r}, '
+            f'api_key_env={self.api_key_env!r}, timeout_s={self.timeout_s}, '
+            f'retries={self.retries}, use_n={self.use_n})'
+        )
+
+    # -- requests ------------------------------------------------------------------------------
+
+    def _body(self, request: GenerationRequest, image_urls: list[str], n: int, seed: int
+              ) -> dict[str, Any]:
+        content: list[dict[str, Any]] = [
+            {'type': 'image_url', 'image_url': {'url': url}} for url in image_urls
+        ]
+        content.append({'type': 'text', 'text': request.user_prompt})
+        messages: list[dict[str, Any]] = []
+        if request.system_prompt:
+            messages.append({'role': 'system', 'content': request.system_prompt})
+        messages.append({'role': 'user', 'content': content})
+        body: dict[str, Any] = {
+            'model': self.model,
+            'messages': messages,
+            'max_tokens': int(request.max_new_tokens),
+            'temperature': float(request.temperature),
+            'top_p': float(request.top_p),
+            'seed': int(seed),
+            'stream': False,
+        }
+        if n > 1:
+            body['n'] = n
+        return body
+
+    def _post_once(self, payload: bytes, timeout: float) -> dict[str, Any]:
+        headers = {'Content-Type': 'application/json', 'Accept': 'application/json'}
+        key = self._api_key()
+        if key:
+            headers['Authorization'] = f'Bearer {key}'
+        http_request = urllib.request.Request(
+            self.endpoint, data=payload, headers=headers, method='POST'
+        )
+        try:
+            with self._opener.open(http_request, timeout=timeout) as response:
+                raw = response.read()
+        except urllib.error.HTTPError as exc:
+            detail = exc.read(ERROR_BODY_CHARS * 4).decode('utf-8', 'replace')[:ERROR_BODY_CHARS]
+            message = f'HTTP {exc.code} {exc.reason}: {detail.strip()}'
+            if exc.code >= 500 or exc.code == 429:
+                raise _RetryableError(message) from None
+            raise BackendError(self._scrub(f'{self.endpoint}: {message}')) from None
+        except (urllib.error.URLError, HTTPException, OSError) as exc:
+            reason = getattr(exc, 'reason', exc)
+            if isinstance(reason, (TimeoutError, socket.timeout)):
+                raise _RetryableError(f'no answer within {timeout:.1f} s') from None
+            raise _RetryableError(f'{type(reason).__name__}: {reason}') from None
+        try:
+            data = json.loads(raw)
+        except ValueError as exc:
+            raise BackendError(
+                f'{self.endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}'
+            ) from None
+        if not isinstance(data, dict):
+            raise BackendError(f'{self.endpoint}: the answer is not a JSON object')
+        return data
+
+    def _post(self, body: dict[str, Any], deadline: float) -> dict[str, Any]:
+        """One request with bounded retries; never runs past the deadline."""
+        payload = json.dumps(body).encode('utf-8')
+        attempts = self.retries + 1
+        last = 'no attempt made'
+        for attempt in range(attempts):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.05:
+                last = f'{last}; out of time'
+                break
+            try:
+                return self._post_once(payload, min(self.timeout_s, remaining))
+            except _RetryableError as exc:
+                last = str(exc)
+                LOGGER.warning(
+                    '%s: attempt %d of %d failed: %s',
+                    self.endpoint,
+                    attempt + 1,
+                    attempts,
+                    self._scrub(last),
+                )
+            if attempt + 1 < attempts:
+                pause = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
+                time.sleep(max(0.0, min(pause, deadline - time.monotonic())))
+        raise BackendError(
+            self._scrub(
+                f'OpenAI-compatible server at {self.base_url} gave no answer after '
+                f'{attempts} attempt(s) ({self.timeout_s:g} s timeout each): {last}'
+            )
+        )
+
+    def _texts(self, data: dict[str, Any]) -> list[str]:
+        choices = data.get('choices')
+        if not isinstance(choices, list) or not choices:
+            error = data.get('error')
+            raise BackendError(
+                self._scrub(
+                    f'{self.endpoint}: the answer has no choices'
+                    + (f' (error: {str(error)[:ERROR_BODY_CHARS]})' if error else '')
+                )
+            )
+        texts = []
+        for choice in sorted(choices, key=lambda c: c.get('index', 0) if isinstance(c, dict)
+                             else 0):
+            message = choice.get('message') if isinstance(choice, dict) else None
+            if not isinstance(message, dict):
+                raise BackendError(f'{self.endpoint}: a choice has no message')
+            texts.append(_content_text(message.get('content')))
+        return texts
+
+    # -- Backend -------------------------------------------------------------------------------
+
+    def generate(self, request: GenerationRequest) -> list[str]:
+        """request.samples replies: one request with n, the shortfall sent concurrently."""
+        if self._closed:
+            raise BackendError(f'openai backend for {self.base_url} is closed')
+        wanted = int(request.samples)
+        if wanted < 1:
+            raise BackendError(f'samples must be >= 1, got {wanted}')
+        image_urls = [
+            to_data_url(image, self.max_image_pixels, self.image_format)
+            for image in request.images
+        ]
+        deadline = time.monotonic() + self.timeout_s * (self.retries + 1)
+        texts: list[str] = []
+        if self.use_n and not self._n_refused and wanted > 1:
+            try:
+                texts = self._texts(
+                    self._post(self._body(request, image_urls, wanted, request.seed), deadline)
+                )[:wanted]
+            except BackendError as exc:
+                if ': HTTP 400' not in str(exc):
+                    raise
+                # Some servers refuse n > 1 outright; ask for one choice per request instead.
+                LOGGER.warning('%s refused n=%d (%s); sending single-choice requests',
+                               self.endpoint, wanted, exc)
+                self._n_refused = True
+        missing = wanted - len(texts)
+        if missing > 0:
+            seeds = [request.seed + len(texts) + i for i in range(missing)]
+            texts.extend(self._concurrent(request, image_urls, seeds, deadline))
+        return texts[:wanted]
+
+    def _concurrent(self, request: GenerationRequest, image_urls: list[str],
+                    seeds: list[int], deadline: float) -> list[str]:
+        """One single-choice request per seed, all in flight at once (up to max_concurrency)."""
+
+        def one(seed: int) -> str:
+            return self._texts(self._post(self._body(request, image_urls, 1, seed), deadline))[0]
+
+        if len(seeds) == 1:
+            return [one(seeds[0])]
+        workers = min(len(seeds), self.max_concurrency)
+        with ThreadPoolExecutor(max_workers=workers, thread_name_prefix='openai-chain') as pool:
+            futures = [pool.submit(one, seed) for seed in seeds]
+            results = []
+            for future in futures:
+                results.append(future.result())  # the first failure is raised (BackendError)
+            return results
+
+    def close(self) -> None:
+        self._closed = True
+
+
+def _content_text(content: Any) -> str:
+    """The text of a message's content: a string, a list of typed parts, or null."""
+    if content is None:
+        return ''
+    if isinstance(content, str):
+        return content
+    if isinstance(content, list):
+        return ''.join(
+            str(part.get('text', '')) for part in content if isinstance(part, dict)
+        )
+    return str(content)
+
