@@ -218,6 +218,7 @@ class Graph:
             env=env, start_new_session=True,
             preexec_fn=_die_with_parent if sys.platform.startswith('linux') else None)  # noqa: PLW1509
         self.children[name] = process
+        self.say(f'offemma-graph: started {name} (pid {process.pid})')
 
     def forward_logs(self) -> None:
         """One thread per child copying its output lines, prefixed with its name."""
@@ -278,7 +279,9 @@ def wait_until_visible(graph: Graph, names: Sequence[str], namespace: str) -> bo
 
     ns = '/' + namespace.strip('/')
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    # args: not the launcher's argv, whose --remap FROM:=TO rcl would take as its own.
+    rclpy.init(args=['offemma-graph'], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
     try:
         probe = rclpy.create_node('offemma_graph_probe', context=context,
                                   start_parameter_services=False,
@@ -358,6 +361,8 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix='offemma-graph-') as tmp:
         try:
             for spec in specs:
+                if graph.stop_requested.is_set():
+                    break
                 path = Path(tmp) / f'{spec.name}.params.yaml'
                 # One section per file, '/**', as launch_ros writes dict parameters.
                 path.write_text(yaml.safe_dump(

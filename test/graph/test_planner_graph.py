@@ -1,0 +1,291 @@
+"""planner_node over real DDS, started by offemma-graph: plans, records, parameters, faults.
+
+One graph for the module (--no-segment, visual_prompt raw, kinematic backend, a namespace),
+this process publishing camera and odometry as the vehicle would.
+"""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+from collections.abc import Iterator
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from offemma_msgs_py import decode_reasoning, path_to_trajectory
+from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+
+from .conftest import (
+    GraphProcess,
+    RosProbe,
+    diag_status,
+    diag_values,
+    level_of,
+    make_image,
+    odometry_track,
+    stamp_of,
+)
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+NS = '/offemma_test'
+SAMPLES = 3
+CAMERA = '/test_camera/image_raw'
+ODOM = '/test/odom'
+
+
+@pytest.fixture(scope='module')
+def graph() -> Iterator[GraphProcess]:
+    process = GraphProcess([
+        '--no-segment', '--namespace', NS.strip('/'), '--backend', 'kinematic',
+        '--set', 'planner_node:visual_prompt=raw',
+        '--set', f'planner_node:samples={SAMPLES}',
+        '--set', 'planner_node:history.wait_s=0.3',
+        '--set', 'planner_node:diagnostics.period_s=0.25',
+        '--set', 'planner_node:diagnostics.warn_age_s=0.6',
+        '--set', 'planner_node:diagnostics.stale_age_s=1.5',
+        '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
+        '--remap', f'/odometry/filtered:={ODOM}',
+    ])
+    try:
+        process.wait_ready()
+        yield process
+    finally:
+        rc = process.stop()
+        process.kill()
+    assert rc == 0, '\n'.join(process.lines[-30:])
+
+
+class Io:
+    """The probe's publishers and collectors for this graph."""
+
+    def __init__(self, probe: RosProbe) -> None:
+        self.probe = probe
+        self.camera = probe.publisher(Image, CAMERA, IMAGE_QOS)
+        self.odom = probe.publisher(Odometry, ODOM, ODOMETRY_QOS)
+        self.paths = probe.collect(Path, f'{NS}/offemma/planner/path', PLAN_QOS)
+        self.chains = probe.collect(MarkerArray, f'{NS}/offemma/planner/chains', PLAN_QOS)
+        self.records = probe.collect(String, f'{NS}/offemma/planner/reasoning', PLAN_QOS)
+        self.diagnostics = probe.collect(DiagnosticArray, '/diagnostics', 10)
+        probe.wait_matched(self.camera)
+        probe.wait_matched(self.odom)
+        deadline = time.monotonic() + 20
+        while self.probe.node.count_publishers(f'{NS}/offemma/planner/reasoning') < 1:
+            assert time.monotonic() < deadline, 'planner outputs not discovered'
+            time.sleep(0.05)
+        time.sleep(0.3)  # reliable readers settle
+
+    def drive(self, start: float, end: float, speed: float = 2.0,
+              yaw_rate: float = 0.2) -> None:
+        for msg in odometry_track(start, end, speed, yaw_rate):
+            self.odom.publish(msg)
+
+    def record_for(self, stamp: float, timeout: float = 20.0) -> dict:
+        msg = self.records.wait_for(
+            lambda m: abs(decode_reasoning(m.data)['stamp'] - stamp) < 1e-6, timeout,
+            f'reasoning record for stamp {stamp}')
+        return decode_reasoning(msg.data)
+
+    def call(self, srv_type, name: str, request):
+        client = self.probe.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=20), f'{name} not available'
+            future = client.call_async(request)
+            deadline = time.monotonic() + 20
+            while not future.done():
+                assert time.monotonic() < deadline, f'{name} did not answer'
+                time.sleep(0.02)
+            return future.result()
+        finally:
+            self.probe.node.destroy_client(client)
+
+    def set_param(self, name: str, value: object):
+        pv = ParameterValue()
+        if isinstance(value, bool):
+            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+        else:
+            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
+        request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+        return self.call(SetParameters, f'{NS}/planner_node/set_parameters', request).results[0]
+
+
+@pytest.fixture(scope='module')
+def io(graph: GraphProcess, probe: RosProbe) -> Io:
+    return Io(probe)
+
+
+def _expected_end(speed: float, curvature: float, horizon_s: float) -> tuple[float, float]:
+    arc = speed * horizon_s
+    return math.sin(arc * curvature) / curvature, (1 - math.cos(arc * curvature)) / curvature
+
+
+def test_frame_is_planned_path_chains_and_record(io: Io) -> None:
+    io.drive(94.0, 100.0, speed=2.0, yaw_rate=0.2)
+    stamp = 100.0 + 0.123456789
+    io.drive(100.0, 100.5, speed=2.0, yaw_rate=0.2)
+    image = make_image(stamp)
+    io.camera.publish(image)
+
+    record = io.record_for(stamp)
+    assert record['failure'] is None, record['failure']
+    assert record['backend'] == 'kinematic'
+    assert record['samples'] == SAMPLES and len(record['chains']) == SAMPLES
+    assert record['frame_id'] == 'base_link'
+    assert record['history']['complete'] is True
+    assert record['history']['speeds'][-1] == pytest.approx(2.0)
+
+    path = io.paths.wait_for(lambda m: stamp_of(m) == stamp_of(image), what='path')
+    assert path.header.frame_id == 'base_link'
+    xy = path_to_trajectory(path)
+    assert xy.shape == (5, 2)
+    # Constant 2 m/s on a 0.1 1/m arc for 5 s (exact-arc kinematics).
+    end = _expected_end(2.0, 0.1, 5.0)
+    assert xy[-1] == pytest.approx(end, abs=0.05)
+    assert record['trajectory'][-1] == pytest.approx(list(end), abs=0.05)
+
+    markers = io.chains.wait_for(
+        lambda m: m.markers and stamp_of(m.markers[-1]) == stamp_of(image), what='chains')
+    assert markers.markers[0].action == Marker.DELETEALL
+    strips = [m for m in markers.markers if m.action == Marker.ADD]
+    assert len(strips) == SAMPLES
+    assert all(m.type == Marker.LINE_STRIP and m.ns == 'chains' for m in strips)
+    assert len(strips[0].points) == 6  # origin + 5 steps
+
+
+def test_full_resolution_frame_arrives_and_is_planned(io: Io) -> None:
+    io.drive(100.5, 110.0, speed=3.0, yaw_rate=0.0)
+    stamp = 110.0
+    image = make_image(stamp, width=1920, height=1200)
+    io.camera.publish(image)
+    record = io.record_for(stamp)
+    assert record['failure'] is None, record['failure']
+    path = io.paths.wait_for(lambda m: stamp_of(m) == stamp_of(image), what='path')
+    assert path_to_trajectory(path)[-1] == pytest.approx([15.0, 0.0], abs=0.05)
+
+
+def test_frame_ahead_of_odometry_is_skipped_with_a_reason(io: Io) -> None:
+    stamp = 200.0   # odometry ends at 110
+    io.camera.publish(make_image(stamp))
+    record = io.record_for(stamp)
+    assert record['trajectory'] is None
+    assert record['failure'].startswith('skipped_odometry_behind')
+    assert not any(stamp_of(m) == (200, 0) for m in io.paths.messages)
+
+
+def test_undecodable_image_is_a_counted_failure(io: Io) -> None:
+    io.drive(200.0, 221.0, speed=1.0, yaw_rate=0.0)
+    stamp = 220.5
+    bad = make_image(stamp)
+    bad.encoding = 'yuv422_yuy2'
+    io.camera.publish(bad)
+    record = io.record_for(stamp)
+    assert record['trajectory'] is None
+    assert record['failure'].startswith('bad_image')
+    diag = io.diagnostics.wait_for(
+        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+        and int(diag_values(s)['frames_failed']) >= 1, what='failure counted in diagnostics')
+    assert diag_values(diag_status(diag, 'planner_node: planner'))['backend'] == 'kinematic'
+
+
+def test_parameters_through_the_standard_services(io: Io) -> None:
+    listed = io.call(ListParameters, f'{NS}/planner_node/list_parameters',
+                     ListParameters.Request()).result.names
+    for name in ('samples', 'method', 'history.wait_s', 'image_topic', 'backend',
+                 'diagnostics.stale_age_s', 'use_sim_time'):
+        assert name in listed
+
+    got = io.call(GetParameters, f'{NS}/planner_node/get_parameters',
+                  GetParameters.Request(names=['samples', 'visual_prompt', 'history.wait_s']))
+    assert got.values[0].integer_value == SAMPLES
+    assert got.values[1].string_value == 'raw'
+    assert got.values[2].double_value == pytest.approx(0.3)
+
+    described = io.call(DescribeParameters, f'{NS}/planner_node/describe_parameters',
+                        DescribeParameters.Request(names=['samples', 'generation.top_p',
+                                                          'image_topic'])).descriptors
+    assert described[0].description and described[0].integer_range[0].to_value == 64
+    assert described[1].floating_point_range[0].to_value == pytest.approx(1.0)
+    assert described[2].read_only
+
+    refused = io.set_param('samples', 1000)          # outside the descriptor's range
+    assert not refused.successful and refused.reason
+    refused = io.set_param('method', 'telepathy')    # the planner's own check
+    assert not refused.successful and 'method' in refused.reason
+    refused = io.set_param('image_topic', '/other')  # read-only
+    assert not refused.successful
+
+    accepted = io.set_param('samples', 4)
+    assert accepted.successful, accepted.reason
+    io.drive(221.0, 231.0, speed=1.0, yaw_rate=0.0)
+    stamp = 230.0
+    io.camera.publish(make_image(stamp))
+    assert len(io.record_for(stamp)['chains']) == 4
+    assert io.set_param('samples', SAMPLES).successful
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        return int(sock.getsockname()[1])
+
+
+def test_backend_that_cannot_answer_is_counted_and_the_node_lives(io: Io) -> None:
+    port = _free_port()   # nothing listens there
+    assert io.set_param('openai.base_url', f'http://127.0.0.1:{port}/v1').successful
+    assert io.set_param('openai.retries', 0).successful
+    assert io.set_param('openai.timeout_s', 1.0).successful
+    assert io.set_param('backend', 'openai').successful
+    try:
+        io.drive(231.0, 241.0, speed=1.0, yaw_rate=0.0)
+        for stamp in (240.0, 240.5):
+            io.camera.publish(make_image(stamp))
+            record = io.record_for(stamp)
+            assert record['trajectory'] is None
+            assert record['backend'] == 'openai'
+            assert record['failure'].startswith('backend_error'), record['failure']
+            time.sleep(0.05)
+        diag = io.diagnostics.wait_for(
+            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+            and int(diag_values(s)['backend_errors']) >= 2, what='backend errors counted')
+        assert level_of(diag_status(diag, 'planner_node: planner')) == 1   # WARN
+    finally:
+        assert io.set_param('backend', 'kinematic').successful
+    io.drive(241.0, 246.0, speed=1.0, yaw_rate=0.0)
+    io.camera.publish(make_image(245.0))
+    assert io.record_for(245.0)['failure'] is None
+
+
+def test_odometry_silence_goes_warn_then_stale_and_recovers(io: Io) -> None:
+    io.drive(246.0, 247.0)
+    ok_since = time.monotonic()
+
+    def odom_level(level: int):
+        def check(array: DiagnosticArray) -> bool:
+            status = diag_status(array, 'planner_node: odometry input')
+            return status is not None and level_of(status) == level and \
+                array.header.stamp.sec + array.header.stamp.nanosec * 1e-9 > 0
+        return check
+
+    io.diagnostics.clear()
+    io.diagnostics.wait_for(odom_level(1), timeout=10, what='odometry WARN')
+    io.diagnostics.wait_for(odom_level(3), timeout=10, what='odometry STALE')
+    assert time.monotonic() - ok_since >= 1.0
+    io.drive(247.0, 248.0)
+    io.diagnostics.clear()
+    io.diagnostics.wait_for(odom_level(0), timeout=10, what='odometry OK again')
+    # still planning after the silence
+    io.drive(248.0, 251.0, speed=1.0, yaw_rate=0.0)
+    io.camera.publish(make_image(250.0))
+    assert io.record_for(250.0)['failure'] is None
