@@ -1,4 +1,4 @@
-"""OpenAIBackend against loopback HTTP servers: a scripted one, and the real `transformers serve`."""
+"""OpenAIBackend against loopback servers: a scripted one and the real `transformers serve`."""
 
 from __future__ import annotations
 
@@ -216,7 +216,7 @@ def test_500_then_success_is_retried(fake_server: Callable[..., FakeServer]) -> 
 def test_client_errors_are_not_retried(fake_server: Callable[..., FakeServer]) -> None:
     server = fake_server(lambda body, number: (404, {'error': 'model m not found'}))
     backend = OpenAIBackend(server.url, 'm', timeout_s=5, retries=3)
-    with pytest.raises(BackendError, match='HTTP 404.*not found'):
+    with pytest.raises(BackendError, match=r'HTTP 404.*not found'):
         backend.generate(make_request(samples=1))
     assert len(server.bodies) == 1
 
