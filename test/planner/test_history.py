@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
-from offemma_msgs_py import EgoState
 
+from offemma_msgs_py import EgoState
 from offemma_planner import OdometryBuffer, build_history
 
 

@@ -13,7 +13,9 @@ median chain, and a chain is dropped when d_i > mad_k * 1.4826 * MAD + eps (1.48
 MAD to a standard deviation for normal data). The kept chains are averaged. Fewer than
 half the chains may be outliers (two against two: the median lies between them and nothing
 is dropped); chains that agree are all kept (with N = 5 normal chains and mad_k = 3, none
-of 20 000 simulated frames dropped one). Whole chains, because a chain is one line
+of 20 000 simulated frames dropped one). When most chains give the very same answer the
+MAD is 0 and only that answer is kept: a majority vote, as self-consistency intends. Whole
+chains, because a chain is one line
 of reasoning: a chain whose answer is far off is wrong at every step, and mixing its steps
 with others' makes a trajectory no chain proposed.
 """
