@@ -20,6 +20,7 @@ TREE_RGB = (50, 45, 40)
 class Scene:
     rgb: np.ndarray
     regions: dict[str, np.ndarray]  # name -> bool mask of the pixels that are surely that
+    rellis: np.ndarray  # the scene's label in raw RELLIS-3D ids (for training and scoring)
 
 
 def make_scene(width: int = 480, height: int = 300, seed: int = 0) -> Scene:
@@ -55,7 +56,13 @@ def make_scene(width: int = 480, height: int = 300, seed: int = 0) -> Scene:
         eroded = cv2.erode(mask.astype(np.uint8), np.ones((15, 15), np.uint8))
         return eroded.astype(bool)
 
-    return Scene(rgb=image, regions={
+    rellis = np.full((height, width), 3, dtype=np.uint8)  # grass
+    rellis[sky] = 7
+    rellis[track] = 1  # dirt
+    rellis[puddle] = 31
+    rellis[box] = 9  # object
+    rellis[tree] = 4
+    return Scene(rgb=image, rellis=rellis, regions={
         'sky': core(sky & ~tree),
         'grass': core(ground & ~track & ~box & ~tree),
         'dirt_mud': core(track & ~puddle),

@@ -10,6 +10,7 @@ or the identity for a four-group model such as offemma-train-segformer writes).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -222,7 +223,9 @@ class TorchScriptStage1:
 
         self.device = _torch_device(device)
         try:
-            self.module = torch.jit.load(str(path), map_location=self.device).eval()
+            with warnings.catch_warnings():  # torch 2.9+ calls TorchScript deprecated; it works
+                warnings.simplefilter('ignore', FutureWarning)
+                self.module = torch.jit.load(str(path), map_location=self.device).eval()
         except RuntimeError as exc:
             raise Stage1Error(f'stage1.weights {weights!r}: not a TorchScript module: '
                               f'{exc}') from exc
