@@ -37,6 +37,8 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
+from rclpy.clock import Clock as RosClock
+from rclpy.clock import ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -159,8 +161,10 @@ class PlannerNode(Node):
         self.create_subscription(Image, self._image_topic, self._on_image, IMAGE_QOS)
         if self.get_parameter('use_sim_time').value:
             self.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS)
+        # Wall-clock (steady) timer: diagnostics go on while a replay pauses sim time.
         self._diag_timer = self.create_timer(
-            float(self.get_parameter('diagnostics.period_s').value), self._publish_diagnostics)
+            float(self.get_parameter('diagnostics.period_s').value), self._publish_diagnostics,
+            clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{READY_MESSAGE}: backend {self._planner.backend.name} '
             f'({self._planner.backend.model}), method {self._config.method}, '
