@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from ..parsing import ParseFailure
+
 DEFAULT_HORIZONS = (1.0, 2.0, 3.0)
 DEFAULT_FAILURE_L2_M = 10.0
 
@@ -145,12 +147,22 @@ def score_frame(track: OdometryTrack, stamp: float, prediction: Prediction | Non
     return result
 
 
-PARSE_FAILURE_MARKERS = ('parse', 'unparseable', 'no_actions', 'invalid_actions')
+PARSE_FAILURE_MARKERS = (*(f.value for f in ParseFailure), 'parse')
 
 
 def is_parse_failure(failure: str | None) -> bool:
-    """Whether a failure reason says the model's reply could not be parsed into actions."""
-    return bool(failure) and any(m in str(failure).lower() for m in PARSE_FAILURE_MARKERS)
+    """Whether a frame failed because the model's replies could not be parsed into actions.
+
+    The planner's failure reads "no_valid_chain: no_list x3, too_few_pairs x2" when every chain
+    failed; backend errors and timeouts are not parse failures.
+    """
+    if not failure:
+        return False
+    head, _, reasons = str(failure).partition(':')
+    if head.strip() != 'no_valid_chain':
+        return head.strip() in PARSE_FAILURE_MARKERS
+    names = [part.strip().split(' ')[0] for part in reasons.split(',')]
+    return any(name in PARSE_FAILURE_MARKERS for name in names)
 
 
 def aggregate(records: Iterable[dict[str, Any]], config: ScoringConfig | None = None

@@ -1,0 +1,95 @@
+"""replay.mcap: every input the replay published and every output of the graph, for Foxglove.
+
+Messages are recorded as rclpy serialised them (CDR), into a rosbags rosbag2 writer with the
+mcap storage and the ROS 2 Jazzy typestore's schemas, then the .mcap file is moved out of the
+rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). Images can be
+kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200 rgb8
+frame is 6.9 MB), or left out. Log times are the messages' own (sim) stamps, so inputs and
+the outputs computed from them line up.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any
+
+IMAGE_MODES = ('jpeg', 'raw', 'none')
+
+
+def msgtype_of(msg: Any) -> str:
+    """'sensor_msgs/msg/Image' of an rclpy message instance."""
+    module = type(msg).__module__.split('.')
+    return f'{module[0]}/msg/{type(msg).__name__}'
+
+
+class McapRecorder:
+    """Thread-safe recorder; write() from any callback, close() once at the end."""
+
+    def __init__(self, path: Path, image_mode: str = 'jpeg') -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+        from rosbags.typesys import Stores, get_typestore
+
+        if image_mode not in IMAGE_MODES:
+            raise ValueError(f'image mode {image_mode!r} (one of {", ".join(IMAGE_MODES)})')
+        self.path = Path(path)
+        self.image_mode = image_mode
+        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._workdir = Path(tempfile.mkdtemp(prefix='.replay-mcap.', dir=self.path.parent))
+        self._bagdir = self._workdir / self.path.stem
+        self._writer = Writer(self._bagdir, version=9, storage_plugin=StoragePlugin.MCAP)
+        self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        self._writer.open()
+        self._connections: dict[tuple[str, str], Any] = {}
+        self._lock = threading.Lock()
+        self._closed = False
+        self.counts: dict[str, int] = {}
+
+    def write(self, topic: str, msg: Any, log_ns: int) -> None:
+        """Record an rclpy message; images follow image_mode."""
+        from rclpy.serialization import serialize_message
+
+        msgtype = msgtype_of(msg)
+        if msgtype == 'sensor_msgs/msg/Image' and self.image_mode != 'raw':
+            if self.image_mode == 'none':
+                return
+            msg = _to_jpeg(msg)
+            topic = topic.rstrip('/') + '/compressed'
+            msgtype = 'sensor_msgs/msg/CompressedImage'
+        data = serialize_message(msg)
+        with self._lock:
+            if self._closed:
+                return
+            key = (topic, msgtype)
+            conn = self._connections.get(key)
+            if conn is None:
+                conn = self._writer.add_connection(topic, msgtype, typestore=self._typestore)
+                self._connections[key] = conn
+            self._writer.write(conn, max(int(log_ns), 0), data)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+
+    def close(self) -> Path | None:
+        """Finish the file and move it to `path`; None when nothing was recorded."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._closed = True
+            self._writer.close()
+        try:
+            produced = self._bagdir / f'{self._bagdir.name}.mcap'
+            if not self.counts or not produced.exists():
+                return None
+            shutil.move(str(produced), self.path)
+            return self.path
+        finally:
+            shutil.rmtree(self._workdir, ignore_errors=True)
+
+
+def _to_jpeg(msg: Any) -> Any:
+    from offemma_msgs_py import image_to_rgb, rclpy_types, rgb_to_compressed
+
+    return rgb_to_compressed(rclpy_types(), image_to_rgb(msg), msg.header, fmt='jpeg',
+                             quality=85)

@@ -1,0 +1,549 @@
+"""Feeding a bag into the graph over real DDS and collecting what the graph answers.
+
+ReplayNode publishes the bag's camera, camera_info and odometry on the graph's input topics
+with /clock (the graph runs on sim time), subscribes to every output, and hands each output
+to the recorder. Two pacings:
+
+- lockstep: odometry up to the frame's stamp plus a look-ahead (so interpolation at the stamp
+  is covered; each burst waits until the graph has acknowledged it), /clock, then the frame;
+  then wait for the planner's reasoning record for that stamp (it publishes one for every
+  frame it handles, failed or skipped ones included) and its Path, or a timeout, which counts
+  as a failure. Deterministic, nothing dropped.
+- rate: the bag's timeline in real time times a factor, as a live vehicle would see it; a
+  frame the graph drops (it plans the newest frame) is a failure.
+
+GraphProcess starts `offemma-graph --use-sim-time` as a child process and stops it (SIGINT,
+then SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import collections
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from offemma_msgs_py import (
+    compressed_to_rgb,
+    decode_reasoning,
+    make_header,
+    numpy_to_image,
+    rclpy_types,
+    stamp_to_ns,
+    stamp_to_sec,
+)
+from offemma_msgs_py import topics as topic_names
+
+from .bags import BagIndex, FrameRef, iter_frames
+from .recorder import McapRecorder
+from .scoring import Prediction
+
+GRAPH_READY_LINE = 'offemma-graph: all nodes started'
+
+
+class ReplayError(RuntimeError):
+    """The replay could not run (graph did not start, inputs never discovered)."""
+
+
+@dataclass(frozen=True)
+class RunnerConfig:
+    mode: str = 'lockstep'
+    rate_factor: float = 1.0
+    timeout_s: float = 60.0
+    lookahead_s: float = 0.1
+    path_grace_s: float = 1.0
+    discovery_timeout_s: float = 60.0
+    namespace: str = ''
+
+
+@dataclass
+class FrameOutcome:
+    """What the graph answered for one frame (or why it did not)."""
+
+    ref: FrameRef
+    stamp: float
+    reasoning: dict[str, Any] | None
+    prediction: Prediction | None
+    chains: list[Any]
+    failure: str | None
+    latency_s: float | None
+    rgb: np.ndarray | None = field(default=None, repr=False)
+
+
+def _key(stamp_sec: float) -> int:
+    """Microsecond key of a float stamp (reasoning records carry float seconds)."""
+    return round(stamp_sec * 1e6)
+
+
+class GraphProcess:
+    """offemma-graph as a child process, its output copied to a log file."""
+
+    def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None
+                 ) -> None:
+        self.args = [sys.executable, '-m', 'offemma_planner.graph', *args]
+        self.log_path = Path(log_path)
+        self.env = env
+        self.ready = threading.Event()
+        self.proc: subprocess.Popen[str] | None = None
+        self._log: TextIO | None = None
+        self._reader: threading.Thread | None = None
+        self.tail: collections.deque[str] = collections.deque(maxlen=30)
+
+    def start(self) -> None:
+        self._log = open(self.log_path, 'a', encoding='utf-8')  # noqa: SIM115 - closed in stop
+        self._log.write('$ ' + ' '.join(self.args) + '\n')
+        self._log.flush()
+        self.proc = subprocess.Popen(self.args, stdout=subprocess.PIPE,
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                     env=self.env, start_new_session=True)
+        self._reader = threading.Thread(target=self._pump, name='graph-log', daemon=True)
+        self._reader.start()
+
+    def _pump(self) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if self._log is not None:
+                self._log.write(line)
+                self._log.flush()
+            self.tail.append(line.rstrip())
+            if GRAPH_READY_LINE in line:
+                self.ready.set()
+
+    def wait_ready(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not self.ready.wait(0.2):
+            if self.proc is not None and self.proc.poll() is not None:
+                raise ReplayError(f'offemma-graph exited with status {self.proc.returncode} '
+                                  f'before it was ready; last lines:\n  '
+                                  + '\n  '.join(list(self.tail)[-10:]))
+            if time.monotonic() > deadline:
+                raise ReplayError(f'offemma-graph not ready after {timeout_s:.0f} s (see '
+                                  f'{self.log_path})')
+
+    def stop(self, grace_s: float = 20.0) -> int | None:
+        proc = self.proc
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            for sig, wait in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0),
+                              (signal.SIGKILL, 5.0)):
+                try:
+                    os.killpg(proc.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    proc.wait(wait)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        if self._reader is not None:
+            self._reader.join(2.0)
+        if self._log is not None:
+            self._log.write(f'# offemma-graph exited with status {proc.returncode}\n')
+            self._log.close()
+            self._log = None
+        return proc.returncode
+
+
+# -- rosbags messages -> rclpy messages -------------------------------------------------------
+
+def rclpy_image(msg: Any, compressed: bool) -> Any:
+    """The camera frame as an rclpy Image (a CompressedImage is decoded to rgb8)."""
+    types = rclpy_types()
+    header = make_header(types, stamp_to_sec(msg.header.stamp), str(msg.header.frame_id))
+    if compressed:
+        return numpy_to_image(types, compressed_to_rgb(msg), 'rgb8', header)
+    return types.Image(header=header, height=int(msg.height), width=int(msg.width),
+                       encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
+                       step=int(msg.step), data=bytes(memoryview(msg.data).cast('B')))
+
+
+def rclpy_camera_info(msg: Any, stamp_sec: float) -> Any:
+    """A camera_info (ROS 1 or ROS 2 field names) as rclpy CameraInfo stamped like the frame."""
+    from sensor_msgs.msg import CameraInfo, RegionOfInterest
+
+    def field_of(name: str) -> Any:
+        return getattr(msg, name, None) if hasattr(msg, name) else getattr(msg, name.upper())
+
+    roi = msg.roi
+    return CameraInfo(
+        header=make_header(rclpy_types(), stamp_sec, str(msg.header.frame_id)),
+        height=int(msg.height), width=int(msg.width),
+        distortion_model=str(msg.distortion_model),
+        d=[float(v) for v in field_of('d')], k=[float(v) for v in field_of('k')],
+        r=[float(v) for v in field_of('r')], p=[float(v) for v in field_of('p')],
+        binning_x=int(msg.binning_x), binning_y=int(msg.binning_y),
+        roi=RegionOfInterest(x_offset=int(roi.x_offset), y_offset=int(roi.y_offset),
+                             height=int(roi.height), width=int(roi.width),
+                             do_rectify=bool(roi.do_rectify)))
+
+
+def rclpy_odometry(msg: Any) -> Any:
+    from geometry_msgs.msg import (
+        Point,
+        Pose,
+        PoseWithCovariance,
+        Quaternion,
+        Twist,
+        TwistWithCovariance,
+        Vector3,
+    )
+    from nav_msgs.msg import Odometry
+
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    return Odometry(
+        header=make_header(rclpy_types(), stamp_to_sec(msg.header.stamp),
+                           str(msg.header.frame_id)),
+        child_frame_id=str(msg.child_frame_id),
+        pose=PoseWithCovariance(
+            pose=Pose(position=Point(x=float(p.x), y=float(p.y), z=float(p.z)),
+                      orientation=Quaternion(x=float(q.x), y=float(q.y), z=float(q.z),
+                                             w=float(q.w))),
+            covariance=[float(v) for v in msg.pose.covariance]),
+        twist=TwistWithCovariance(
+            twist=Twist(linear=Vector3(x=float(lin.x), y=float(lin.y), z=float(lin.z)),
+                        angular=Vector3(x=float(ang.x), y=float(ang.y), z=float(ang.z))),
+            covariance=[float(v) for v in msg.twist.covariance]))
+
+
+def prediction_of_path(msg: Any) -> Prediction | None:
+    """The plan of a nav_msgs/Path: poses at their stamps' offsets, the origin dropped."""
+    t0 = stamp_to_ns(msg.header.stamp)
+    offsets, xy = [], []
+    for pose in msg.poses:
+        offset = (stamp_to_ns(pose.header.stamp) - t0) * 1e-9
+        point = (float(pose.pose.position.x), float(pose.pose.position.y))
+        if offset <= 1e-9:
+            continue
+        offsets.append(offset)
+        xy.append(point)
+    if not xy:
+        return None
+    return Prediction(offsets=np.array(offsets), xy=np.array(xy))
+
+
+class ReplayNode:
+    """The replay's rclpy node in its own context, spun by an executor thread."""
+
+    def __init__(self, config: RunnerConfig, recorder: McapRecorder | None) -> None:
+        import rclpy
+        from nav_msgs.msg import Odometry, Path
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from rclpy.signals import SignalHandlerOptions
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import CameraInfo, Image
+        from std_msgs.msg import String
+        from visualization_msgs.msg import MarkerArray
+
+        from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+
+        self.config = config
+        self.recorder = recorder
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        ns = '/' + config.namespace.strip('/') if config.namespace.strip('/') else '/'
+        self.node = rclpy.create_node('offemma_replay', namespace=ns, context=self.context)
+        clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                               durability=DurabilityPolicy.VOLATILE)
+        n = self.node
+        self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos)
+        self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, IMAGE_QOS)
+        self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,
+                                           CAMERA_INFO_QOS)
+        self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS)
+        self._cond = threading.Condition()
+        self.reasoning: dict[int, tuple[dict[str, Any], float]] = {}
+        self.paths: dict[int, Any] = {}
+        self.bad_records = 0
+        n.create_subscription(String, topic_names.PLANNER_REASONING, self._on_reasoning,
+                              PLAN_QOS)
+        n.create_subscription(Path, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
+        n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
+                              self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
+        for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
+                      topic_names.SEGMENTATION_LABELS):
+            n.create_subscription(Image, topic, self._recording(topic), IMAGE_QOS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(n)
+        self._spinner = threading.Thread(target=self._spin, name='replay-spin', daemon=True)
+        self._spinner.start()
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        try:
+            while self.context.ok():
+                self.executor.spin_once(timeout_sec=0.1)
+        except (ExternalShutdownException, RuntimeError):
+            pass
+
+    def resolved(self, topic: str) -> str:
+        return self.node.resolve_topic_name(topic)
+
+    def _record(self, topic: str, msg: Any, log_ns: int) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.write(self.resolved(topic), msg, log_ns)
+            except Exception as exc:  # noqa: BLE001 - recording must not stop a replay
+                self.node.get_logger().warning(f'recording {topic} failed: {exc}',
+                                               throttle_duration_sec=5.0)
+
+    def _recording(self, topic: str) -> Callable[[Any], None]:
+        def callback(msg: Any) -> None:
+            stamp = msg.header.stamp if hasattr(msg, 'header') else (
+                msg.markers[0].header.stamp if getattr(msg, 'markers', None) else None)
+            self._record(topic, msg, stamp_to_ns(stamp) if stamp is not None else 0)
+        return callback
+
+    def _on_reasoning(self, msg: Any) -> None:
+        try:
+            record = decode_reasoning(msg.data)
+            stamp = float(record['stamp'])
+        except (ValueError, TypeError, KeyError):
+            with self._cond:
+                self.bad_records += 1
+            return
+        self._record(topic_names.PLANNER_REASONING, msg, round(stamp * 1e9))
+        with self._cond:
+            self.reasoning[_key(stamp)] = (record, time.monotonic())
+            self._cond.notify_all()
+
+    def _on_path(self, msg: Any) -> None:
+        self._record(topic_names.PLANNER_PATH, msg, stamp_to_ns(msg.header.stamp))
+        with self._cond:
+            self.paths[_key(stamp_to_sec(msg.header.stamp))] = msg
+            self._cond.notify_all()
+
+    # -- publishing ---------------------------------------------------------------------
+
+    def publish_clock(self, stamp_sec: float) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        msg = Clock(clock=rclpy_types().Time(**dict(zip(
+            ('sec', 'nanosec'), divmod(round(stamp_sec * 1e9), 1_000_000_000), strict=True))))
+        self.clock_pub.publish(msg)
+        self._record(topic_names.CLOCK, msg, round(stamp_sec * 1e9))
+
+    def publish_odometry(self, msgs: Sequence[Any], wait_acked: bool = True) -> None:
+        from rclpy.duration import Duration
+
+        for i, msg in enumerate(msgs):
+            out = rclpy_odometry(msg)
+            self.odom_pub.publish(out)
+            self._record(topic_names.ODOMETRY, out, stamp_to_ns(out.header.stamp))
+            if wait_acked and (i + 1) % 40 == 0:
+                self.odom_pub.wait_for_all_acked(Duration(seconds=2.0))
+        if wait_acked and msgs:
+            self.odom_pub.wait_for_all_acked(Duration(seconds=2.0))
+
+    def publish_frame(self, image: Any, info: Any | None) -> None:
+        if info is not None:
+            self.info_pub.publish(info)
+            self._record(topic_names.CAMERA_INFO, info, stamp_to_ns(info.header.stamp))
+        self.image_pub.publish(image)
+        self._record(topic_names.CAMERA_IMAGE, image, stamp_to_ns(image.header.stamp))
+
+    # -- waiting ------------------------------------------------------------------------
+
+    def wait_for_graph(self, timeout_s: float) -> None:
+        """Until the graph subscribes to our inputs and publishes its reasoning."""
+        deadline = time.monotonic() + timeout_s
+        needs = {
+            'a subscriber of ' + self.resolved(topic_names.CAMERA_IMAGE):
+                lambda: self.node.count_subscribers(topic_names.CAMERA_IMAGE) > 0,
+            'a subscriber of ' + self.resolved(topic_names.ODOMETRY):
+                lambda: self.node.count_subscribers(topic_names.ODOMETRY) > 0,
+            'a publisher of ' + self.resolved(topic_names.PLANNER_REASONING):
+                lambda: self.node.count_publishers(topic_names.PLANNER_REASONING) > 0,
+        }
+        while True:
+            missing = [what for what, ok in needs.items() if not ok()]
+            if not missing:
+                break
+            if time.monotonic() > deadline:
+                raise ReplayError(f'graph not found after {timeout_s:.0f} s: no '
+                                  + ', no '.join(missing)
+                                  + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
+            time.sleep(0.1)
+        time.sleep(0.5)  # let the reliable endpoints finish matching
+
+    def take(self, stamp: float, deadline: float, need_path: bool = True
+             ) -> tuple[dict[str, Any] | None, Any | None]:
+        """The reasoning record (and Path) of a frame, waiting until the wall deadline."""
+        key = _key(stamp)
+        with self._cond:
+            record = None
+            while True:
+                record = self._pop_near(self.reasoning, key)
+                if record is not None or time.monotonic() >= deadline:
+                    break
+                self._cond.wait(max(0.0, min(0.5, deadline - time.monotonic())))
+            path = self._pop_near(self.paths, key)
+            if record is not None and path is None and need_path and \
+                    record[0].get('trajectory') is not None:
+                grace = time.monotonic() + self.config.path_grace_s
+                while path is None and time.monotonic() < grace:
+                    self._cond.wait(max(0.0, grace - time.monotonic()))
+                    path = self._pop_near(self.paths, key)
+        if record is None:
+            return None, path
+        return record[0], path
+
+    def has_reasoning(self, stamp: float) -> bool:
+        key = _key(stamp)
+        with self._cond:
+            return any(k in self.reasoning for k in (key - 1, key, key + 1))
+
+    @staticmethod
+    def _pop_near(store: dict[int, Any], key: int) -> Any:
+        for k in (key, key - 1, key + 1):
+            if k in store:
+                return store.pop(k)
+        return None
+
+    def close(self) -> None:
+        import rclpy
+
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            if self.context.ok():
+                rclpy.shutdown(context=self.context)
+            self._spinner.join(2.0)
+
+
+def outcome_of(ref: FrameRef, record: dict[str, Any] | None, path: Any | None,
+               latency_s: float | None, failure_if_none: str) -> FrameOutcome:
+    """Combine a frame's reasoning record and Path into an outcome to score."""
+    stamp = ref.stamp
+    if record is None:
+        return FrameOutcome(ref=ref, stamp=stamp, reasoning=None, prediction=None, chains=[],
+                            failure=failure_if_none, latency_s=latency_s)
+    chains = [c.get('trajectory') for c in record.get('chains') or []
+              if isinstance(c, dict) and c.get('trajectory')]
+    prediction = prediction_of_path(path) if path is not None else None
+    trajectory = record.get('trajectory')
+    if prediction is None and trajectory:
+        try:
+            prediction = Prediction.from_steps(trajectory, float(record.get('dt_s') or 1.0))
+        except (TypeError, ValueError):
+            prediction = None
+    failure = record.get('failure')
+    if trajectory is None:
+        prediction = None
+        failure = failure or 'no_plan'
+    return FrameOutcome(ref=ref, stamp=stamp, reasoning=record, prediction=prediction,
+                        chains=chains, failure=failure, latency_s=latency_s)
+
+
+def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *, done: set[int],
+               config: RunnerConfig, on_outcome: Callable[[FrameOutcome], None],
+               keep_rgb: set[int] | None = None) -> None:
+    """Publish the frames (skipping those in `done`) and hand each outcome to on_outcome."""
+    from offemma_msgs_py import image_to_rgb
+
+    keep_rgb = keep_rgb or set()
+    todo = [f for f in frames if f.index not in done]
+    if not todo:
+        return
+    odom = index.odometry_msgs
+    odom_ns = [stamp_to_ns(m.header.stamp) for m in odom]
+    pointer = 0
+    clock_ns = 0
+    lookahead_ns = round(config.lookahead_s * 1e9)
+    info_msg = index.camera_info
+
+    def publish_odometry_until(limit_ns: int) -> None:
+        nonlocal pointer
+        start = pointer
+        while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
+            pointer += 1
+        node.publish_odometry(odom[start:pointer], wait_acked=config.mode == 'lockstep')
+
+    def clock_to(ns: int) -> None:
+        nonlocal clock_ns
+        if ns > clock_ns:
+            clock_ns = ns
+            node.publish_clock(ns * 1e-9)
+
+    frames_iter: Iterator[tuple[FrameRef, Any]] = iter_frames(index, {f.index for f in todo})
+    if config.mode == 'lockstep':
+        for ref, msg in frames_iter:
+            limit = ref.stamp_ns + lookahead_ns
+            clock_to(min(odom_ns[0], ref.stamp_ns) if odom_ns else ref.stamp_ns)
+            publish_odometry_until(limit)
+            clock_to(ref.stamp_ns)
+            image = rclpy_image(msg, index.compressed)
+            info = rclpy_camera_info(info_msg, ref.stamp) if info_msg is not None else None
+            sent = time.monotonic()
+            node.publish_frame(image, info)
+            record, path = node.take(ref.stamp, sent + config.timeout_s)
+            latency = time.monotonic() - sent if record is not None else None
+            outcome = outcome_of(ref, record, path, latency, 'timeout')
+            if ref.index in keep_rgb:
+                outcome.rgb = image_to_rgb(image)
+            on_outcome(outcome)
+        return
+
+    # rate mode: the bag's timeline at rate_factor x real time
+    factor = max(config.rate_factor, 1e-3)
+    first_ns = min(todo[0].stamp_ns, odom_ns[0] if odom_ns else todo[0].stamp_ns)
+    wall0 = time.monotonic()
+    pending: collections.deque[tuple[FrameRef, float, np.ndarray | None]] = collections.deque()
+
+    def sleep_until(ns: int) -> None:
+        target = wall0 + (ns - first_ns) * 1e-9 / factor
+        while True:
+            drain(block=False)
+            remaining = target - time.monotonic()
+            if remaining <= 0:
+                return
+            time.sleep(min(remaining, 0.02))
+
+    def drain(block: bool) -> None:
+        while pending:
+            ref, sent, rgb = pending[0]
+            deadline = sent + config.timeout_s
+            if not block and not node.has_reasoning(ref.stamp) and time.monotonic() < deadline:
+                return
+            record, path = node.take(ref.stamp, deadline if block else time.monotonic())
+            if record is None and not block and time.monotonic() < deadline:
+                return
+            pending.popleft()
+            latency = time.monotonic() - sent if record is not None else None
+            outcome = outcome_of(ref, record, path, latency, 'no_output')
+            outcome.rgb = rgb
+            on_outcome(outcome)
+
+    for ref, msg in frames_iter:
+        while pointer < len(odom) and odom_ns[pointer] <= ref.stamp_ns:
+            sleep_until(odom_ns[pointer])
+            clock_to(odom_ns[pointer])
+            node.publish_odometry(odom[pointer:pointer + 1], wait_acked=False)
+            pointer += 1
+        sleep_until(ref.stamp_ns)
+        clock_to(ref.stamp_ns)
+        image = rclpy_image(msg, index.compressed)
+        info = rclpy_camera_info(info_msg, ref.stamp) if info_msg is not None else None
+        node.publish_frame(image, info)
+        pending.append((ref, time.monotonic(),
+                        image_to_rgb(image) if ref.index in keep_rgb else None))
+    last_ns = todo[-1].stamp_ns + lookahead_ns
+    while pointer < len(odom) and odom_ns[pointer] <= last_ns:
+        sleep_until(odom_ns[pointer])
+        clock_to(odom_ns[pointer])
+        node.publish_odometry(odom[pointer:pointer + 1], wait_acked=False)
+        pointer += 1
+    drain(block=True)
