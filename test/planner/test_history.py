@@ -134,3 +134,13 @@ def test_buffer_bounds_sorts_and_rejects() -> None:
     assert len(buffer) == 0 and buffer.latest_stamp is None
     with pytest.raises(ValueError, match='duration_s'):
         OdometryBuffer(0.0)
+
+
+def test_buffer_history_equals_the_history_of_all_states() -> None:
+    states = arc_odometry(0.0, 30.0, 50.0, speed=2.0, yaw_rate=0.3)
+    buffer = OdometryBuffer(duration_s=60.0)
+    buffer.extend(states)
+    for stamp in (0.0, 3.5, 17.26, 30.0):
+        for step_s, steps in ((1.0, 5), (0.3, 11), (5.0, 3)):
+            assert buffer.history(stamp, step_s, steps) == build_history(states, stamp, step_s,
+                                                                          steps)

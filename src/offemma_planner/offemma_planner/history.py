@@ -92,7 +92,12 @@ def build_history(states: Sequence[EgoState], stamp: float, step_s: float = 1.0,
     if stamp > newest + tolerance_s:
         raise ValueError(f'frame stamp {stamp:.3f} is {stamp - newest:.3f} s after the newest '
                          f'odometry ({newest:.3f}); wait for odometry or skip the frame')
-    stamps = [s.stamp for s in usable]
+    # Only the window (and the state just before it, to interpolate from) matters.
+    window_start = stamp - (steps - 1) * step_s
+    all_stamps = [s.stamp for s in usable]
+    first = max(bisect.bisect_right(all_stamps, window_start) - 1, 0)
+    usable = usable[first:]
+    stamps = all_stamps[first:]
     yaws = _unwrapped_yaws(usable)
     times: list[float] = []
     speeds: list[float] = []
@@ -212,6 +217,7 @@ class OdometryBuffer:
 
     def history(self, stamp: float, step_s: float = 1.0, steps: int = 5,
                 min_speed_mps: float = 0.3, **kwargs: float | None) -> EgoHistory:
-        """build_history over the held states."""
-        return build_history(self._states, stamp, step_s, steps, min_speed_mps,
+        """build_history over the held states (only those of the window are read)."""
+        first = max(bisect.bisect_right(self._stamps, stamp - (steps - 1) * step_s) - 1, 0)
+        return build_history(self._states[first:], stamp, step_s, steps, min_speed_mps,
                              **kwargs)  # type: ignore[arg-type]
