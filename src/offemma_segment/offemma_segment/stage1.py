@@ -199,6 +199,12 @@ class SegformerStage1:
     def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         import torch
 
+        target = getattr(self.processor, 'size', None)
+        if isinstance(target, dict) and {'height', 'width'} <= set(target):
+            # resize with OpenCV first: the processor's own (PIL) resize of a full camera
+            # frame costs several times more, and then has nothing left to do
+            rgb = cv2.resize(rgb, (int(target['width']), int(target['height'])),
+                             interpolation=cv2.INTER_AREA)
         inputs = self.processor(images=rgb, return_tensors='pt')
         with torch.inference_mode():
             logits = self.model(pixel_values=inputs['pixel_values'].to(self.device)).logits
