@@ -351,9 +351,11 @@ def main(argv: list[str] | None = None) -> int:
 
     graph = Graph(out)
 
+    received: list[int] = []
+
     def request_stop(signum: int, _frame: Any) -> None:
-        if not graph.stop_requested.is_set():
-            graph.say(f'offemma-graph: {signal.Signals(signum).name}: stopping the nodes')
+        # Only set the event here: the main thread may hold graph.lock (say) right now.
+        received.append(signum)
         graph.stop_requested.set()
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -379,6 +381,9 @@ def main(argv: list[str] | None = None) -> int:
             graph.stop_requested.set()
         finally:
             dead = None if graph.stop_requested.is_set() else graph.first_dead()
+            if received:
+                graph.say(f'offemma-graph: {signal.Signals(received[0]).name}: '
+                          'stopping the nodes')
             codes = graph.stop()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)

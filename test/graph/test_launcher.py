@@ -1,0 +1,211 @@
+"""offemma-graph: command line, parameter resolution, and the process lifecycle.
+
+The process tests run the real launcher: both nodes with the visual prompt between them,
+a clean stop on SIGINT/SIGTERM, and a dying node taking the graph down with an exit status
+that names it.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from sensor_msgs.msg import Image
+from std_msgs.msg import String
+
+from offemma_msgs_py import decode_reasoning, path_to_trajectory
+from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_planner import graph as launcher
+
+from .conftest import GraphProcess, RosProbe, make_image, odometry_track, stamp_of
+
+REPO = Path(__file__).resolve().parents[2]
+PARAMS = REPO / 'config' / 'offemma.params.yaml'
+
+
+# -- command line and parameters (no processes) ----------------------------------------
+
+def test_parse_set_accepts_node_name_value() -> None:
+    assert launcher.parse_set('planner_node:samples=7') == ('planner_node', 'samples', '7')
+    assert launcher.parse_set('segment_node:stage2.enabled=false') == (
+        'segment_node', 'stage2.enabled', 'false')
+    assert launcher.parse_set('planner_node:record.path=') == ('planner_node', 'record.path', '')
+
+
+@pytest.mark.parametrize('text', ['samples=7', 'planner_node:samples', 'nobody:samples=1',
+                                  ':samples=1', 'planner_node:=1', 'planner_node:a b=1',
+                                  'planner_node:x=[1, 2'])
+def test_parse_set_rejects_malformed(text: str) -> None:
+    with pytest.raises(launcher.UsageError):
+        launcher.parse_set(text)
+
+
+@pytest.mark.parametrize('text', ['/a', '/a:=', ':=/b', '/a=/b'])
+def test_parse_remap_rejects_malformed(text: str) -> None:
+    with pytest.raises(launcher.UsageError):
+        launcher.parse_remap(text)
+
+
+def test_node_params_follow_namespace_sets_and_types(tmp_path: Path) -> None:
+    params = tmp_path / 'p.yaml'
+    params.write_text(yaml.safe_dump({
+        'planner_node': {'ros__parameters': {'samples': 5, 'history': {'wait_s': 1}}},
+        '/robot/planner_node': {'ros__parameters': {'samples': 9}},
+    }))
+    sets = [launcher.parse_set('planner_node:generation.top_p=1'),
+            launcher.parse_set('segment_node:stage2.clusters=3')]
+    resolved = launcher.build_node_params('planner_node', params, 'robot', sets=sets,
+                                          use_sim_time=True, backend='openai')
+    assert resolved['samples'] == 9                 # the fully qualified section wins
+    assert resolved['history.wait_s'] == 1.0 and isinstance(resolved['history.wait_s'], float)
+    assert resolved['generation.top_p'] == 1.0 and isinstance(resolved['generation.top_p'],
+                                                              float)
+    assert resolved['backend'] == 'openai'
+    assert resolved['use_sim_time'] is True
+    assert 'stage2.clusters' not in resolved
+    other = launcher.build_node_params('planner_node', params, '', sets=[])
+    assert other['samples'] == 5
+
+
+def test_node_params_refuse_unknown_and_mistyped(tmp_path: Path) -> None:
+    with pytest.raises(launcher.UsageError, match='no parameter'):
+        launcher.build_node_params('planner_node', PARAMS, '',
+                                   sets=[launcher.parse_set('planner_node:sample=3')])
+    with pytest.raises(launcher.UsageError, match='samples'):
+        launcher.build_node_params('planner_node', PARAMS, '',
+                                   sets=[launcher.parse_set('planner_node:samples=many')])
+    typo = tmp_path / 'typo.yaml'
+    typo.write_text('planner_node:\n  ros__parameters:\n    smaples: 3\n')
+    with pytest.raises(launcher.UsageError, match='smaples'):
+        launcher.build_node_params('planner_node', typo, '')
+
+
+def test_shipped_params_file_resolves_for_both_nodes() -> None:
+    planner = launcher.build_node_params('planner_node', PARAMS, '')
+    assert planner['backend'] and planner['visual_prompt'] == 'overlay'
+    segment = launcher.build_node_params('segment_node', PARAMS, 'ns')
+    assert segment['image_topic'] == '/pylon_camera_node/image_raw'
+
+
+def test_node_command_passes_ros_args(tmp_path: Path) -> None:
+    argv = launcher.node_command(launcher.NODES[1], tmp_path / 'p.yaml', '/veh/',
+                                 ['/a:=/b'], 'debug')
+    ros = argv[argv.index('--ros-args'):]
+    assert ros == ['--ros-args', '--params-file', str(tmp_path / 'p.yaml'),
+                   '-r', '__ns:=/veh', '-r', '/a:=/b', '--log-level', 'debug']
+
+
+def test_missing_params_file_and_bad_set_are_usage_errors(capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    assert launcher.main(['--params', 'no/such/file.yaml']) == launcher.EXIT_USAGE
+    assert 'no/such/file.yaml' in capsys.readouterr().err
+    assert launcher.main(['--set', 'planner_node']) == launcher.EXIT_USAGE
+    assert 'NODE:NAME=VALUE' in capsys.readouterr().err
+
+
+def test_children_get_the_shared_memory_profile(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    monkeypatch.delenv('FASTDDS_DEFAULT_PROFILES_FILE', raising=False)
+    env = launcher.child_environment()
+    assert Path(env['FASTRTPS_DEFAULT_PROFILES_FILE']).name == 'fastdds_shm.xml'
+    assert Path(env['FASTRTPS_DEFAULT_PROFILES_FILE']).is_file()
+    monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/mine.xml')
+    assert launcher.child_environment()['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/mine.xml'
+
+
+# -- processes -------------------------------------------------------------------------
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is dead too
+    try:
+        with open(f'/proc/{pid}/stat') as stat:
+            return stat.read().split(')')[-1].split()[0] != 'Z'
+    except FileNotFoundError:
+        return False
+
+
+def _wait_gone(pid: int, timeout: float = 10.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while _alive(pid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -> None:
+    """segment_node -> overlay -> planner_node -> Path; then SIGKILL the segment_node."""
+    graph = GraphProcess(['--backend', 'kinematic', '--set', 'planner_node:samples=2',
+                          '--set', 'segment_node:stage2.enabled=false'])
+    try:
+        graph.wait_ready()
+        segment_pid = graph.child_pid('segment_node')
+        planner_pid = graph.child_pid('planner_node')
+        camera = probe.publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+        odom = probe.publisher(Odometry, '/odometry/filtered', ODOMETRY_QOS)
+        paths = probe.collect(PathMsg, 'offemma/planner/path', PLAN_QOS)
+        records = probe.collect(String, 'offemma/planner/reasoning', PLAN_QOS)
+        probe.wait_matched(camera)
+        probe.wait_matched(odom)
+        time.sleep(0.3)
+        for msg in odometry_track(10.0, 16.5, speed=1.5, yaw_rate=0.0):
+            odom.publish(msg)
+        image = make_image(16.0)
+        camera.publish(image)
+        path = paths.wait_for(lambda m: stamp_of(m) == stamp_of(image), timeout=40,
+                              what='path planned on the overlay of the camera frame')
+        assert path_to_trajectory(path)[-1] == pytest.approx([7.5, 0.0], abs=0.05)
+        record = decode_reasoning(records.wait_for(
+            lambda m: decode_reasoning(m.data)['stamp'] == 16.0).data)
+        assert record['node']['visual_prompt'] == 'overlay'
+
+        os.kill(segment_pid, signal.SIGKILL)
+        rc = graph.process.wait(timeout=30)
+        assert rc == launcher.EXIT_CODES['segment_node'] + 1, '\n'.join(graph.lines[-20:])
+        assert any('segment_node killed by SIGKILL' in line for line in graph.lines)
+        assert _wait_gone(planner_pid), 'planner_node outlived the launcher'
+    finally:
+        graph.kill()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_signal_stops_everything_with_exit_0(sig: int) -> None:
+    graph = GraphProcess(['--no-segment', '--set', 'planner_node:visual_prompt=raw'])
+    try:
+        graph.wait_ready()
+        pid = graph.child_pid('planner_node')
+        assert _alive(pid)
+        rc = graph.stop(sig)
+        assert rc == 0, '\n'.join(graph.lines[-20:])
+        assert _wait_gone(pid)
+        assert graph.lines[-1] == 'offemma-graph: stopped'
+    finally:
+        graph.kill()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_planner_that_exits_on_bad_config_names_itself() -> None:
+    graph = GraphProcess(['--no-segment', '--set', 'planner_node:backend=recorded',
+                          '--set', 'planner_node:recorded.path=/no/such/replies.jsonl'])
+    try:
+        rc = graph.process.wait(timeout=60)
+        assert rc == launcher.EXIT_CODES['planner_node'], '\n'.join(graph.lines[-20:])
+        assert any('planner_node exited with status 1' in line for line in graph.lines)
+        assert any('cannot start' in line for line in graph.lines)
+    finally:
+        graph.kill()
