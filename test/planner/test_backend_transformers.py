@@ -95,6 +95,9 @@ def test_n_chains_in_one_batched_call(backend: TransformersBackend,
     assert call['num_return_sequences'] == 5
     assert call['do_sample'] is True
     assert call['temperature'] == 0.7 and call['top_p'] == 0.9
+    # The tiny checkpoints ship a near-greedy generation_config (top_k 1) as Qwen2.5-VL does;
+    # the backend turns top-k off so that the N chains differ.
+    assert call['top_k'] == 0
     assert call['max_new_tokens'] == 24
     assert 'pixel_values' in call  # the image reached the model
     assert len(texts) == 5 and all(isinstance(t, str) for t in texts)
@@ -109,6 +112,15 @@ def test_same_seed_same_texts_other_seed_other_texts(backend: TransformersBacken
     other = backend.generate(make_request(samples=3, seed=12))
     assert first == again
     assert first != other
+
+
+def test_top_k_from_request_extra(qwen_backend: TransformersBackend,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    counter = CountingGenerate(qwen_backend.hf_model)
+    monkeypatch.setattr(qwen_backend.hf_model, 'generate', counter)
+    texts = qwen_backend.generate(make_request(samples=3, extra={'top_k': 1}))
+    assert counter.calls[0]['top_k'] == 1
+    assert len(set(texts)) == 1  # top-k 1 is greedy: the collapse the default avoids
 
 
 def test_greedy_gives_n_copies_from_one_call(qwen_backend: TransformersBackend,

@@ -190,9 +190,13 @@ def build_tiny_qwen2_5_vl(directory: Path | str, seed: int = 0) -> Path:
     generation.bos_token_id = ids['<|endoftext|>']
     generation.eos_token_id = [ids['<|im_end|>'], ids['<|endoftext|>']]
     generation.pad_token_id = ids['<|endoftext|>']
+    # The released checkpoint's generation_config.json is near-greedy (top_k 1, top_p 0.001):
+    # the backend must override it, or the N chains of COT-SC would all be one chain.
     generation.do_sample = True
-    generation.temperature = 0.7
-    generation.top_p = 0.9
+    generation.temperature = 0.1
+    generation.top_k = 1
+    generation.top_p = 0.001
+    generation.repetition_penalty = 1.05
     model.save_pretrained(directory)
     processor.save_pretrained(directory)
     return directory

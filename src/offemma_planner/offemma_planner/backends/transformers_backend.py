@@ -268,6 +268,10 @@ class TransformersBackend:
         if sampling:
             generate_kwargs['temperature'] = float(request.temperature)
             generate_kwargs['top_p'] = float(request.top_p)
+            # A checkpoint's own generation_config may be near-greedy (Qwen2.5-VL ships
+            # top_k 1): left alone, the N chains would be one chain N times. 0 turns top-k
+            # off; request.extra['top_k'] sets it.
+            generate_kwargs['top_k'] = int(request.extra.get('top_k', 0))  # type: ignore[call-overload]
         if self._pad_token_id is not None:
             generate_kwargs['pad_token_id'] = self._pad_token_id
         devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
