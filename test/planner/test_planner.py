@@ -87,6 +87,15 @@ def test_kinematic_backend_alone() -> None:
         backend.generate(dataclasses.replace(request, history=EgoHistory((), (), (), False)))
     with pytest.raises(ValueError, match='horizon_steps'):
         KinematicBackend(horizon_steps=0)
+    longer = dataclasses.replace(request, extra={'horizon_steps': 8})
+    assert parse_actions(backend.generate(longer)[0], 8).pairs_found == 8
+
+
+def test_kinematic_backend_follows_the_planners_horizon() -> None:
+    planner = make_planner(KinematicBackend(horizon_steps=5), horizon_steps=7, horizon_dt_s=0.5)
+    result = planner.plan([], HISTORY, 1.0)
+    assert result.failure is None
+    assert np.allclose(result.trajectory, integrate_actions([(2.0, 0.05)] * 7, 0.5))
 
 
 def test_empty_history_with_the_kinematic_backend_is_a_frame_failure() -> None:

@@ -26,10 +26,11 @@ _PAIR = re.compile(
     r'[\[(]\s{0,10}' + _LABEL + r'(' + _NUM + r')' + _UNIT + r'\s{0,10}[,;]\s{0,10}'
     + _LABEL + r'(' + _NUM + r')' + _UNIT + r'\s{0,10}[\])]',
     re.IGNORECASE)
-# What may stand between two pairs of one list: separators, bullets, outer brackets, table
-# bars, and list numbering such as "2." or "Step 3:" (checked only on short gaps).
-_JOINER = re.compile(r'(?:[\s,;\-*\u2022\[\]()|>]|(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):])*',
-                     re.IGNORECASE)
+# What may stand between two pairs of one list: separators, bullets, arrows, quotes and
+# backticks, outer brackets, table bars, and list numbering such as "2." or "Step 3:"
+# (checked only on short gaps).
+_JOINER = re.compile(r'(?:[\s,;\-*\u2022\u2192\[\]()|>`"\']'
+                     r'|(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):])*', re.IGNORECASE)
 _MAX_GAP = 60
 _TABLE_ROW = re.compile(r'^\s{0,8}\|(.*)\|\s*$')
 _NUM_CELL = re.compile(r'\s*(' + _NUM + r')' + _UNIT + r'\s*', re.IGNORECASE)

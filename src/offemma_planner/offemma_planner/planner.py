@@ -163,7 +163,8 @@ class Planner:
             samples=self.samples, history=history, stamp=stamp, prompt_hash=prompt.hash,
             max_new_tokens=cfg.generation_max_new_tokens,
             temperature=cfg.generation_temperature, top_p=cfg.generation_top_p,
-            seed=cfg.generation_seed)
+            seed=cfg.generation_seed,
+            extra={'horizon_steps': n, 'dt_s': dt, 'method': cfg.method})
 
         t0 = time.perf_counter()
         try:

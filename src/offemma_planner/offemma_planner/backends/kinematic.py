@@ -13,7 +13,11 @@ from .base import BackendError, GenerationRequest
 
 
 class KinematicBackend:
-    """Constant speed and curvature over the horizon (model-free; ignores images)."""
+    """Constant speed and curvature over the horizon (model-free; ignores images).
+
+    The horizon is the request's extra['horizon_steps'] when the planner gives it (so a
+    changed horizon.steps needs no new backend), else horizon_steps.
+    """
 
     name = 'kinematic'
     model = 'constant-velocity-curvature'
@@ -32,7 +36,10 @@ class KinematicBackend:
         if not (math.isfinite(speed) and math.isfinite(curvature)):
             raise BackendError(f'kinematic backend: last ego state is not finite '
                                f'({speed}, {curvature})')
-        reply = format_actions([(speed, curvature)] * self.horizon_steps)
+        steps = request.extra.get('horizon_steps', self.horizon_steps)
+        if not isinstance(steps, int) or steps < 1:
+            steps = self.horizon_steps
+        reply = format_actions([(speed, curvature)] * steps)
         return [reply] * max(int(request.samples), 0)
 
     def close(self) -> None:
