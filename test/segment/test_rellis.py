@@ -51,12 +51,17 @@ def test_evaluate_script_prints_the_table(rellis_example: Path, tmp_path: Path,
                                           capsys: pytest.CaptureFixture[str]) -> None:
     overlay = tmp_path / 'overlay.png'
     code = main([str(rellis_example / f'{STEM}.jpg'), str(rellis_example / f'{STEM}.png'),
-                 '--overlay', str(overlay), '--overlay-width', '320'])
+                 '--overlay', str(overlay), '--overlay-width', '320',
+                 '--overlay-colours', '64'])
     out = capsys.readouterr().out
     assert code == 0
     assert '| group sky |' in out and '| surface puddle |' in out
     assert 'builtin heuristic (no trained weights)' in out
     assert overlay.is_file() and overlay.stat().st_size > 1000
+    from PIL import Image
+
+    with Image.open(overlay) as written:
+        assert written.size == (320, 200) and written.mode == 'P'
 
 
 def test_evaluate_script_reports_bad_label(rellis_example: Path, tmp_path: Path,

@@ -132,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--overlay', default=None, help='also write the overlay here (PNG)')
     parser.add_argument('--overlay-width', type=int, default=960,
                         help='width of the written overlay (default: %(default)s)')
+    parser.add_argument('--overlay-colours', type=int, default=0,
+                        help='quantise the written overlay to this many colours (2-256; a '
+                             'smaller PNG for documentation); 0 = full colour')
     args = parser.parse_args(argv)
     try:
         pipeline = VisualPromptPipeline.from_params(load_node_params('segment_node',
@@ -146,8 +149,14 @@ def main(argv: list[str] | None = None) -> int:
         height = round(result.overlay.shape[0] * args.overlay_width / result.overlay.shape[1])
         small = cv2.resize(result.overlay, (args.overlay_width, height),
                            interpolation=cv2.INTER_AREA)
-        cv2.imwrite(args.overlay, cv2.cvtColor(small, cv2.COLOR_RGB2BGR),
-                    [cv2.IMWRITE_PNG_COMPRESSION, 9])
+        if 2 <= args.overlay_colours <= 256:
+            from PIL import Image
+
+            Image.fromarray(small).quantize(args.overlay_colours).save(args.overlay,
+                                                                       optimize=True)
+        else:
+            cv2.imwrite(args.overlay, cv2.cvtColor(small, cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_PNG_COMPRESSION, 9])
         print(f'overlay written to {args.overlay}')
     return 0
 
