@@ -226,6 +226,7 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
     interrupted = False
     error: str | None = None
     started = time.monotonic()
+    replay_s = 0.0
     new_records: list[dict[str, Any]] = []
     part = 0 if not (out / 'replay.mcap').exists() else 1 + len(list(out.glob('replay.part*')))
     mcap_path = out / ('replay.mcap' if part == 0 else f'replay.part{part}.mcap')
@@ -273,10 +274,12 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
                                      fail=failed, refresh=False)
                 progress.update(1)
 
+            loop_started = time.monotonic()
             try:
                 run_frames(node, index, selected, done=done, config=config,
                            on_outcome=on_outcome, keep_rgb=keep_rgb)
             finally:
+                replay_s = time.monotonic() - loop_started
                 log.close()
     except KeyboardInterrupt:
         interrupted = True
@@ -303,7 +306,8 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
         'frames_selected': len(selected),
         'frames_this_run': len(new_records),
         'wall_s': wall,
-        'throughput_fps': len(new_records) / wall if new_records and wall > 0 else None,
+        'replay_s': replay_s,
+        'throughput_fps': len(new_records) / replay_s if new_records and replay_s > 0 else None,
         'interrupted': interrupted,
         'error': error,
         'backend': row.backend, 'model': row.model, 'method': row.method,
@@ -432,6 +436,8 @@ def main(argv: list[str] | None = None) -> int:
     except (BagError, UsageError, FileNotFoundError, ValueError) as exc:
         print(f'offemma-replay: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
     try:
         if rows is not None:
             return run_matrix(settings, rows, index)
@@ -440,6 +446,8 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as exc:
         print(f'offemma-replay: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
     print(rep.table1([row], settings.scoring.horizons))
     fps = report.get('throughput_fps')
     print(f'offemma-replay: {report["frames_total"]} frames ({report["frames_scored"]} scored, '
