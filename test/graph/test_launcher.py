@@ -209,3 +209,32 @@ def test_planner_that_exits_on_bad_config_names_itself() -> None:
         assert any('cannot start' in line for line in graph.lines)
     finally:
         graph.kill()
+
+
+# -- the Jazzy launch file and the container (cannot run here: checked statically) -----
+
+def test_launch_file_compiles_and_starts_both_nodes() -> None:
+    import ast
+
+    path = REPO / 'src' / 'offemma_planner' / 'launch' / 'offemma.launch.py'
+    tree = ast.parse(path.read_text(), filename=str(path))
+    compile(tree, str(path), 'exec')
+    functions = {node.name for node in ast.walk(tree) if isinstance(node, ast.FunctionDef)}
+    assert 'generate_launch_description' in functions
+    strings = {node.value for node in ast.walk(tree)
+               if isinstance(node, ast.Constant) and isinstance(node.value, str)}
+    assert {'offemma_segment', 'segment_node', 'offemma_planner', 'planner_node'} <= strings
+    assert {'namespace', 'params_file', 'use_sim_time'} <= strings
+
+
+def test_dockerfile_refers_to_files_that_exist() -> None:
+    dockerfile = (REPO / 'docker' / 'Dockerfile').read_text()
+    assert dockerfile.splitlines()[[line.startswith('FROM') for line in
+                                    dockerfile.splitlines()].index(True)] == 'FROM ros:jazzy'
+    for needed in ('constraints.txt', 'config/fastdds_shm.xml', 'docker/entrypoint.sh',
+                   'src/offemma_planner/launch/offemma.launch.py'):
+        assert (REPO / needed).is_file(), needed
+        assert Path(needed).name in dockerfile or needed.endswith('.launch.py')
+    assert os.access(REPO / 'docker' / 'entrypoint.sh', os.X_OK)
+    ignored = (REPO / 'docker' / 'Dockerfile.dockerignore').read_text().split()
+    assert '.venv' in ignored

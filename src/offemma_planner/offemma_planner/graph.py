@@ -62,6 +62,8 @@ NODES = (
     NodeSpec('planner_node', 'offemma_planner.planner_node', 'planner_node'),
 )
 NODE_NAMES = tuple(spec.name for spec in NODES)
+#: Parameters every rclpy node has besides its own.
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 class UsageError(ValueError):
@@ -135,7 +137,9 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     types = _planner_parameter_types()
     params = dict(load_node_params(node, params_file, namespace))
     if types and node == 'planner_node':
-        unknown = sorted(set(params) - set(types) - {'use_sim_time'})
+        unknown = sorted(name for name in params if name not in types
+                         and name not in ROS_OWN_PARAMETERS
+                         and not name.startswith('qos_overrides.'))
         if unknown:
             raise UsageError(f'{params_file}: planner_node has no parameter(s) '
                              f'{", ".join(unknown)}')
@@ -146,7 +150,8 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     for target, name, text in overrides:
         if target != node:
             continue
-        if types and node == 'planner_node' and name not in types and name != 'use_sim_time':
+        if (types and node == 'planner_node' and name not in types
+                and name not in ROS_OWN_PARAMETERS and not name.startswith('qos_overrides.')):
             raise UsageError(f'--set {target}:{name}=...: planner_node has no parameter '
                              f'{name!r}')
         params[name] = yaml.safe_load(text) if text.strip() else ''
