@@ -3,6 +3,7 @@ SegFormer-b0-sized network (random weights, SegformerConfig defaults) at its usu
 input, as the pipeline runs them. Prints a Markdown table of medians.
 
     .venv/bin/python bench/bench_segment.py [--runs 15] [--image FRAME.jpg] [--no-segformer]
+                                            [--node SECONDS [--rate HZ]]
 
 Without --image it uses the RELLIS-3D example frame where present, else a synthetic scene.
 """
@@ -78,11 +79,89 @@ def segformer_b0(directory: Path) -> Path:
     return directory
 
 
+def bench_node(rgb: np.ndarray, seconds: float, rate_hz: float) -> None:
+    """segment_node in its own process over DDS: camera frames at rate_hz, outputs counted."""
+    import signal
+    import subprocess
+
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+
+    from offemma_msgs_py.image import numpy_to_image
+    from offemma_msgs_py.qos import IMAGE_QOS
+    from offemma_msgs_py.types import rclpy_types
+
+    script = Path(sys.executable).with_name('segment_node')
+    proc = subprocess.Popen([str(script), '--ros-args', '-p', 'diagnostics_period_s:=0.5'],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node('bench_segment_camera', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    sent: dict[int, float] = {}
+    latencies: list[float] = []
+    diagnostics: dict[str, str] = {}
+
+    def on_labels(msg: Image) -> None:
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if key in sent:
+            latencies.append((time.perf_counter() - sent[key]) * 1000.0)
+
+    def on_diag(msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.startswith('segment_node'):
+                diagnostics.update({kv.key: kv.value for kv in status.values})
+
+    node.create_subscription(Image, '/offemma/segmentation/labels', on_labels, IMAGE_QOS)
+    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
+    camera = node.create_publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+    types = rclpy_types()
+    try:
+        deadline = time.monotonic() + 30.0  # wait for the node to come up and match
+        while camera.get_subscription_count() == 0 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.1)
+        start = time.monotonic()
+        count = 0
+        while time.monotonic() - start < seconds:
+            count += 1
+            header = types.Header(frame_id='pylon_camera')
+            header.stamp.sec, header.stamp.nanosec = 1000 + count, 0
+            msg = numpy_to_image(types, rgb, 'rgb8', header)
+            sent[(1000 + count) * 1_000_000_000] = time.perf_counter()
+            camera.publish(msg)
+            next_frame = start + count / rate_hz
+            while time.monotonic() < next_frame:
+                executor.spin_once(timeout_sec=max(0.0, next_frame - time.monotonic()))
+        settle = time.monotonic() + 2.0
+        while time.monotonic() < settle:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=15)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    print()
+    print(f'segment_node over DDS (separate process), 1920x1200 rgb8 at {rate_hz:g} Hz for '
+          f'{seconds:g} s: sent {count}, outputs received {len(latencies)}, '
+          f'median camera-to-labels latency '
+          f'{statistics.median(latencies) if latencies else float("nan"):.1f} ms; node says '
+          f'processed {diagnostics.get("frames_processed")}, dropped '
+          f'{diagnostics.get("frames_dropped")}, bad {diagnostics.get("frames_bad")}, last '
+          f'latency {diagnostics.get("last_latency_ms")} ms; exit code {code}.')
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--runs', type=int, default=15)
     parser.add_argument('--image', default=None)
     parser.add_argument('--no-segformer', action='store_true')
+    parser.add_argument('--node', type=float, default=0.0, metavar='SECONDS',
+                        help='also run segment_node over DDS for this long (0: skip)')
+    parser.add_argument('--rate', type=float, default=10.0, help='camera rate for --node')
     args = parser.parse_args(argv)
     import torch
 
@@ -108,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'| {name} | {medians["stage1"]:.1f} | {medians["stage2"]:.1f} | '
               f'{medians["render"]:.1f} | {medians["wall"]:.1f} | '
               f'{1000.0 / medians["wall"]:.1f} |')
+    if args.node > 0:
+        bench_node(rgb, args.node, args.rate)
     return 0
 
 

@@ -238,16 +238,24 @@ def test_compressed_transport_in_a_namespace(probe: Probe) -> None:
     assert code == 0, out
 
 
-def test_missing_weights_fail_at_start_with_a_clear_error() -> None:
-    proc = start_node('-p', 'stage1.backend:=segformer', '-p',
-                      'stage1.weights:=/nonexistent/segformer')
+@pytest.mark.parametrize(('ros_args', 'expected'), [
+    (('-p', 'stage1.backend:=segformer', '-p', 'stage1.weights:=/nonexistent/segformer'),
+     ('stage1.weights', '/nonexistent/segformer')),
+    (('-p', 'stage2.clusters:=99'), ('stage2.clusters', 'out of range')),
+    (('-p', 'image_transport:=theora'), ('image_transport', 'theora')),
+])
+def test_bad_configuration_fails_at_start_with_a_clear_error(
+        ros_args: tuple[str, ...], expected: tuple[str, ...]) -> None:
+    proc = start_node(*ros_args)
     try:
         out, _ = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 1
-    assert 'stage1.weights' in out and '/nonexistent/segformer' in out
+    assert proc.returncode == 1, out
+    assert 'cannot start' in out
+    for text in expected:
+        assert text in out
 
 
 def test_declared_defaults_equal_the_params_file() -> None:

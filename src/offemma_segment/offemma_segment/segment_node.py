@@ -20,6 +20,7 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
@@ -172,9 +173,12 @@ class SegmentNode(Node):
             return
         result = self.pipeline.segment(rgb)
         header = msg.header
-        self.pub_mask.publish(numpy_to_image(self.types, result.mask, 'rgb8', header))
-        self.pub_overlay.publish(numpy_to_image(self.types, result.overlay, 'rgb8', header))
-        self.pub_labels.publish(numpy_to_image(self.types, result.labels, 'mono8', header))
+        # a full-size image costs milliseconds to serialise: only for topics someone reads
+        for publisher, pixels, encoding in ((self.pub_mask, result.mask, 'rgb8'),
+                                            (self.pub_overlay, result.overlay, 'rgb8'),
+                                            (self.pub_labels, result.labels, 'mono8')):
+            if publisher.get_subscription_count() > 0:
+                publisher.publish(numpy_to_image(self.types, pixels, encoding, header))
         with self._lock:
             self.processed += 1
             self.last_latency_ms = (time.perf_counter() - start) * 1000.0
@@ -239,7 +243,7 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (Stage1Error, ValueError, OSError) as exc:
+    except (Stage1Error, ValueError, OSError, ParameterException) as exc:
         # a configuration that cannot work: say why and exit non-zero
         rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
         code = 1
