@@ -155,7 +155,9 @@ def check_outputs(probe: Probe, sec: int, prefix: str = '') -> None:
 
 
 def test_raw_and_bayer_frames_then_bad_frames(probe: Probe) -> None:
-    proc = start_node('-p', 'diagnostics_period_s:=0.5', '-p', 'warn_throttle_s:=0.0')
+    params_file = Path(__file__).resolve().parents[2] / 'config' / 'offemma.params.yaml'
+    proc = start_node('--params-file', str(params_file), '-p', 'diagnostics_period_s:=0.5',
+                      '-p', 'warn_throttle_s:=0.0')
     try:
         for name in ('mask', 'overlay', 'labels'):
             probe.listen(name, Image, f'/offemma/segmentation/{name}')

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from offemma_msgs_py.legend import load_legend
 from offemma_segment.class_map import UNKNOWN, load_class_map
@@ -192,3 +194,20 @@ def test_other_scene_sizes_still_right() -> None:
 def test_colours_of_the_fixture_are_what_the_tests_say() -> None:
     """Guard: the scene's colour constants are distinct (a typo would hide a wrong rule)."""
     assert len({SKY_RGB, GRASS_RGB, TRACK_RGB, PUDDLE_RGB, BOX_RGB}) == 5
+
+
+@settings(max_examples=40, deadline=None)
+@given(height=st.integers(1, 90), width=st.integers(1, 400), seed=st.integers(0, 2**16),
+       flat=st.booleans())
+def test_any_image_gives_valid_outputs(pipeline: VisualPromptPipeline, height: int, width: int,
+                                       seed: int, flat: bool) -> None:
+    rng = np.random.default_rng(seed)
+    if flat:
+        rgb = np.full((height, width, 3), rng.integers(0, 256, 3), dtype=np.uint8)
+    else:
+        rgb = rng.integers(0, 256, (height, width, 3), dtype=np.uint8)
+    result = pipeline.segment(rgb)
+    assert result.labels.shape == (height, width)
+    assert result.overlay.shape == result.mask.shape == (height, width, 3)
+    known = {label.id for label in pipeline.legend.labels}
+    assert set(np.unique(result.labels).tolist()) <= known
