@@ -182,17 +182,34 @@ def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
-def test_signal_stops_everything_with_exit_0(sig: int) -> None:
-    graph = GraphProcess(['--no-segment', '--set', 'planner_node:visual_prompt=raw'])
+@pytest.mark.parametrize(('sig', 'prompt'), [(signal.SIGINT, 'raw'), (signal.SIGTERM, 'none')])
+def test_signal_stops_everything_with_exit_0(probe: RosProbe, sig: int, prompt: str) -> None:
+    """Plans one camera frame (raw image, or none: text only on the camera's stamps), then
+    a signal to the launcher stops the node and the launcher with status 0."""
+    graph = GraphProcess(['--no-segment', '--set', f'planner_node:visual_prompt={prompt}',
+                          '--set', 'planner_node:samples=1', '--namespace', f'sig_{prompt}'])
     try:
         graph.wait_ready()
         pid = graph.child_pid('planner_node')
+        camera = probe.publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+        odom = probe.publisher(Odometry, '/odometry/filtered', ODOMETRY_QOS)
+        records = probe.collect(String, f'/sig_{prompt}/offemma/planner/reasoning', PLAN_QOS)
+        probe.wait_matched(camera)
+        probe.wait_matched(odom)
+        time.sleep(0.3)
+        for msg in odometry_track(30.0, 36.0, speed=1.0, yaw_rate=0.0):
+            odom.publish(msg)
+        camera.publish(make_image(35.0))
+        record = decode_reasoning(records.wait_for(
+            lambda m: decode_reasoning(m.data)['stamp'] == 35.0, what='record').data)
+        assert record['failure'] is None, record['failure']
+        assert record['node']['visual_prompt'] == prompt
         assert _alive(pid)
         rc = graph.stop(sig)
         assert rc == 0, '\n'.join(graph.lines[-20:])
         assert _wait_gone(pid)
         assert graph.lines[-1] == 'offemma-graph: stopped'
+        assert any(f'{signal.Signals(sig).name}: stopping' in line for line in graph.lines)
     finally:
         graph.kill()
 

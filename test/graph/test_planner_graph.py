@@ -289,3 +289,67 @@ def test_odometry_silence_goes_warn_then_stale_and_recovers(io: Io) -> None:
     io.drive(248.0, 251.0, speed=1.0, yaw_rate=0.0)
     io.camera.publish(make_image(250.0))
     assert io.record_for(250.0)['failure'] is None
+
+
+def test_waiting_frame_is_superseded_by_a_newer_one(io: Io) -> None:
+    """Live mode: only the newest frame is planned; the one it replaced gets a record."""
+    io.drive(251.0, 260.0, speed=1.0, yaw_rate=0.0)
+    # Both frames are ahead of odometry, so the first one is still waiting (history.wait_s)
+    # when the second arrives.
+    io.camera.publish(make_image(260.5))
+    time.sleep(0.05)
+    io.camera.publish(make_image(260.6))
+    io.drive(260.0, 261.0, speed=1.0, yaw_rate=0.0)
+    first = io.record_for(260.5)
+    assert first['trajectory'] is None
+    assert first['failure'].startswith('skipped_superseded')
+    second = io.record_for(260.6)
+    assert second['failure'] is None, second['failure']
+
+
+def test_a_frame_not_newer_than_the_last_plan_is_not_published(io: Io) -> None:
+    io.drive(261.0, 266.0, speed=1.0, yaw_rate=0.0)
+    image = make_image(265.0)
+    io.camera.publish(image)
+    assert io.record_for(265.0)['failure'] is None
+    io.records.clear()
+    io.paths.clear()
+    io.camera.publish(image)      # the same stamp again
+    record = io.record_for(265.0)
+    assert record['trajectory'] is None and record['failure'].startswith('stale')
+    time.sleep(0.3)
+    assert not io.paths.messages
+
+
+def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
+    """The VLM call runs on the worker: a 3 s plan does not block the executor."""
+    server = socket.socket()
+    server.bind(('127.0.0.1', 0))
+    server.listen(8)    # accepts connections (kernel backlog) and never answers
+    port = server.getsockname()[1]
+    try:
+        for name, value in (('openai.base_url', f'http://127.0.0.1:{port}/v1'),
+                            ('openai.retries', 0), ('openai.timeout_s', 3.0),
+                            ('backend', 'openai')):
+            assert io.set_param(name, value).successful
+        io.drive(266.0, 271.0, speed=1.0, yaw_rate=0.0)
+        io.diagnostics.clear()
+        started = time.monotonic()
+        io.camera.publish(make_image(270.0))
+        io.diagnostics.wait_for(
+            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+            and float(diag_values(s)['planning_for_s']) > 0.5, timeout=10,
+            what='diagnostics while planning')
+        t0 = time.monotonic()
+        got = io.call(GetParameters, f'{NS}/planner_node/get_parameters',
+                      GetParameters.Request(names=['samples']))
+        answered_in = time.monotonic() - t0
+        assert got.values[0].integer_value == SAMPLES
+        record = io.record_for(270.0, timeout=20)
+        elapsed = time.monotonic() - started
+        assert record['failure'].startswith('backend_error'), record['failure']
+        assert elapsed >= 2.5, 'the plan was expected to wait for the 3 s timeout'
+        assert answered_in < 1.0, f'get_parameters took {answered_in:.2f} s during the plan'
+    finally:
+        server.close()
+        assert io.set_param('backend', 'kinematic').successful
