@@ -194,3 +194,23 @@ def test_training_rejects_bad_lists(tmp_path: Path) -> None:
                            '--out', str(tmp_path / 'o'), '--arch', 'tiny'],
                           capture_output=True, text=True, timeout=120, check=False)
     assert proc.returncode == 1 and 'no such file' in proc.stderr
+
+
+def test_training_from_a_local_checkpoint(tmp_path: Path) -> None:
+    """--init: a checkpoint with another head (35 RELLIS classes) gets a four-group head."""
+    root = tmp_path / 'rellis'
+    lines = write_dataset(root, 2, 7)
+    (tmp_path / 'all.lst').write_text('\n'.join(lines) + '\n')
+    init = tiny_segformer(tmp_path / 'init', num_labels=35)
+    out = tmp_path / 'finetuned'
+    code = train_main(['--train-list', str(tmp_path / 'all.lst'),
+                       '--val-list', str(tmp_path / 'all.lst'), '--data-root', str(root),
+                       '--out', str(out), '--init', str(init), '--size', '64', '64',
+                       '--epochs', '1', '--batch-size', '2', '--lr', '0.001'])
+    assert code == 0
+    config = json.loads((out / 'config.json').read_text())
+    assert len(config['id2label']) == 4
+    assert set(config['id2label'].values()) == {'sky', 'traversable', 'non_traversable',
+                                                'obstacle'}
+    report = json.loads((out / 'training_report.json').read_text())
+    assert report['source'] == f'checkpoint {init}'
