@@ -112,13 +112,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f'| {mode} ({1 if mode == "batched" else n} generate call'
               f'{"s" if mode != "batched" else ""}) | {medians[mode]:.1f} | {min(times):.1f} | '
               f'{max(times):.1f} | {medians[mode] / n:.1f} |')
-    print(f'\nsequential / batched = {ratio:.2f}x')
+    load = os.getloadavg()
+    print(f'\nsequential / batched = {ratio:.2f}x (load average {load[0]:.1f} over 1 min)')
     if args.json:
         Path(args.json).write_text(json.dumps({
             'chains': n, 'max_new_tokens': tokens, 'repeats': args.repeats,
             'model': args.model or 'tiny-qwen2_5_vl', 'device': device,
             'machine': platform.platform(), 'cpus': os.cpu_count(), 'runs_ms': runs,
-            'median_ms': medians, 'ratio': ratio}, indent=2))
+            'median_ms': medians, 'ratio': ratio, 'loadavg': load}, indent=2))
     return 0
 
 
