@@ -149,17 +149,19 @@ def _positive(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None
 
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """The training run; returns the report it also writes to OUT/training_report.json."""
-    import torch
-    from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor
-
-    torch.manual_seed(args.seed)
-    rng = np.random.default_rng(args.seed)
+    # data errors first: they should not wait for torch and transformers to import
     class_map = load_class_map(config_path(args.class_map))
     height, width = args.size
     size = (width, height)
     train_set = [load_pair(s, size, class_map)
                  for s in read_split(args.train_list, args.data_root)]
     val_set = [load_pair(s, size, class_map) for s in read_split(args.val_list, args.data_root)]
+
+    import torch
+    from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor
+
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
     device = torch.device(args.device)
     if device.type == 'cuda' and not torch.cuda.is_available():
         raise ValueError(f'--device {args.device}: CUDA is not available')
