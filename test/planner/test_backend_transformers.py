@@ -209,6 +209,19 @@ def test_broken_checkpoint_is_a_backend_error(tmp_path: Path, tiny_qwen_dir: Pat
         TransformersBackend(str(broken))
 
 
+def test_missing_package_is_named(tiny_qwen_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import transformers
+
+    def needs_torchvision(*_: Any, **__: Any) -> Any:
+        raise ImportError('Qwen2VLVideoProcessor requires the Torchvision library but it was\n'
+                          'not found in your environment.')
+
+    monkeypatch.setattr(transformers.AutoProcessor, 'from_pretrained', needs_torchvision)
+    with pytest.raises(BackendError, match=r'package it needs is missing: .*Torchvision library'
+                       r' but it was not found'):
+        TransformersBackend(str(tiny_qwen_dir))
+
+
 def test_close_frees_and_refuses(tiny_mllama_dir: Path) -> None:
     backend = TransformersBackend(str(tiny_mllama_dir))
     backend.close()

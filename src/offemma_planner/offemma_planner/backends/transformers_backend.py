@@ -40,6 +40,10 @@ def _offline() -> bool:
     )
 
 
+def _one_line(exc: BaseException) -> str:
+    return ' '.join(str(exc).split())
+
+
 def _looks_like_path(model: str) -> bool:
     return model.startswith(('/', './', '../', '~')) or model.count('/') > 1 or '\\' in model
 
@@ -106,15 +110,18 @@ class TransformersBackend:
         except BackendError:
             raise
         except OSError as exc:
-            if _offline() or 'offline' in str(exc).lower() or 'connect' in str(exc).lower():
-                raise BackendError(f'{_not_local_message(model)} Cause: {exc}') from exc
-            raise BackendError(f'cannot load model {model!r}: {exc}') from exc
+            cause = _one_line(exc)
+            if _offline() or 'offline' in cause.lower() or 'connect' in cause.lower():
+                raise BackendError(f'{_not_local_message(model)} Cause: {cause}') from exc
+            raise BackendError(f'cannot load model {model!r}: {cause}') from exc
         except ImportError as exc:
             raise BackendError(
-                f'cannot load model {model!r}: a package it needs is missing: {exc}'
+                f'cannot load model {model!r}: a package it needs is missing: {_one_line(exc)}'
             ) from exc
         except Exception as exc:
-            raise BackendError(f'cannot load model {model!r}: {type(exc).__name__}: {exc}') from exc
+            raise BackendError(
+                f'cannot load model {model!r}: {type(exc).__name__}: {_one_line(exc)}'
+            ) from exc
         self._model.eval()
         tokenizer = getattr(self._processor, 'tokenizer', None)
         self._tokenizer = tokenizer if tokenizer is not None else self._processor
