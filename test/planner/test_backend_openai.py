@@ -368,3 +368,27 @@ def test_transformers_serve(transformers_serve: str, tiny_qwen_dir: Path,
     # transformers serve ignores n and answers one choice: two more requests, from the pool.
     assert [n for _, n in calls] == [3, 1, 1]
     assert all(name.startswith('openai-chain') for name, _ in calls[1:])
+
+
+def test_factory_and_planner_with_a_dead_server(monkeypatch: pytest.MonkeyPatch) -> None:
+    from offemma_msgs_py.config import load_node_params
+    from offemma_planner.backends import make_backend
+    from offemma_planner.planner import Planner
+    from offemma_planner.planner_config import PlannerConfig
+
+    port = free_port()
+    params = load_node_params('planner_node')
+    params.update({'backend': 'openai', 'openai.base_url': f'http://127.0.0.1:{port}/v1',
+                   'model': 'qwen2.5vl:7b', 'openai.timeout_s': 1.0, 'openai.retries': 1,
+                   'openai.api_key_env': 'OFFEMMA_TEST_KEY2', 'samples': 3})
+    monkeypatch.setenv('OFFEMMA_TEST_KEY2', 'sk-factory-secret')
+    config = PlannerConfig.from_params(params)
+    backend = make_backend(config)
+    assert isinstance(backend, OpenAIBackend)
+    assert (backend.base_url, backend.model, backend.timeout_s, backend.retries) == (
+        f'http://127.0.0.1:{port}/v1', 'qwen2.5vl:7b', 1.0, 1)
+    result = Planner(config, backend).plan([IMAGE], HISTORY, 42.0)  # never raises
+    assert result.trajectory is None
+    assert result.failure is not None and result.failure.startswith('backend_error')
+    assert f'127.0.0.1:{port}' in result.failure
+    assert 'sk-factory-secret' not in result.failure
