@@ -207,6 +207,10 @@ def test_broken_checkpoint_is_a_backend_error(tmp_path: Path, tiny_qwen_dir: Pat
     (broken / 'model.safetensors').write_bytes(b'not a safetensors file')
     with pytest.raises(BackendError, match='cannot load model'):
         TransformersBackend(str(broken))
+    (broken / 'model.safetensors').unlink()  # a directory without weights
+    with pytest.raises(BackendError, match='cannot load model') as caught:
+        TransformersBackend(str(broken))
+    assert 'not available locally' not in str(caught.value)
 
 
 def test_missing_package_is_named(tiny_qwen_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:

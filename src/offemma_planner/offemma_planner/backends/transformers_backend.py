@@ -111,7 +111,8 @@ class TransformersBackend:
             raise
         except OSError as exc:
             cause = _one_line(exc)
-            if _offline() or 'offline' in cause.lower() or 'connect' in cause.lower():
+            hub_trouble = _offline() or any(w in cause.lower() for w in ('offline', 'connect'))
+            if hub_trouble and not Path(source).expanduser().is_dir():
                 raise BackendError(f'{_not_local_message(model)} Cause: {cause}') from exc
             raise BackendError(f'cannot load model {model!r}: {cause}') from exc
         except ImportError as exc:
