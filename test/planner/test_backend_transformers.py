@@ -254,3 +254,28 @@ def test_planner_counts_garbage_as_parse_failures(which: str, request: pytest.Fi
     assert all(chain.failure for chain in result.chains)
     assert not any(str(chain.failure).startswith('backend_error') for chain in result.chains)
     assert result.backend == 'transformers'
+
+
+def test_loading_falls_back_when_device_map_or_attention_cannot_apply(
+        tiny_qwen_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import transformers
+
+    auto = transformers.AutoModelForImageTextToText
+    original = auto.from_pretrained
+    calls: list[dict[str, Any]] = []
+
+    def picky(source: str, **kwargs: Any) -> Any:
+        calls.append(kwargs)
+        if kwargs.get('attn_implementation') == 'sdpa':
+            raise ValueError('this model does not support attn_implementation="sdpa" yet')
+        if 'device_map' in kwargs:
+            raise ValueError('Using a `device_map` requires `accelerate`')
+        return original(source, **kwargs)
+
+    monkeypatch.setattr(auto, 'from_pretrained', picky)
+    backend = TransformersBackend(str(tiny_qwen_dir), device_map='cpu')
+    assert backend.attn_implementation == 'eager' and backend.device_map == 'cpu'
+    assert [c.get('attn_implementation') for c in calls] == ['sdpa', 'eager', 'eager']
+    assert 'device_map' not in calls[-1]
+    assert len(backend.generate(make_request(samples=2))) == 2
+    backend.close()
