@@ -269,3 +269,42 @@ def test_declared_defaults_equal_the_params_file() -> None:
         assert params[name] == param.default, name
         assert type(params[name]) is type(param.default), name
         assert param.description
+
+
+def test_network_backend_is_named_in_diagnostics(probe: Probe, tmp_path: Path) -> None:
+    """With a TorchScript stage 1 the node answers frames and says which network it runs."""
+    import torch
+
+    class Ground(torch.nn.Module):
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            logits = torch.zeros(x.shape[0], 4, x.shape[2], x.shape[3])
+            logits[:, 1] = 1.0  # everything traversable: stage 2 names the surfaces
+            return logits
+
+    weights = tmp_path / 'ground.pt'
+    torch.jit.script(Ground()).save(str(weights))
+    proc = start_node('-p', 'stage1.backend:=torchscript', '-p', f'stage1.weights:={weights}',
+                      '-p', 'stage1.class_map:=groups', '-p', 'stage1.input_width:=64',
+                      '-p', 'stage1.input_height:=64', '-p', 'diagnostics_period_s:=0.5',
+                      '-r', '__ns:=/net')
+    try:
+        probe.listen('n_labels', Image, '/net/offemma/segmentation/labels')
+        probe.listen('n_diag', DiagnosticArray, '/diagnostics', 50)
+        camera = probe.node.create_publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+        frame = raw_image(30, make_scene(WIDTH, HEIGHT).rgb)
+        assert probe.spin_until(lambda: (30, 'pylon_camera') in stamps(
+            probe.received['n_labels']), 60.0, lambda: camera.publish(frame))
+        assert probe.spin_until(lambda: any(
+            kv.key == 'stage1_backend' for a in probe.received['n_diag'] for s in a.status
+            for kv in s.values), 5.0)
+        backends = {kv.value for a in probe.received['n_diag'] for s in a.status
+                    for kv in s.values if kv.key == 'stage1_backend'}
+        assert any(b.startswith('torchscript ground.pt') for b in backends), backends
+        labels = next(m for m in probe.received['n_labels'] if m.header.stamp.sec == 30)
+        ids = set(np.frombuffer(bytes(labels.data), dtype=np.uint8).tolist())
+        legend = load_legend('legend.yaml')
+        assert legend.by_name('sky').id not in ids  # the network, not the heuristic, decided
+        assert legend.by_name('grass').id in ids
+    finally:
+        code, out = stop_node(proc, signal.SIGINT)
+    assert code == 0, out
