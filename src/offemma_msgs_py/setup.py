@@ -1,6 +1,7 @@
 """ament_python package offemma_msgs_py (colcon on Jazzy, pip in a venv)."""
 
 from glob import glob
+from os.path import isfile
 
 from setuptools import find_packages, setup
 
@@ -13,7 +14,7 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
-        (f'share/{PACKAGE}/config', sorted(glob('../../config/*.yaml'))),
+        (f'share/{PACKAGE}/config', [p for p in sorted(glob('../../config/*')) if isfile(p)]),
         (f'share/{PACKAGE}/config/prompts', sorted(glob('../../config/prompts/*'))),
     ],
     install_requires=['setuptools'],

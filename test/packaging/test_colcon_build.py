@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 COLCON = Path(sys.executable).with_name('colcon')
+REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config'
 PACKAGES = ('offemma_msgs_py', 'offemma_segment', 'offemma_planner')
 
 
@@ -19,8 +20,10 @@ def colcon_install(tmp_path_factory, repo_root):
     if not COLCON.exists():
         pytest.fail(f'colcon is part of the set-up (requirements.txt) but {COLCON} is missing')
     workspace = tmp_path_factory.mktemp('colcon_ws')
-    shutil.copytree(repo_root / 'src', workspace / 'src')
-    shutil.copytree(repo_root / 'config', workspace / 'config')
+    # as a user would: the repository cloned into the workspace's src/
+    checkout = workspace / 'src' / 'offemma'
+    shutil.copytree(repo_root / 'src', checkout / 'src')
+    shutil.copytree(repo_root / 'config', checkout / 'config')
     env = {k: v for k, v in os.environ.items() if k != 'OFFEMMA_CONFIG_DIR'}
     result = subprocess.run(
         [str(COLCON), 'build', '--base-paths', 'src', '--event-handlers', 'console_direct-'],
@@ -48,8 +51,11 @@ def test_launch_file_and_config_are_installed(colcon_install):
     share = colcon_install / 'offemma_planner' / 'share' / 'offemma_planner' / 'launch'
     assert any(share.glob('*.launch.py')), 'launch file not installed'
     config = colcon_install / 'offemma_msgs_py' / 'share' / 'offemma_msgs_py' / 'config'
-    for name in ('offemma.params.yaml', 'legend.yaml'):
-        assert (config / name).is_file()
+    shipped = sorted(p.relative_to(REPO_CONFIG).as_posix() for p in REPO_CONFIG.rglob('*')
+                     if p.is_file())
+    installed = sorted(p.relative_to(config).as_posix() for p in config.rglob('*')
+                       if p.is_file())
+    assert installed == shipped
 
 
 def test_installed_package_finds_its_installed_config(colcon_install):

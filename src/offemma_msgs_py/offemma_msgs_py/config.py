@@ -23,9 +23,11 @@ def config_dir() -> Path:
     if env:
         tried.append(Path(env))
     here = Path(__file__).resolve()
-    tried.extend(parent / 'config' for parent in here.parents)
-    # colcon (install/<pkg>/share/...) and pip (<prefix>/share/...) put data_files here
-    tried.extend(parent / 'share' / 'offemma_msgs_py' / 'config' for parent in here.parents)
+    for parent in here.parents:
+        # the repository's config/ for an editable install; the share/ that colcon
+        # (install/<pkg>/share/...) or pip (<prefix>/share/...) fills from data_files
+        tried.append(parent / 'config')
+        tried.append(parent / 'share' / 'offemma_msgs_py' / 'config')
     tried.append(Path(sys.prefix) / 'share' / 'offemma_msgs_py' / 'config')
     try:
         from ament_index_python.packages import get_package_share_directory
