@@ -193,7 +193,14 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
     """Replay one configuration into `out`; returns (exit status, table row, report)."""
     from .plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
     from .recorder import McapRecorder
-    from .runner import GraphProcess, ReplayError, ReplayNode, RunnerConfig, run_frames
+    from .runner import (
+        GraphProcess,
+        ReplayError,
+        ReplayNode,
+        RunnerConfig,
+        run_frames,
+        use_graph_transport,
+    )
 
     identity = _check_out(settings, out, run, index)
     planner = run.planner_params(settings.namespace)
@@ -236,6 +243,7 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
     progress = None
     try:
         if todo:
+            use_graph_transport()
             recorder = McapRecorder(mcap_path, settings.record_images) \
                 if settings.record_images != 'off' else None
             if not settings.external_graph:

@@ -5,7 +5,7 @@ with /clock (the graph runs on sim time), subscribes to every output, and hands 
 to the recorder. Two pacings:
 
 - lockstep: odometry up to the frame's stamp plus a look-ahead (so interpolation at the stamp
-  is covered; each burst waits until the graph has acknowledged it), /clock, then the frame;
+  is covered; long bursts are paced), /clock, then the frame;
   then wait for the planner's reasoning record for that stamp (it publishes one for every
   frame it handles, failed or skipped ones included) and its Path, or a timeout, which counts
   as a failure. Deterministic, nothing dropped.
@@ -232,6 +232,32 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     return Prediction(offsets=np.array(offsets), xy=np.array(xy))
 
 
+FASTDDS_PROFILE = 'fastdds_shm.xml'
+
+
+def use_graph_transport() -> str | None:
+    """Give this process the Fast DDS profile offemma-graph gives its nodes (shared memory
+    with segments that hold whole raw frames), unless the user chose one.
+
+    With the builtin transports our 512 KB shared-memory segment fills with image fragments
+    and small odometry samples wait for a repair (seconds); the planner then skips frames.
+    Must run before rclpy creates its first participant.
+    """
+    if os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or os.environ.get(
+            'FASTDDS_DEFAULT_PROFILES_FILE'):
+        return None
+    from offemma_msgs_py.config import config_dir
+
+    try:
+        profile = config_dir() / FASTDDS_PROFILE
+    except FileNotFoundError:
+        return None
+    if not profile.is_file():
+        return None
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    return str(profile)
+
+
 class ReplayNode:
     """The replay's rclpy node in its own context, spun by an executor thread."""
 
@@ -335,17 +361,15 @@ class ReplayNode:
         self.clock_pub.publish(msg)
         self._record(topic_names.CLOCK, msg, round(stamp_sec * 1e9))
 
-    def publish_odometry(self, msgs: Sequence[Any], wait_acked: bool = True) -> None:
-        from rclpy.duration import Duration
-
+    def publish_odometry(self, msgs: Sequence[Any], paced: bool = True) -> None:
+        """Publish odometry; a long burst goes out in small groups so that no sample is
+        overwritten in the writer's KEEP_LAST history before the graph has taken it."""
         for i, msg in enumerate(msgs):
             out = rclpy_odometry(msg)
             self.odom_pub.publish(out)
             self._record(topic_names.ODOMETRY, out, stamp_to_ns(out.header.stamp))
-            if wait_acked and (i + 1) % 40 == 0:
-                self.odom_pub.wait_for_all_acked(Duration(seconds=2.0))
-        if wait_acked and msgs:
-            self.odom_pub.wait_for_all_acked(Duration(seconds=2.0))
+            if paced and (i + 1) % 20 == 0:
+                time.sleep(0.01)
 
     def publish_frame(self, image: Any, info: Any | None) -> None:
         if info is not None:
@@ -470,7 +494,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         start = pointer
         while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
             pointer += 1
-        node.publish_odometry(odom[start:pointer], wait_acked=config.mode == 'lockstep')
+        node.publish_odometry(odom[start:pointer])
 
     def clock_to(ns: int) -> None:
         nonlocal clock_ns
@@ -531,7 +555,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         while pointer < len(odom) and odom_ns[pointer] <= ref.stamp_ns:
             sleep_until(odom_ns[pointer])
             clock_to(odom_ns[pointer])
-            node.publish_odometry(odom[pointer:pointer + 1], wait_acked=False)
+            node.publish_odometry(odom[pointer:pointer + 1], paced=False)
             pointer += 1
         sleep_until(ref.stamp_ns)
         clock_to(ref.stamp_ns)
@@ -544,6 +568,6 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     while pointer < len(odom) and odom_ns[pointer] <= last_ns:
         sleep_until(odom_ns[pointer])
         clock_to(odom_ns[pointer])
-        node.publish_odometry(odom[pointer:pointer + 1], wait_acked=False)
+        node.publish_odometry(odom[pointer:pointer + 1], paced=False)
         pointer += 1
     drain(block=True)
