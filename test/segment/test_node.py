@@ -308,3 +308,50 @@ def test_network_backend_is_named_in_diagnostics(probe: Probe, tmp_path: Path) -
     finally:
         code, out = stop_node(proc, signal.SIGINT)
     assert code == 0, out
+
+
+def test_slow_frames_are_dropped_not_queued() -> None:
+    """While the worker is busy, new frames overwrite the pending one and count as dropped;
+    the newest is segmented next."""
+    import threading
+
+    from offemma_segment.segment_node import SegmentNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = SegmentNode(context=context)
+    try:
+        seen: list[int] = []
+        release = threading.Event()
+        real_segment = node.pipeline.segment
+
+        def slow_segment(rgb: np.ndarray) -> Any:
+            seen.append(int(rgb[0, 0, 0]))
+            release.wait(10.0)
+            return real_segment(rgb)
+
+        node.pipeline.segment = slow_segment  # type: ignore[method-assign]
+        frames = [raw_image(40 + i, np.full((8, 8, 3), 10 * (i + 1), dtype=np.uint8))
+                  for i in range(5)]
+        node._on_image(frames[0])
+        deadline = time.monotonic() + 5.0
+        while not seen and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen == [10]  # the worker holds frame 0
+        for frame in frames[1:]:
+            node._on_image(frame)
+        assert node.dropped == 3  # frames 1-3 were overwritten while waiting
+        release.set()
+        deadline = time.monotonic() + 5.0
+        while node.processed < 2 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert seen == [10, 50] and node.processed == 2  # the newest, frame 4
+        status = node.status()
+        assert status['values']['frames_dropped'] == 3
+        assert status['values']['stage1_backend'] == 'builtin heuristic (no trained weights)'
+        assert status['level'] == 0
+    finally:
+        release.set()
+        node.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
