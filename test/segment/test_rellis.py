@@ -52,11 +52,16 @@ def test_evaluate_script_prints_the_table(rellis_example: Path, tmp_path: Path,
     overlay = tmp_path / 'overlay.png'
     code = main([str(rellis_example / f'{STEM}.jpg'), str(rellis_example / f'{STEM}.png'),
                  '--overlay', str(overlay), '--overlay-width', '320',
-                 '--overlay-colours', '64'])
+                 '--overlay-colours', '64', '--oracle-stage1'])
     out = capsys.readouterr().out
     assert code == 0
     assert '| group sky |' in out and '| surface puddle |' in out
     assert 'builtin heuristic (no trained weights)' in out
+    # the oracle run: stage 1 from the label itself, so its groups are nearly exact (the
+    # work runs at 320 px wide, so thin structures are lost in the upsampling)
+    oracle = out.split('ground-truth groups (oracle stage 1)')[1]
+    sky = float(oracle.split('| group sky |')[1].split('|')[0])
+    assert sky > 0.95
     assert overlay.is_file() and overlay.stat().st_size > 1000
     from PIL import Image
 

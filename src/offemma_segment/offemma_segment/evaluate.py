@@ -99,6 +99,18 @@ def score(result: SegmentationResult, label: np.ndarray, class_map: ClassMap,
                        timings_ms=result.timings_ms)
 
 
+class OracleStage1:
+    """Stage 1 replaced by the ground-truth groups: scores stage 2 on its own."""
+
+    name = 'ground-truth groups (oracle stage 1)'
+
+    def __init__(self, groups: np.ndarray) -> None:
+        self.groups = groups
+
+    def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+        return cv2.resize(self.groups, size, interpolation=cv2.INTER_NEAREST)
+
+
 def read_rgb(path: str | Path) -> np.ndarray:
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if image is None:
@@ -129,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--params', default=None, help='params file (segment_node section)')
     parser.add_argument('--class-map', default='rellis_to_groups.yaml',
                         help='dataset ids -> groups and surfaces (default: %(default)s)')
+    parser.add_argument('--oracle-stage1', action='store_true',
+                        help='also score stage 2 with the label\'s groups as stage 1')
     parser.add_argument('--overlay', default=None, help='also write the overlay here (PNG)')
     parser.add_argument('--overlay-width', type=int, default=960,
                         help='width of the written overlay (default: %(default)s)')
@@ -145,6 +159,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f'error: {exc}', file=sys.stderr)
         return 1
     print(scores.table())
+    if args.oracle_stage1:
+        label = read_label(args.label)
+        oracle = VisualPromptPipeline(pipeline.config,
+                                      stage1=OracleStage1(class_map.groups(label)))
+        oracle_scores = score(oracle.segment(read_rgb(args.image)), label, class_map,
+                              oracle.legend)
+        print()
+        print(oracle_scores.table())
     if args.overlay:
         height = round(result.overlay.shape[0] * args.overlay_width / result.overlay.shape[1])
         small = cv2.resize(result.overlay, (args.overlay_width, height),
