@@ -1,0 +1,98 @@
+"""Reports and matrix files, without ROS: torn frames.jsonl lines, tables, row parsing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from offemma_planner.replay import report as rep
+from offemma_planner.replay.cli import RunSpec, UsageError
+from offemma_planner.replay.matrix import load_matrix
+
+
+def test_frame_log_appends_and_a_torn_line_is_cut_on_resume(tmp_path: Path):
+    path = tmp_path / 'frames.jsonl'
+    with rep.FrameLog(path) as log:
+        log.append({'index': 0, 'l2_avg': 0.5})
+        log.append({'index': 1, 'l2_avg': None})
+    with open(path, 'a', encoding='utf-8') as stream:
+        stream.write('{"index": 2, "l2_a')           # a crash in the middle of a write
+    assert [r['index'] for r in rep.read_frames(path)] == [0, 1]
+    assert path.read_text().count('\n') == 2          # reading alone changes nothing
+    rep.read_frames(path, repair=True)
+    with rep.FrameLog(path) as log:
+        log.append({'index': 2})
+    assert [r['index'] for r in rep.read_frames(path)] == [0, 1, 2]
+    assert all(json.loads(line) for line in path.read_text().splitlines())
+
+
+def summary(l2: float, rate: float) -> dict:
+    return {'l2_1s': l2, 'l2_2s': l2 * 2, 'l2_3s': l2 * 3, 'l2_avg': l2 * 2,
+            'l2_mean_1s': l2, 'l2_mean_2s': l2, 'l2_mean_3s': l2, 'l2_mean_avg': l2,
+            'failure_rate': rate, 'frames_scored': 10, 'frames_total': 11, 'frames_no_gt': 1,
+            'failures': 1, 'parse_failures': 1, 'timeouts': 0,
+            'failure_reasons': {'no_valid_chain: no_list x5': 1}}
+
+
+def test_tables_name_the_backend_and_follow_the_paper_layouts():
+    rows = [rep.TableRow('a', 'cot', 'raw', 'kinematic', 'constant', summary(0.5, 0.1)),
+            rep.TableRow('b', 'cot-sc', 'overlay', 'transformers', 'Qwen/Qwen2.5-VL-7B-Instruct',
+                         summary(0.25, 0.0656))]
+    t1 = rep.table1(rows, (1.0, 2.0, 3.0)).splitlines()
+    assert t1[0].startswith('| Method | Backend | Model |')
+    assert t1[2] == ('| CoT | kinematic | constant | raw | 0.50 | 1.00 | 1.50 | 1.00 | 10.00 '
+                     '| 10 |')
+    assert '| COT-SC | transformers | Qwen/Qwen2.5-VL-7B-Instruct | overlay |' in t1[3]
+    assert '6.56' in t1[3]
+    t3 = rep.table3(rows, (1.0, 2.0, 3.0)).splitlines()
+    assert t3[2].startswith('| - | - | 0.50 |') and t3[2].endswith('kinematic / constant |')
+    assert t3[3].startswith('| ✓ | ✓ | 0.25 |')
+    md = rep.render_markdown(rows, (1.0, 2.0, 3.0), 'title')
+    assert 'Mean-up-to-t' in md and 'no_valid_chain: no_list x5 x1' in md
+    csv_text = rep.frames_csv([{'index': 0, 'status': 'ok', 'l2': {'l2_1s': 0.1, 'l2_2s': 0.2,
+                                                                   'l2_3s': 0.3},
+                                'l2_avg': 0.2, 'l2_mean': None, 'l2_mean_avg': None}],
+                              (1.0, 2.0, 3.0))
+    header, line = csv_text.splitlines()
+    assert header.split(',')[-8:-4] == ['l2_1s', 'l2_2s', 'l2_3s', 'l2_avg']
+    assert line.split(',')[-8:-4] == ['0.1000', '0.2000', '0.3000', '0.2000']
+
+
+def test_versions_report_packages_and_commit():
+    info = rep.versions()
+    assert info['packages']['rosbags']
+    assert 'python' in info
+
+
+def test_matrix_rows(tmp_path: Path):
+    path = tmp_path / 'm.yaml'
+    path.write_text('common: {backend: kinematic}\n'
+                    'rows:\n'
+                    '  - {name: plain, method: cot, vp: off}\n'
+                    '  - {name: full, method: cot-sc, vp: on, samples: 3,'
+                    ' set: ["planner_node:fusion.rule=robust"]}\n')
+    rows = load_matrix(path, RunSpec(sets=('segment_node:stage2.clusters=3',)))
+    assert [r.name for r in rows] == ['plain', 'full']
+    assert rows[0].visual_prompt == 'raw' and rows[0].backend == 'kinematic'
+    assert rows[1].visual_prompt == 'overlay' and rows[1].samples == 3
+    assert rows[1].sets == ('segment_node:stage2.clusters=3', 'planner_node:fusion.rule=robust')
+    args = rows[0].graph_args('')
+    assert '--no-segment' in args and 'planner_node:visual_prompt=raw' in args
+    assert '--no-segment' not in rows[1].graph_args('ns')
+    assert rows[1].planner_params()['fusion.rule'] == 'robust'
+
+
+@pytest.mark.parametrize('text, message', [
+    ('rows: []\n', 'non-empty list of rows'),
+    ('rows:\n  - {name: a, methd: cot}\n', 'unknown keys methd'),
+    ('rows:\n  - {name: a, method: cot5}\n', "method 'cot5'"),
+    ('rows:\n  - {name: a}\n  - {name: a}\n', 'must be unique'),
+    ('rows:\n  - {name: "a/b"}\n', 'must be unique'),
+])
+def test_bad_matrix_files(tmp_path: Path, text: str, message: str):
+    path = tmp_path / 'bad.yaml'
+    path.write_text(text)
+    with pytest.raises(UsageError, match=message):
+        load_matrix(path, RunSpec())
