@@ -124,8 +124,8 @@ def _stats(rgb: tuple[int, int, int]) -> ClusterStats:
     (GRASS_RGB, GRASS), ((40, 110, 30), GRASS), ((95, 140, 40), GRASS),
     (TRACK_RGB, DIRT_MUD), ((90, 70, 50), DIRT_MUD), ((60, 55, 50), DIRT_MUD),
     ((160, 120, 80), DIRT_MUD),
-    (PUDDLE_RGB, PUDDLE), ((200, 205, 210), PUDDLE), ((110, 140, 170), PUDDLE),
-    ((128, 128, 128), OTHER),
+    (PUDDLE_RGB, PUDDLE), ((180, 205, 215), PUDDLE), ((110, 140, 170), PUDDLE),
+    ((128, 128, 128), OTHER), ((170, 170, 172), OTHER), ((85, 85, 88), OTHER),
 ])
 def test_surface_names_follow_colour(rgb: tuple[int, int, int], name: str) -> None:
     assert name_surface(_stats(rgb)) == name
@@ -211,3 +211,27 @@ def test_any_image_gives_valid_outputs(pipeline: VisualPromptPipeline, height: i
     assert result.overlay.shape == result.mask.shape == (height, width, 3)
     known = {label.id for label in pipeline.legend.labels}
     assert set(np.unique(result.labels).tolist()) <= known
+
+
+def test_overcast_sky_and_concrete_road(pipeline: VisualPromptPipeline) -> None:
+    """A grey sky is still sky; a bright neutral road is other_traversable, not a puddle."""
+    import cv2
+
+    height, width, horizon = 300, 480, 110
+    rows, cols = np.arange(height)[:, None], np.arange(width)[None, :]
+    sky = np.broadcast_to(rows < horizon, (height, width))
+    road = ~sky & (np.abs(cols - width / 2) < 0.04 * width + (rows - horizon) * 0.45 * width
+                   / height)
+    rgb = np.zeros((height, width, 3), dtype=np.float32)
+    rgb[sky] = (205, 208, 212)
+    rgb[~sky] = (70, 150, 40)
+    rgb[road] = (165, 165, 168)
+    rgb += np.random.default_rng(1).normal(0.0, 5.0, rgb.shape)
+    labels = pipeline.segment(np.clip(rgb, 0, 255).astype(np.uint8)).labels
+
+    def core(mask: np.ndarray) -> np.ndarray:
+        return cv2.erode(mask.astype(np.uint8), np.ones((15, 15), np.uint8)).astype(bool)
+
+    assert label_share(pipeline, labels, core(road), OTHER) > 0.95
+    assert label_share(pipeline, labels, core(sky), 'sky') > 0.95
+    assert label_share(pipeline, labels, core(~sky & ~road), GRASS) > 0.95

@@ -45,20 +45,22 @@ def name_surface(stats: ClusterStats) -> str:
     """The surface a mean colour looks like.
 
     - green hue with real chroma -> grass;
-    - blue-ish, or bright and nearly colourless (a reflection of the sky) -> puddle;
-    - dark (wet soil), or coloured but not green, or warm (brown/yellow hue) -> dirt_mud;
-    - anything else (neutral mid grey: gravel, concrete, asphalt) -> other_traversable.
+    - blue-ish, or bright with the faint cool tint of a sky reflection -> puddle;
+    - dark with some colour (wet soil), coloured but not green, or brown/yellow -> dirt_mud;
+    - neutral grey, dark or bright (asphalt, gravel, concrete) -> other_traversable.
+    Bright neutral grey (concrete) and a puddle reflecting an overcast sky look alike; the
+    tint decides, so a puddle under a colourless sky may come out as other_traversable.
     """
     chroma, hue, lightness = stats.chroma, stats.hue_deg, stats.lightness
     if chroma >= 16.0 and 100.0 <= hue <= 185.0:
         return GRASS
     if lightness >= 40.0 and chroma >= 6.0 and 195.0 <= hue <= 300.0:
         return PUDDLE
-    if lightness >= 58.0 and chroma < 16.0:
+    if lightness >= 58.0 and 5.0 <= chroma < 16.0 and 150.0 <= hue <= 300.0:
         return PUDDLE
-    if lightness < 45.0 or (lightness < 58.0 and chroma >= 6.0):
-        return DIRT_MUD
-    if chroma >= 8.0 and 20.0 <= hue < 100.0:
+    if chroma < 4.0 or (lightness >= 58.0 and chroma < 6.0):
+        return OTHER
+    if lightness < 58.0 or (chroma >= 8.0 and 20.0 <= hue < 100.0):
         return DIRT_MUD
     return OTHER
 
