@@ -77,6 +77,12 @@ def test_stage2_off_leaves_traversable_unsplit(scene: Scene) -> None:
         assert label_share(pipeline, labels, scene.regions[name], OTHER) > 0.95
 
 
+def test_non_contiguous_input(pipeline: VisualPromptPipeline, scene: Scene,
+                              result: SegmentationResult) -> None:
+    bgr = np.ascontiguousarray(scene.rgb[:, :, ::-1])
+    assert np.array_equal(pipeline.segment(bgr[:, :, ::-1]).labels, result.labels)
+
+
 def test_deterministic_for_a_seed(pipeline: VisualPromptPipeline, scene: Scene,
                                   result: SegmentationResult) -> None:
     assert np.array_equal(pipeline.segment(scene.rgb).labels, result.labels)

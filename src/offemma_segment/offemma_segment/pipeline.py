@@ -171,6 +171,7 @@ class VisualPromptPipeline:
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.size == 0:
             raise ValueError(f'expected a non-empty HxWx3 uint8 RGB image, got {rgb.dtype} '
                              f'{rgb.shape}')
+        rgb = np.ascontiguousarray(rgb)  # views such as bgr[:, :, ::-1] are fine too
         timings: dict[str, float] = {}
         cfg = self.config
         height, width = rgb.shape[:2]
@@ -178,7 +179,9 @@ class VisualPromptPipeline:
         work_size = (work_w, max(1, round(height * work_w / width)))
 
         start = time.perf_counter()
-        groups = self.stage1.segment(rgb, work_size)
+        groups = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
+        if groups.shape != (work_size[1], work_size[0]):
+            groups = cv2.resize(groups, work_size, interpolation=cv2.INTER_NEAREST)
         timings['stage1'] = _ms_since(start)
 
         start = time.perf_counter()
