@@ -179,7 +179,7 @@ class VisualPromptPipeline:
         work_size = (work_w, max(1, round(height * work_w / width)))
 
         start = time.perf_counter()
-        groups = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
+        groups: np.ndarray = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
         if groups.shape != (work_size[1], work_size[0]):
             groups = cv2.resize(groups, work_size, interpolation=cv2.INTER_NEAREST)
         timings['stage1'] = _ms_since(start)
