@@ -50,10 +50,11 @@ def request(samples: int, seed: int, max_new_tokens: int) -> Any:
         max_new_tokens=max_new_tokens, temperature=0.7, top_p=0.9, seed=seed)
 
 
-def timed(function: Any) -> float:
-    start = time.perf_counter()
+def timed(function: Any) -> tuple[float, float]:
+    """(wall ms, process CPU ms): CPU time is the steadier one on a shared machine."""
+    wall, cpu = time.perf_counter(), time.process_time()
     function()
-    return (time.perf_counter() - start) * 1e3
+    return (time.perf_counter() - wall) * 1e3, (time.process_time() - cpu) * 1e3
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -95,31 +96,38 @@ def main(argv: list[str] | None = None) -> int:
         batched()
         sequential()  # warm-up of both
         runs: dict[str, list[float]] = {'batched': [], 'sequential': []}
+        cpu_runs: dict[str, list[float]] = {'batched': [], 'sequential': []}
         for _ in range(args.repeats):  # interleaved, so drift hits both alike
-            runs['batched'].append(timed(batched))
-            runs['sequential'].append(timed(sequential))
+            for mode, function in (('batched', batched), ('sequential', sequential)):
+                wall_ms, cpu_ms = timed(function)
+                runs[mode].append(wall_ms)
+                cpu_runs[mode].append(cpu_ms)
         backend.close()
 
     medians = {mode: statistics.median(times) for mode, times in runs.items()}
+    cpu_medians = {mode: statistics.median(times) for mode, times in cpu_runs.items()}
     ratio = medians['sequential'] / medians['batched']
+    cpu_ratio = cpu_medians['sequential'] / cpu_medians['batched']
     device = 'cuda' if torch.cuda.is_available() else 'cpu'
     print(f'\nN = {n} chains x {tokens} new tokens, {args.repeats} runs, model '
           f'{"tiny random Qwen2.5-VL" if not args.model else args.model}, {device}, '
           f'torch threads {torch.get_num_threads()}, {os.cpu_count()} CPUs\n')
-    print('| mode | median ms | min ms | max ms | ms per chain |')
+    print('| mode | median wall ms | min wall ms | wall ms per chain | median CPU ms |')
     print('| --- | ---: | ---: | ---: | ---: |')
     for mode, times in runs.items():
-        print(f'| {mode} ({1 if mode == "batched" else n} generate call'
-              f'{"s" if mode != "batched" else ""}) | {medians[mode]:.1f} | {min(times):.1f} | '
-              f'{max(times):.1f} | {medians[mode] / n:.1f} |')
+        calls = '1 generate call' if mode == 'batched' else f'{n} generate calls'
+        print(f'| {mode} ({calls}) | {medians[mode]:.1f} | {min(times):.1f} | '
+              f'{medians[mode] / n:.1f} | {cpu_medians[mode]:.1f} |')
     load = os.getloadavg()
-    print(f'\nsequential / batched = {ratio:.2f}x (load average {load[0]:.1f} over 1 min)')
+    print(f'\nsequential / batched = {ratio:.2f}x wall, {cpu_ratio:.2f}x CPU '
+          f'(load average {load[0]:.1f} over 1 min)')
     if args.json:
         Path(args.json).write_text(json.dumps({
             'chains': n, 'max_new_tokens': tokens, 'repeats': args.repeats,
             'model': args.model or 'tiny-qwen2_5_vl', 'device': device,
             'machine': platform.platform(), 'cpus': os.cpu_count(), 'runs_ms': runs,
-            'median_ms': medians, 'ratio': ratio, 'loadavg': load}, indent=2))
+            'median_ms': medians, 'ratio': ratio, 'cpu_runs_ms': cpu_runs,
+            'median_cpu_ms': cpu_medians, 'cpu_ratio': cpu_ratio, 'loadavg': load}, indent=2))
     return 0
 
 
