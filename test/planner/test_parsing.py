@@ -181,7 +181,8 @@ def test_random_unicode_never_raises(text: str, n: int) -> None:
 
 _TOKENS = st.sampled_from(['[', ']', '(', ')', ',', ';', ' ', '\n', '|', '-', '+', '.', 'e',
                            '1', '0', '9', '3.5', 'nan', 'inf', 'v=', 'c:', 'm/s', '```',
-                           '1e999', '-0.1', '*', 'Step 1:', '2.'])
+                           '1e999', '-0.1', '*', 'Step 1:', '2.', ' 1)', ' t=1s:', '`', '"',
+                           '->', 'speed (', '| v | c |\n', '| 1 | 2 |\n'])
 
 
 @settings(max_examples=400, deadline=None)
@@ -206,3 +207,21 @@ def test_any_formatted_answer_after_prose_parses_back(actions: list, prose: str)
     result = parse_actions(text, len(actions))
     assert result.failure is None, (text, result.detail)
     assert np.allclose(result.actions, actions, rtol=1e-8, atol=1e-12)
+
+
+@pytest.mark.parametrize('gap', [' 1)', ' t=1s:', ' 1.', '  1)', ' step 1:', ' 1 ', ', ,'])
+def test_ambiguous_gaps_between_pairs_do_not_backtrack(gap: str) -> None:
+    text = ('(1, 0)' + (gap * 60)[:58] + 'x') * 1500
+    start = time.perf_counter()
+    assert parse_actions(text, 5).failure is ParseFailure.TOO_FEW_PAIRS
+    assert time.perf_counter() - start < 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(_TOKENS, min_size=1, max_size=30),
+       st.integers(min_value=200, max_value=5000))
+def test_repeated_patterns_stay_fast(tokens: list[str], repeat: int) -> None:
+    text = (''.join(tokens) * repeat)[:2 * MAX_CHARS]
+    start = time.perf_counter()
+    parse_actions(text, 5)
+    assert time.perf_counter() - start < 2.0

@@ -27,10 +27,11 @@ _PAIR = re.compile(
     + _LABEL + r'(' + _NUM + r')' + _UNIT + r'\s{0,10}[\])]',
     re.IGNORECASE)
 # What may stand between two pairs of one list: separators, bullets, arrows, quotes and
-# backticks, outer brackets, table bars, and list numbering such as "2." or "Step 3:"
-# (checked only on short gaps).
-_JOINER = re.compile(r'(?:[\s,;\-*\u2022\u2192\[\]()|>`"\']'
-                     r'|(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):])*', re.IGNORECASE)
+# backticks, outer brackets, table bars, and list numbering such as "2." or "Step 3:".
+# Checked only on short gaps, and without a repeated alternation (which could backtrack
+# exponentially): numbering is removed first, then every character left must be a separator.
+_NUMBERING = re.compile(r'(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):]', re.IGNORECASE)
+_SEPARATORS = frozenset(',;-*\u2022\u2192[]()|>`"\'')
 _MAX_GAP = 60
 _TABLE_ROW = re.compile(r'^\s{0,8}\|(.*)\|\s*$')
 _NUM_CELL = re.compile(r'\s*(' + _NUM + r')' + _UNIT + r'\s*', re.IGNORECASE)
@@ -97,14 +98,18 @@ class _Candidate:
     pairs: list[tuple[str, str]]
 
 
+def _is_joiner(gap: str) -> bool:
+    return all(ch in _SEPARATORS or ch.isspace() for ch in _NUMBERING.sub('', gap))
+
+
 def _bracket_lists(text: str) -> list[_Candidate]:
     """Runs of consecutive bracketed pairs, in text order."""
     runs: list[_Candidate] = []
     current: list[tuple[str, str]] = []
     last_end = -1
     for match in _PAIR.finditer(text):
-        joined = (0 <= match.start() - last_end <= _MAX_GAP and last_end >= 0
-                  and _JOINER.fullmatch(text, last_end, match.start()) is not None)
+        joined = last_end >= 0 and match.start() - last_end <= _MAX_GAP \
+            and _is_joiner(text[last_end:match.start()])
         if current and not joined:
             runs.append(_Candidate(last_end, current))
             current = []
@@ -128,6 +133,7 @@ def _table_lists(text: str) -> list[_Candidate]:
     """Markdown tables: a header naming speed and curvature columns, or two-number rows."""
     runs: list[_Candidate] = []
     headers: list[str] | None = None
+    named: tuple[int | None, int | None] = (None, None)
     pairs: list[tuple[str, str]] = []
     end = 0
     offset = 0
@@ -152,11 +158,11 @@ def _table_lists(text: str) -> list[_Candidate]:
         if not any(numbers):
             close()
             headers = cells
+            named = (_column(headers, ('speed', 'velocity'), 'v'), _column(headers, ('curv',), 'c'))
             continue
         v_col = c_col = None
         if headers is not None and len(headers) == len(cells):
-            v_col = _column(headers, ('speed', 'velocity'), 'v')
-            c_col = _column(headers, ('curv',), 'c')
+            v_col, c_col = named
         if v_col is None or c_col is None:
             numeric = [i for i, m in enumerate(numbers) if m]
             if len(numeric) != 2:
