@@ -214,3 +214,16 @@ def test_training_from_a_local_checkpoint(tmp_path: Path) -> None:
                                                 'obstacle'}
     report = json.loads((out / 'training_report.json').read_text())
     assert report['source'] == f'checkpoint {init}'
+
+
+def test_training_rejects_a_colour_label(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """RELLIS ships colour label PNGs too; the raw-id ones are needed, and the error says so."""
+    image, label = tmp_path / 'a.jpg', tmp_path / 'a_color.png'
+    cv2.imwrite(str(image), make_scene(64, 64).rgb)
+    cv2.imwrite(str(label), make_scene(64, 64).rgb)
+    (tmp_path / 'x.lst').write_text('a.jpg a_color.png\n')
+    code = train_main(['--train-list', str(tmp_path / 'x.lst'), '--val-list',
+                       str(tmp_path / 'x.lst'), '--out', str(tmp_path / 'o'), '--arch', 'tiny'])
+    assert code == 1
+    assert 'a_color.png: not a single-channel 8-bit label image' in capsys.readouterr().err

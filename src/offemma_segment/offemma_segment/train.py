@@ -133,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument('--lr', type=float, default=6e-5)
     parser.add_argument('--weight-decay', type=float, default=0.01)
     parser.add_argument('--device', default='cpu', help='cpu, cuda, cuda:N')
+    parser.add_argument('--no-flip', dest='flip', action='store_false',
+                        help='no random left-right mirroring of training images')
     parser.add_argument('--seed', type=int, default=0)
     return parser
 
@@ -153,9 +155,11 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     class_map = load_class_map(config_path(args.class_map))
     height, width = args.size
     size = (width, height)
-    train_set = [load_pair(s, size, class_map)
-                 for s in read_split(args.train_list, args.data_root)]
-    val_set = [load_pair(s, size, class_map) for s in read_split(args.val_list, args.data_root)]
+    # the lists are checked whole now; the pixels are read batch by batch (a RELLIS-3D split
+    # does not fit in memory at training size)
+    train_set = read_split(args.train_list, args.data_root)
+    val_set = read_split(args.val_list, args.data_root)
+    load_pair(train_set[0], size, class_map)  # fail early on an unreadable first pair
 
     import torch
     from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor
@@ -198,7 +202,12 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         order = rng.permutation(len(train_set))
         epoch_losses = []
         for first in range(0, len(order), args.batch_size):
-            pixels, targets = batch([train_set[i] for i in order[first:first + args.batch_size]])
+            items = [load_pair(train_set[i], size, class_map)
+                     for i in order[first:first + args.batch_size]]
+            if args.flip:  # left-right mirror: the groups do not care about sides
+                items = [(rgb[:, ::-1].copy(), target[:, ::-1].copy())
+                         if rng.random() < 0.5 else (rgb, target) for rgb, target in items]
+            pixels, targets = batch(items)
             loss = model(pixel_values=pixels, labels=targets).loss
             optimizer.zero_grad()
             loss.backward()
@@ -212,7 +221,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     matrix = np.zeros((len(GROUPS), len(GROUPS)), dtype=np.int64)
     with torch.inference_mode():
         for first in range(0, len(val_set), args.batch_size):
-            items = val_set[first:first + args.batch_size]
+            items = [load_pair(sample, size, class_map)
+                     for sample in val_set[first:first + args.batch_size]]
             pixels, _ = batch(items)
             logits = torch.nn.functional.interpolate(model(pixel_values=pixels).logits,
                                                      size=(height, width), mode='bilinear',
