@@ -8,6 +8,7 @@ tokens. Prints a Markdown table of medians over --repeats runs (after one warm-u
 
     .venv/bin/python bench/bench_batched_sampling.py [--chains 5] [--max-new-tokens 64]
                                                      [--repeats 7] [--model DIR] [--json OUT]
+                                                     [--threads T]
 
 Without --model it builds the tiny random-weight Qwen2.5-VL of the test suite in a temporary
 directory (a few seconds); with --model it loads that checkpoint directory or cached hub id.
@@ -64,9 +65,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--repeats', type=int, default=7)
     parser.add_argument('--model', default='', help='checkpoint dir or hub id (default: tiny)')
     parser.add_argument('--json', default='', help='also write the figures to this file')
+    parser.add_argument('--threads', type=int, default=0, help='torch CPU threads (0: default)')
     args = parser.parse_args(argv)
 
     import torch
+
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
 
     from offemma_planner.backends.transformers_backend import TransformersBackend
 
