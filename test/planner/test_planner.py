@@ -27,7 +27,7 @@ from offemma_planner.backends import (
     KinematicBackend,
     make_backend,
 )
-from offemma_planner.planner import TIMING_KEYS
+from offemma_planner.planner import RECORD_TEXT_CHARS, TIMING_KEYS
 
 HISTORY = EgoHistory(times=(-2.0, -1.0, 0.0), speeds=(1.8, 1.9, 2.0),
                      curvatures=(0.0, 0.02, 0.05), complete=True)
@@ -215,6 +215,25 @@ def test_record_passes_the_reasoning_schema() -> None:
     assert decoded['chains'][0]['actions'] == [[2.0, 0.0]] * 5
     assert decoded['prompt_hash'] == result.prompt_hash
     assert json.loads(encode_reasoning(record))['timings_ms']['total'] > 0
+
+
+def test_overflowing_trajectories_fail_the_chain_not_the_frame() -> None:
+    huge = '[(1e308, 0), (1e308, 0), (1e308, 0), (1e308, 0), (1e308, 0)]'
+    planner = make_planner(ScriptedBackend([huge, STRAIGHT]), samples=2,
+                           limits_max_speed_mps=100.0)
+    planner.limits = dataclasses.replace(planner.limits, max_speed=1e308)  # no limit at all
+    result = planner.plan([], HISTORY, 1.0)
+    assert result.chains[0].failure.startswith('non_finite')
+    assert np.allclose(result.trajectory, integrate_actions([(2.0, 0.0)] * 5, 1.0))
+
+
+def test_huge_replies_are_cut_in_the_record() -> None:
+    reply = 'x' * (RECORD_TEXT_CHARS + 500) + STRAIGHT
+    result = make_planner(ScriptedBackend([reply]), method='cot').plan([], HISTORY, 1.0)
+    assert result.ok and result.chains[0].text == reply
+    text = result.to_record('base_link')['chains'][0]['text']
+    assert text.startswith(f'[{500 + len(STRAIGHT)} characters cut] ')
+    assert text.endswith(STRAIGHT)
 
 
 def test_non_finite_stamp_is_a_failure_not_an_exception() -> None:

@@ -24,13 +24,16 @@ from .backends.base import Backend, BackendError, GenerationRequest
 from .cot_sc import fuse_cot_sc_result
 from .history import EgoHistory
 from .kinematics import integrate_actions
-from .parsing import ActionLimits, ParseFailure, parse_actions
+from .parsing import MAX_CHARS, ActionLimits, ParseFailure, parse_actions
 from .planner_config import PlannerConfig
 from .prompts import Prompt, PromptTemplates, build_prompt, load_templates
 
 _log = logging.getLogger(__name__)
 
 TIMING_KEYS = ('prompt', 'generate', 'parse', 'integrate', 'fuse', 'total')
+#: A chain's text in the reasoning record is cut to its last this many characters (the
+#: parser reads no more either); a RecordingBackend keeps the full replies.
+RECORD_TEXT_CHARS = MAX_CHARS
 
 
 @dataclass(frozen=True)
@@ -45,7 +48,11 @@ class ChainResult:
     kept: bool = False
 
     def to_record(self) -> dict[str, Any]:
-        return {'index': self.index, 'text': self.text,
+        text = self.text
+        if len(text) > RECORD_TEXT_CHARS:
+            text = (f'[{len(text) - RECORD_TEXT_CHARS} characters cut] '
+                    + text[-RECORD_TEXT_CHARS:])
+        return {'index': self.index, 'text': text,
                 'actions': [list(a) for a in self.actions] if self.actions is not None else None,
                 'trajectory': _xy_list(self.trajectory), 'failure': self.failure,
                 'kept': self.kept}
@@ -194,8 +201,14 @@ class Planner:
         timings['parse'] = (time.perf_counter() - t0) * 1e3
 
         t0 = time.perf_counter()
-        trajectories = [integrate_actions(a, dt) if a is not None else None
-                        for _, a, _ in parsed]
+        trajectories: list[np.ndarray | None] = []
+        for i, (text, actions, _failure) in enumerate(parsed):
+            with np.errstate(over='ignore', invalid='ignore'):  # checked just below
+                xy = integrate_actions(actions, dt) if actions is not None else None
+            if xy is not None and not np.all(np.isfinite(xy)):
+                parsed[i] = (text, actions, 'non_finite: the trajectory overflows')
+                xy = None
+            trajectories.append(xy)
         timings['integrate'] = (time.perf_counter() - t0) * 1e3
 
         t0 = time.perf_counter()
