@@ -173,7 +173,7 @@ def test_training_command_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixtu
     assert len(losses) == 4 and losses[-1] < losses[0]
     assert set(report['val_iou']) == {'sky', 'traversable', 'non_traversable', 'obstacle'}
     # it learned something real: the sky (the largest, simplest group) is found on held-out
-    # images (measured 0.89 after 4 epochs; a random head scores about 0.25)
+    # images (measured 0.89 after 4 epochs)
     assert report['val_iou']['sky'] > 0.5
     assert 'validation IoU: sky' in printed
     # the checkpoint loads into stage 1 and labels a frame
