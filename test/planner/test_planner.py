@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
 import sys
 import types
 from pathlib import Path
@@ -305,3 +306,13 @@ def test_record_then_replay_gives_the_same_plans(tmp_path: Path) -> None:
         assert np.array_equal(again.trajectory, before.trajectory)
     missing = replay.plan([IMAGE], HISTORY, 99.0)
     assert missing.failure.startswith('backend_error')
+
+
+def test_importing_the_core_and_the_kinematic_path_needs_no_torch() -> None:
+    code = ('import sys\n'
+            'import offemma_planner, offemma_planner.backends\n'
+            'from offemma_planner import PlannerConfig\n'
+            'offemma_planner.backends.make_backend(PlannerConfig())\n'
+            'heavy = [m for m in ("torch", "transformers", "rclpy") if m in sys.modules]\n'
+            'assert not heavy, heavy\n')
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)

@@ -13,12 +13,13 @@ def file_params() -> dict:
     return load_node_params('planner_node')
 
 
-def test_every_parameter_of_the_file_is_declared_with_its_default(file_params: dict) -> None:
-    declared = {spec.name: spec.default for spec in PLANNER_PARAMETERS}
-    assert set(file_params) <= set(declared), set(file_params) - set(declared)
-    for name, value in file_params.items():
-        assert declared[name] == value, name
-        assert type(declared[name]) is type(value), name
+def test_every_parameter_is_in_the_file_with_its_default(file_params: dict) -> None:
+    # The file may also hold parameters only the node reads (node_params.py); the planner
+    # core's own must all be there, with the same value and type.
+    for spec in PLANNER_PARAMETERS:
+        assert spec.name in file_params, spec.name
+        assert file_params[spec.name] == spec.default, spec.name
+        assert type(file_params[spec.name]) is type(spec.default), spec.name
 
 
 def test_declared_parameters_unpack_and_describe() -> None:
