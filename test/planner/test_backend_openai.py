@@ -53,9 +53,11 @@ Reply = tuple[int, Any]  # (HTTP status, JSON body)
 class FakeServer:
     """A loopback chat-completions server answering with a scripted function."""
 
-    def __init__(self, answer: Callable[[dict[str, Any], int], Reply], delay_s: float = 0.0):
+    def __init__(self, answer: Callable[[dict[str, Any], int], Reply], delay_s: float = 0.0,
+                 trickle_s: float = 0.0):
         self.answer = answer
         self.delay_s = delay_s
+        self.trickle_s = trickle_s  # pause between body bytes: a server that never finishes
         self.bodies: list[dict[str, Any]] = []
         self.headers: list[dict[str, str]] = []
         self.active = 0
@@ -84,7 +86,14 @@ class FakeServer:
                     self.send_header('Content-Type', 'application/json')
                     self.send_header('Content-Length', str(len(data)))
                     self.end_headers()
-                    self.wfile.write(data)
+                    if fake.trickle_s:
+                        for index in range(len(data)):
+                            self.wfile.write(data[index:index + 1])
+                            self.wfile.flush()
+                            if fake.release.wait(fake.trickle_s):
+                                break
+                    else:
+                        self.wfile.write(data)
                 except (BrokenPipeError, ConnectionResetError):
                     pass
                 finally:
@@ -111,8 +120,9 @@ class FakeServer:
 def fake_server() -> Iterator[Callable[..., FakeServer]]:
     servers: list[FakeServer] = []
 
-    def start(answer: Callable[[dict[str, Any], int], Reply], delay_s: float = 0.0) -> FakeServer:
-        server = FakeServer(answer, delay_s)
+    def start(answer: Callable[[dict[str, Any], int], Reply], delay_s: float = 0.0,
+              trickle_s: float = 0.0) -> FakeServer:
+        server = FakeServer(answer, delay_s, trickle_s)
         servers.append(server)
         return server
 
@@ -168,6 +178,13 @@ def test_short_answer_is_completed_concurrently(fake_server: Callable[..., FakeS
     assert len(set(texts)) == 5
     assert server.max_active >= 2  # the four remaining requests overlapped
     assert elapsed < 0.3 * 5 - 0.3  # well under five sequential round trips
+    # The server has shown it ignores n: the next frame sends its five requests at once.
+    server.max_active = 0
+    start = time.monotonic()
+    assert len(backend.generate(make_request(samples=5))) == 5
+    assert time.monotonic() - start < 0.3 * 2 + 0.2  # one round trip, not two
+    assert all('n' not in body for body in server.bodies[5:]) and len(server.bodies) == 10
+    assert server.max_active >= 3
 
 
 def test_use_n_false_sends_single_choice_requests(fake_server: Callable[..., FakeServer]) -> None:
@@ -199,6 +216,15 @@ def test_too_slow_server_fails_within_the_bound(fake_server: Callable[..., FakeS
     elapsed = time.monotonic() - start
     assert elapsed < 0.5 * (1 + 1) + 0.5
     assert server.url in str(caught.value)
+
+
+def test_trickling_server_fails_within_the_bound(fake_server: Callable[..., FakeServer]) -> None:
+    server = fake_server(honours_n, trickle_s=0.1)  # a byte every 0.1 s: never a read timeout
+    backend = OpenAIBackend(server.url, 'm', timeout_s=0.6, retries=1)
+    start = time.monotonic()
+    with pytest.raises(BackendError, match='not complete within'):
+        backend.generate(make_request())
+    assert time.monotonic() - start < 0.6 * 2 + 0.6
 
 
 def test_500_then_success_is_retried(fake_server: Callable[..., FakeServer]) -> None:

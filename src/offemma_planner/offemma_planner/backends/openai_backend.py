@@ -81,7 +81,9 @@ class OpenAIBackend:
         self.max_image_pixels = int(max_image_pixels)
         self.image_format = image_format
         self.max_concurrency = max(1, int(max_concurrency))
-        self._n_refused = False  # the server answered 400 to n > 1 once: stop asking
+        # Set once the server has refused n > 1 (HTTP 400) or answered it with fewer choices:
+        # from then on every frame sends its N single-choice requests at once, one round trip.
+        self._n_unsupported = False
         self._closed = False
         self._opener = urllib.request.build_opener()
 
@@ -136,8 +138,15 @@ class OpenAIBackend:
             self.endpoint, data=payload, headers=headers, method='POST'
         )
         try:
+            attempt_deadline = time.monotonic() + timeout
             with self._opener.open(http_request, timeout=timeout) as response:
-                raw = response.read()
+                chunks = []
+                # Read in pieces, so that a server trickling its answer cannot outlast timeout.
+                while chunk := response.read1(65536):
+                    chunks.append(chunk)
+                    if time.monotonic() > attempt_deadline:
+                        raise _RetryableError(f'answer not complete within {timeout:.1f} s')
+                raw = b''.join(chunks)
         except urllib.error.HTTPError as exc:
             detail = exc.read(ERROR_BODY_CHARS * 4).decode('utf-8', 'replace')[:ERROR_BODY_CHARS]
             message = f'HTTP {exc.code} {exc.reason}: {detail.strip()}'
@@ -224,7 +233,7 @@ class OpenAIBackend:
         ]
         deadline = time.monotonic() + self.timeout_s * (self.retries + 1)
         texts: list[str] = []
-        if self.use_n and not self._n_refused and wanted > 1:
+        if self.use_n and not self._n_unsupported and wanted > 1:
             try:
                 texts = self._texts(
                     self._post(self._body(request, image_urls, wanted, request.seed), deadline)
@@ -235,7 +244,11 @@ class OpenAIBackend:
                 # Some servers refuse n > 1 outright; ask for one choice per request instead.
                 LOGGER.warning('%s refused n=%d (%s); sending single-choice requests',
                                self.endpoint, wanted, exc)
-                self._n_refused = True
+                self._n_unsupported = True
+            if 0 < len(texts) < wanted:
+                LOGGER.info('%s answered %d of n=%d choices; sending single-choice requests '
+                            'from now on', self.endpoint, len(texts), wanted)
+                self._n_unsupported = True
         missing = wanted - len(texts)
         if missing > 0:
             seeds = [request.seed + len(texts) + i for i in range(missing)]
