@@ -64,3 +64,25 @@ def test_bad_params_is_a_clear_error(tmp_path: Path) -> None:
     proc = run_cli(str(tmp_path / 'x.png'), '--out', str(tmp_path), '--params', str(params))
     assert proc.returncode == 2
     assert 'stage1.weights' in proc.stderr and '/nonexistent/model' in proc.stderr
+
+
+def test_directory_input_and_unwritable_out(tmp_path: Path) -> None:
+    good = tmp_path / 'a.png'
+    cv2.imwrite(str(good), make_scene(width=96, height=64).rgb)
+    proc = run_cli(str(tmp_path), str(good), '--out', str(tmp_path / 'o'), '--quiet')
+    assert proc.returncode == 1 and 'is a directory' in proc.stderr
+    assert (tmp_path / 'o' / 'a_labels.png').is_file()
+    blocker = tmp_path / 'file'
+    blocker.write_text('x')
+    proc = run_cli(str(good), '--out', str(blocker / 'sub'))
+    assert proc.returncode == 2 and 'cannot create --out' in proc.stderr
+
+
+def test_a_legend_without_a_needed_label_is_a_clear_error(tmp_path: Path) -> None:
+    legend = tmp_path / 'legend.yaml'
+    legend.write_text('labels:\n  - {id: 0, name: unknown, color: [0, 0, 0]}\n'
+                      '  - {id: 1, name: sky, color: [0, 0, 255], group: sky}\n')
+    params = tmp_path / 'p.yaml'
+    params.write_text(f'segment_node:\n  ros__parameters:\n    legend_file: {legend}\n')
+    proc = run_cli(str(tmp_path / 'x.png'), '--out', str(tmp_path), '--params', str(params))
+    assert proc.returncode == 2 and "no label 'other_traversable'" in proc.stderr

@@ -38,10 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pipeline = VisualPromptPipeline.from_params(load_node_params('segment_node',
                                                                      args.params))
-    except (OSError, ValueError, Stage1Error) as exc:
+    except (OSError, ValueError, KeyError, Stage1Error) as exc:
         print(f'offemma-segment: error: {exc}', file=sys.stderr)
         return 2
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f'offemma-segment: error: cannot create --out {args.out}: {exc}', file=sys.stderr)
+        return 2
     if not args.quiet:
         print(f'stage 1: {pipeline.stage1_name}')
     failures = 0
@@ -49,7 +53,8 @@ def main(argv: list[str] | None = None) -> int:
         path = Path(name)
         bgr = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None
         if bgr is None or bgr.size == 0:
-            reason = 'no such file' if not path.is_file() else 'not a readable image'
+            reason = ('not a readable image' if path.is_file() else
+                      'is a directory' if path.is_dir() else 'no such file')
             print(f'offemma-segment: error: {path}: {reason}', file=sys.stderr)
             failures += 1
             continue

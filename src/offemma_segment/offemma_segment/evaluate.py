@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                                                                      args.params))
         class_map = load_class_map(config_path(args.class_map))
         scores, result = evaluate_frame(pipeline, args.image, args.label, class_map)
-    except (OSError, ValueError, RuntimeError) as exc:
+    except (OSError, ValueError, KeyError, RuntimeError) as exc:
         print(f'error: {exc}', file=sys.stderr)
         return 1
     print(scores.table())

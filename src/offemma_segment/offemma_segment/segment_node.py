@@ -243,7 +243,7 @@ def main(args: list[str] | None = None) -> int:
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (Stage1Error, ValueError, OSError, ParameterException) as exc:
+    except (Stage1Error, ValueError, KeyError, OSError, ParameterException) as exc:
         # a configuration that cannot work: say why and exit non-zero
         rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
         code = 1
