@@ -59,6 +59,8 @@ def test_node_params_follow_namespace_sets_and_types(tmp_path: Path) -> None:
         '/robot/planner_node': {'ros__parameters': {'samples': 9}},
     }))
     sets = [launcher.parse_set('planner_node:generation.top_p=1'),
+            launcher.parse_set('planner_node:fusion.eps=1e-3'),
+            launcher.parse_set('planner_node:model=llama3:8b'),
             launcher.parse_set('segment_node:stage2.clusters=3')]
     resolved = launcher.build_node_params('planner_node', params, 'robot', sets=sets,
                                           use_sim_time=True, backend='openai')
@@ -66,6 +68,8 @@ def test_node_params_follow_namespace_sets_and_types(tmp_path: Path) -> None:
     assert resolved['history.wait_s'] == 1.0 and isinstance(resolved['history.wait_s'], float)
     assert resolved['generation.top_p'] == 1.0 and isinstance(resolved['generation.top_p'],
                                                               float)
+    assert resolved['fusion.eps'] == 1e-3
+    assert resolved['model'] == 'llama3:8b'
     assert resolved['backend'] == 'openai'
     assert resolved['use_sim_time'] is True
     assert 'stage2.clusters' not in resolved

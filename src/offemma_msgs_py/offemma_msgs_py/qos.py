@@ -2,7 +2,9 @@
 
 Raw 1920x1200 camera frames are 6.9 MB; see the README's Transport section for why images
 are RELIABLE with a shallow history (BEST_EFFORT lost almost every large frame between two
-processes here), and bench/bench_transport.py for the measurement.
+processes here with Fast DDS's builtin transports), and bench/bench_transport.py for the
+measurement. offemma-graph adds config/fastdds_shm.xml (shared memory that holds whole
+frames) for its nodes; these profiles stay what a stock `ros2 topic echo` matches.
 """
 
 from __future__ import annotations

@@ -119,6 +119,10 @@ def _coerce(node: str, name: str, value: Any, types: dict[str, type]) -> Any:
         return value
     if wanted is float and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if wanted is float and isinstance(value, str):
+        # YAML 1.1 reads 1e-3 (no dot) as a string
+        with contextlib.suppress(ValueError):
+            return float(value)
     if wanted is str and not isinstance(value, str):
         return str(value) if value is not None else ''
     if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
