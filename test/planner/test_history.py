@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from offemma_msgs_py import EgoState
-from offemma_planner import OdometryBuffer, build_history
+from offemma_planner import EgoHistory, OdometryBuffer, build_history
 
 
 def arc_odometry(t0: float, t1: float, rate_hz: float, speed: float,
@@ -144,3 +146,35 @@ def test_buffer_history_equals_the_history_of_all_states() -> None:
         for step_s, steps in ((1.0, 5), (0.3, 11), (5.0, 3)):
             assert buffer.history(stamp, step_s, steps) == build_history(states, stamp, step_s,
                                                                           steps)
+
+
+def test_history_fields_must_line_up() -> None:
+    with pytest.raises(ValueError, match='one speed and curvature per time'):
+        EgoHistory((0.0,), (1.0, 2.0), (0.0,), True)
+    with pytest.raises(ValueError, match='yaws'):
+        EgoHistory((0.0,), (1.0,), (0.0,), True, yaws=(0.0, 1.0))
+
+
+_STATE = st.builds(EgoState, stamp=st.floats(0, 20), x=st.floats(-1e3, 1e3),
+                   y=st.floats(-1e3, 1e3), yaw=st.floats(-10, 10), speed=st.floats(-5, 20),
+                   yaw_rate=st.floats(-2, 2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(_STATE, max_size=30), st.floats(0, 25), st.floats(0.1, 3.0),
+       st.integers(1, 8))
+def test_random_odometry_gives_a_consistent_history_or_a_clear_error(
+        states: list, stamp: float, step_s: float, steps: int) -> None:
+    try:
+        history = build_history(states, stamp, step_s, steps)
+    except ValueError as exc:
+        assert 'odometry' in str(exc)
+        return
+    assert len(history) <= steps
+    assert history.complete == (len(history) == steps)
+    assert list(history.times) == sorted(history.times)
+    if history.times:
+        assert history.times[-1] == 0.0
+    assert all(math.isfinite(v) for v in history.speeds + history.curvatures + history.yaws)
+    speeds = [s.speed for s in states]
+    assert all(min(speeds) - 1e-9 <= v <= max(speeds) + 1e-9 for v in history.speeds)

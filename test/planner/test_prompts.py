@@ -9,8 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from offemma_msgs_py import load_legend
-from offemma_planner import EgoHistory, parse_actions
+from offemma_msgs_py import EgoState, load_legend
+from offemma_planner import EgoHistory, build_history, parse_actions
 from offemma_planner.prompts import (
     answer_format,
     build_prompt,
@@ -71,6 +71,14 @@ def test_history_as_text(templates) -> None:
     partial = dataclasses.replace(HISTORY, complete=False)
     assert 'did not cover' in history_text(partial, templates)
     assert history_text(EgoHistory((), (), (), False), templates) == templates.history_empty
+
+
+def test_history_text_of_a_built_history(templates) -> None:
+    states = [EgoState(stamp=t / 10, x=0, y=0, yaw=0, speed=2.0, yaw_rate=0.1)
+              for t in range(60)]
+    text = history_text(build_history(states, 5.9), templates)
+    assert 't = 0 s: speed 2.00 m/s, curvature 0.050 1/m' in text
+    assert 't = -4 s:' in text and '-0 s' not in text
 
 
 def test_the_prompt_never_contains_a_parsable_answer(templates) -> None:

@@ -36,6 +36,16 @@ class EgoHistory:
     yaw_rates: tuple[float, ...] = ()
     yaws: tuple[float, ...] = ()
 
+    def __post_init__(self) -> None:
+        n = len(self.times)
+        if len(self.speeds) != n or len(self.curvatures) != n:
+            raise ValueError(f'ego history needs one speed and curvature per time: '
+                             f'{n} times, {len(self.speeds)} speeds, '
+                             f'{len(self.curvatures)} curvatures')
+        for name in ('yaw_rates', 'yaws'):
+            if len(getattr(self, name)) not in (0, n):
+                raise ValueError(f'ego history {name} must be empty or one per time')
+
     def __len__(self) -> int:
         return len(self.times)
 
@@ -112,7 +122,7 @@ def build_history(states: Sequence[EgoState], stamp: float, step_s: float = 1.0,
             complete = False
             continue
         speed, rate, yaw = sample
-        times.append(-k * step_s)
+        times.append(-k * step_s if k else 0.0)  # never -0.0 (it would print as '-0')
         speeds.append(speed)
         rates.append(rate)
         sample_yaws.append(yaw)
