@@ -27,10 +27,12 @@ _PAIR = re.compile(
     + _LABEL + r'(' + _NUM + r')' + _UNIT + r'\s{0,10}[\])]',
     re.IGNORECASE)
 # What may stand between two pairs of one list: separators, bullets, arrows, quotes and
-# backticks, outer brackets, table bars, and list numbering such as "2." or "Step 3:".
+# backticks, outer brackets, table bars, and list numbering such as "2.", "Step 3:" or a
+# table's "| 4 |" step column.
 # Checked only on short gaps, and without a repeated alternation (which could backtrack
 # exponentially): numbering is removed first, then every character left must be a separator.
-_NUMBERING = re.compile(r'(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):]', re.IGNORECASE)
+_NUMBERING = re.compile(r'(?:step|t|second)?\s?=?\s?\d{1,2}\s?s?[.):]'
+                        r'|\|\s{0,3}\d{1,2}(?:\.\d)?\s{0,3}s?\s{0,3}(?=\|)', re.IGNORECASE)
 _SEPARATORS = frozenset(',;-*\u2022\u2192[]()|>`"\'')
 _MAX_GAP = 60
 _TABLE_ROW = re.compile(r'^\s{0,8}\|(.*)\|\s*$')
