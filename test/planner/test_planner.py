@@ -138,6 +138,7 @@ def test_garbage_chains_are_counted_and_excluded() -> None:
                     for t in (STRAIGHT, LEFT)], axis=0)
     assert np.allclose(result.trajectory, both)
     assert [c.kept for c in result.chains] == [True, False, True, False, False]
+    assert [c.kept_fraction for c in result.chains] == [1.0, 0.0, 1.0, 0.0, 0.0]
 
 
 def test_all_chains_failing_is_a_frame_without_a_plan() -> None:
@@ -199,6 +200,16 @@ def test_robust_fusion_drops_the_outlier_chain() -> None:
     robust = make_planner(ScriptedBackend(slightly_apart), fusion_rule='robust').plan(
         [], HISTORY, 1.0)
     assert [c.kept for c in robust.chains] == [True, True, True, True, False]
+
+
+def test_sigma_rule_keeps_part_of_a_chain_with_many_samples() -> None:
+    wild_last = '[(2.0, 0.0), (2.0, 0.0), (2.0, 0.0), (2.0, 0.0), (9.0, 0.0)]'
+    replies = [STRAIGHT] * 11 + [wild_last]
+    result = make_planner(ScriptedBackend(replies), samples=12).plan([], HISTORY, 1.0)
+    assert result.chains[-1].kept is False
+    assert result.chains[-1].kept_fraction == pytest.approx(0.9)  # its last x dropped
+    assert np.allclose(result.trajectory, integrate_actions([(2.0, 0.0)] * 5, 1.0))
+    assert result.to_record('base_link')['chains'][-1]['kept_fraction'] == pytest.approx(0.9)
 
 
 def test_record_passes_the_reasoning_schema() -> None:

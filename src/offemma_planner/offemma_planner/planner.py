@@ -38,7 +38,9 @@ RECORD_TEXT_CHARS = MAX_CHARS
 
 @dataclass(frozen=True)
 class ChainResult:
-    """One sampled chain: its reply, what was parsed from it, and whether fusion kept it."""
+    """One sampled chain: its reply, what was parsed from it, and whether fusion kept it
+    (kept: all its values were averaged; kept_fraction: the share of its step/axis values
+    that were, which the sigma rule decides per value)."""
 
     index: int
     text: str
@@ -46,6 +48,7 @@ class ChainResult:
     trajectory: np.ndarray | None
     failure: str | None
     kept: bool = False
+    kept_fraction: float = 0.0
 
     def to_record(self) -> dict[str, Any]:
         text = self.text
@@ -55,7 +58,7 @@ class ChainResult:
         return {'index': self.index, 'text': text,
                 'actions': [list(a) for a in self.actions] if self.actions is not None else None,
                 'trajectory': _xy_list(self.trajectory), 'failure': self.failure,
-                'kept': self.kept}
+                'kept': self.kept, 'kept_fraction': self.kept_fraction}
 
 
 @dataclass(frozen=True)
@@ -214,21 +217,23 @@ class Planner:
         t0 = time.perf_counter()
         valid = [i for i, t in enumerate(trajectories) if t is not None]
         kept = [False] * len(parsed)
+        kept_fraction = [0.0] * len(parsed)
         fused: np.ndarray | None = None
         if valid:
             if cfg.method == 'cot-sc' and len(valid) > 1:
                 fusion = fuse_cot_sc_result([trajectories[i] for i in valid],  # type: ignore[misc]
                                             cfg.fusion_rule, cfg.fusion_eps, cfg.fusion_mad_k)
                 fused = fusion.trajectory
-                for i, chain_kept in zip(valid, fusion.chain_kept, strict=True):
-                    kept[i] = chain_kept
+                for i, chain_kept, fraction in zip(valid, fusion.chain_kept,
+                                                   fusion.kept_fraction, strict=True):
+                    kept[i], kept_fraction[i] = chain_kept, fraction
             else:
                 fused = trajectories[valid[0]]
-                kept[valid[0]] = True
+                kept[valid[0]], kept_fraction[valid[0]] = True, 1.0
         timings['fuse'] = (time.perf_counter() - t0) * 1e3
 
         chains = [ChainResult(index=i, text=text, actions=actions, trajectory=trajectories[i],
-                              failure=failure, kept=kept[i])
+                              failure=failure, kept=kept[i], kept_fraction=kept_fraction[i])
                   for i, (text, actions, failure) in enumerate(parsed)]
         failure = None
         if fused is None:
