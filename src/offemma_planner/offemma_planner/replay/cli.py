@@ -438,6 +438,11 @@ def main(argv: list[str] | None = None) -> int:
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
                        backend=args.backend, model=args.model, sets=tuple(args.sets))
         rows = load_matrix(args.matrix, base) if args.matrix else None
+        if args.external_graph and (args.backend or args.model or args.method or args.samples
+                                    or args.vp or args.sets or args.matrix):
+            print('offemma-replay: warning: with --external-graph the running graph keeps its '
+                  'own parameters; the report takes method, backend and model from its '
+                  'reasoning records', file=sys.stderr)
         index = index_bags(settings.bags, settings.topics)
         if not index.frames:
             raise UsageError('no frames')

@@ -1,0 +1,105 @@
+"""Rate mode into an external graph, and a matrix run, through the real graph processes."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from offemma_planner.replay.make_bag import BagSpec, make_bag
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+REPO = Path(__file__).resolve().parents[2]
+SMALL = {'width': 320, 'height': 200}
+
+
+@pytest.fixture
+def external_graph():
+    """offemma-graph in namespace 'ext' (kinematic, raw image, no segment_node)."""
+    cmd = [sys.executable, '-m', 'offemma_planner.graph', '--params',
+           str(REPO / 'config' / 'offemma.params.yaml'), '--use-sim-time', '--namespace', 'ext',
+           '--backend', 'kinematic', '--no-segment', '--set', 'planner_node:visual_prompt=raw']
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+    ready = threading.Event()
+    lines: list[str] = []
+
+    def pump() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if 'offemma-graph: all nodes started' in line:
+                ready.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    try:
+        assert ready.wait(120), ''.join(lines[-20:])
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+
+
+def test_rate_mode_into_an_external_graph(tmp_path: Path, external_graph: subprocess.Popen):
+    bag = make_bag(tmp_path / 'arc', BagSpec(fmt='mcap', frames=8, rate_hz=5.0, drive='arc',
+                                             **SMALL)).path
+    out = tmp_path / 'out'
+    started = time.monotonic()
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--out', str(out),
+         '--external-graph', '--namespace', 'ext', '--mode', 'rate', '--rate-factor', '1.0',
+         '--timeout', '10', '--no-progress'],
+        capture_output=True, text=True, timeout=180, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((out / 'report.json').read_text())
+    assert report['frames_total'] == 8          # every frame counted, planned or not
+    assert report['frames_ok'] >= 6
+    assert report['l2_avg'] < 0.02
+    assert report['backend'] == 'kinematic'
+    assert report['configuration']['mode'] == 'rate'
+    # the bag's frames span 1.4 s: rate mode takes real time, not "as fast as possible"
+    assert report['replay_s'] >= 1.2
+    assert time.monotonic() - started < 120
+    assert not (out / 'graph.log').exists()    # nothing started by the replay
+
+
+def test_matrix_rows_reach_the_graph(tmp_path: Path):
+    bag = make_bag(tmp_path / 'arc.bag', BagSpec(fmt='ros1', frames=3, rate_hz=5.0,
+                                                 **SMALL)).path
+    matrix = tmp_path / 'matrix.yaml'
+    matrix.write_text('common: {backend: kinematic}\n'
+                      'rows:\n'
+                      '  - {name: zs, method: zero-shot, vp: off}\n'
+                      '  - {name: offemma, method: cot-sc, vp: on, samples: 3}\n')
+    out = tmp_path / 'out'
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--matrix', str(matrix),
+         '--out', str(out), '--no-progress', '--timeout', '30'],
+        capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    rows = [line for line in result.stdout.splitlines() if '| kinematic |' in line]
+    assert len(rows) == 2
+    assert rows[0].startswith('| Zero-shot | kinematic |') and '| raw |' in rows[0]
+    assert rows[1].startswith('| COT-SC | kinematic |') and '| overlay |' in rows[1]
+    assert '| ✓ | ✓ |' in result.stdout                  # Table 3 layout
+    for name, method, samples in (('zs', 'zero-shot', 1), ('offemma', 'cot-sc', 3)):
+        report = json.loads((out / name / 'report.json').read_text())
+        assert report['method'] == method            # from the planner's own records
+        assert report['frames_total'] == 3 and report['failures'] == 0
+        frames = [json.loads(line) for line in (out / name / 'frames.jsonl').open()]
+        assert {f['samples'] for f in frames} == {samples}
+    assert (out / 'matrix.md').exists()
+    assert set(json.loads((out / 'matrix.json').read_text())['rows']) == {'zs', 'offemma'}
