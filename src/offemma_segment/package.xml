@@ -11,9 +11,12 @@
   <exec_depend>offemma_msgs_py</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
+  <!-- torch, transformers, rosbags and mcap come from pip (requirements.txt); see docker/. -->
   <test_depend>python3-pytest</test_depend>
 
   <export>
