@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from offemma_msgs_py import EgoState, decode_reasoning, encode_reasoning
 from offemma_msgs_py.reasoning import CHAIN_FIELDS, REQUIRED_FIELDS
@@ -327,3 +329,31 @@ def test_importing_the_core_and_the_kinematic_path_needs_no_torch() -> None:
             'heavy = [m for m in ("torch", "transformers", "rclpy") if m in sys.modules]\n'
             'assert not heavy, heavy\n')
     subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+
+
+_REPLY = st.one_of(
+    st.text(max_size=200),
+    st.lists(st.tuples(st.floats(-5, 20), st.floats(-2, 2)), min_size=0, max_size=7).map(
+        lambda pairs: 'Step 4. ' + '[' + ', '.join(f'({v:.3g}, {c:.3g})' for v, c in pairs)
+        + ']'),
+    st.just(STRAIGHT), st.just(LEFT), st.none())
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(_REPLY, min_size=0, max_size=7), st.sampled_from(['sigma', 'robust']),
+       st.sampled_from(['cot-sc', 'cot', 'zero-shot']))
+def test_any_replies_give_a_consistent_result(replies: list, rule: str, method: str) -> None:
+    planner = make_planner(ScriptedBackend(replies), fusion_rule=rule, method=method)
+    result = planner.plan([IMAGE], HISTORY, 1.0)
+    assert (result.trajectory is None) == (result.failure is not None)
+    assert len(result.chains) == planner.samples
+    valid = [c for c in result.chains if c.failure is None]
+    assert all(c.trajectory is not None and c.actions is not None for c in valid)
+    assert (result.trajectory is not None) == bool(valid)
+    if result.trajectory is not None:
+        assert result.trajectory.shape == (5, 2)
+        assert any(c.kept for c in valid)
+        stacked = np.stack([c.trajectory for c in valid])
+        assert np.all(result.trajectory >= stacked.min(axis=0) - 1e-9)
+        assert np.all(result.trajectory <= stacked.max(axis=0) + 1e-9)
+    decode_reasoning(encode_reasoning(result.to_record('base_link')))
