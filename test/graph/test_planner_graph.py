@@ -314,11 +314,16 @@ def test_a_frame_not_newer_than_the_last_plan_is_not_published(io: Io) -> None:
     assert io.record_for(265.0)['failure'] is None
     io.records.clear()
     io.paths.clear()
+    io.chains.clear()
     io.camera.publish(image)      # the same stamp again
     record = io.record_for(265.0)
     assert record['trajectory'] is None and record['failure'].startswith('stale')
     time.sleep(0.3)
-    assert not io.paths.messages
+    assert not io.paths.messages and not io.chains.messages
+    diag = io.diagnostics.wait_for(
+        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+        and int(diag_values(s)['frames_stale']) >= 1, what='stale frame counted')
+    assert diag is not None
 
 
 def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:

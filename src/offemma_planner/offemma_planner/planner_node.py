@@ -255,7 +255,8 @@ class PlannerNode(Node):
         try:
             state = odometry_to_ego_state(msg)
         except ValueError as exc:
-            self._counts['odometry_rejected'] += 1
+            with self._cond:
+                self._counts['odometry_rejected'] += 1
             self.get_logger().warning(f'odometry rejected: {exc}', throttle_duration_sec=5.0)
             return
         with self._cond:
@@ -319,7 +320,8 @@ class PlannerNode(Node):
             try:
                 self._handle(frame, covered, states, planner)
             except Exception as exc:  # noqa: BLE001 - the worker must survive anything
-                self._counts['plan_exceptions'] += 1
+                with self._cond:
+                    self._counts['plan_exceptions'] += 1
                 self.get_logger().error(f'planning frame {frame.stamp:.3f} failed: '
                                         f'{type(exc).__name__}: {exc}')
                 self._publish_record(frame, self._empty_record(
@@ -368,16 +370,19 @@ class PlannerNode(Node):
                 return
             stale = (self._last_published_stamp is not None
                      and frame.stamp <= self._last_published_stamp)
-            if result.trajectory is not None and not stale:
-                self._last_published_stamp = frame.stamp
-            self._account(result, latency_ms)
+            if stale:
+                self._counts['stale'] += 1
+            else:
+                if result.trajectory is not None:
+                    self._last_published_stamp = frame.stamp
+                self._account(result, latency_ms)
         record = result.to_record(cfg.base_frame)
         record.update(extra)
         if stale:
             record['trajectory'] = None
             record['failure'] = 'stale: a plan for a newer frame was already published'
-            self._counts['stale'] += 1
-        self._publish_plan(result, frame, cfg.base_frame, cfg.horizon_dt_s, publish_path=not stale)
+        else:
+            self._publish_plan(result, frame, cfg.base_frame, cfg.horizon_dt_s)
         self._publish_record(frame, record)
 
     def _account(self, result: PlanResult, latency_ms: float) -> None:
@@ -430,10 +435,10 @@ class PlannerNode(Node):
         with contextlib.suppress(Exception):  # context shut down while stopping
             self._reasoning_pub.publish(String(data=encode_reasoning(record)))
 
-    def _publish_plan(self, result: PlanResult, frame: Frame, base_frame: str, dt: float,
-                      *, publish_path: bool) -> None:
+    def _publish_plan(self, result: PlanResult, frame: Frame, base_frame: str,
+                      dt: float) -> None:
         header_stamp = frame.msg.header.stamp
-        if publish_path and result.trajectory is not None:
+        if result.trajectory is not None:
             path = trajectory_to_path(self._types, result.trajectory, frame.stamp, base_frame,
                                       dt)
             path.header.stamp = header_stamp   # exactly the image stamp, no float round trip
@@ -504,6 +509,8 @@ class PlannerNode(Node):
             'backend_errors': counts.get('backend_errors', 0),
             'plan_exceptions': counts.get('plan_exceptions', 0),
             'time_jumps': counts.get('time_jumps', 0),
+            'frames_stale': counts.get('stale', 0),
+            'odometry_rejected': counts.get('odometry_rejected', 0),
             'planning_for_s': f'{busy:.1f}',
             'last_failure': last_failure or '',
         }
