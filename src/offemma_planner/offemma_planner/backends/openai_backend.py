@@ -148,7 +148,11 @@ class OpenAIBackend:
                         raise _RetryableError(f'answer not complete within {timeout:.1f} s')
                 raw = b''.join(chunks)
         except urllib.error.HTTPError as exc:
-            detail = exc.read(ERROR_BODY_CHARS * 4).decode('utf-8', 'replace')[:ERROR_BODY_CHARS]
+            try:
+                detail = exc.read(ERROR_BODY_CHARS * 4).decode('utf-8', 'replace')
+            except (OSError, HTTPException):
+                detail = ''
+            detail = ' '.join(detail.split())[:ERROR_BODY_CHARS]
             message = f'HTTP {exc.code} {exc.reason}: {detail.strip()}'
             if exc.code >= 500 or exc.code == 429:
                 raise _RetryableError(message) from None
@@ -162,7 +166,7 @@ class OpenAIBackend:
             data = json.loads(raw)
         except ValueError as exc:
             raise BackendError(
-                f'{self.endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}'
+                self._scrub(f'{self.endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}')
             ) from None
         if not isinstance(data, dict):
             raise BackendError(f'{self.endpoint}: the answer is not a JSON object')
@@ -210,8 +214,7 @@ class OpenAIBackend:
                 )
             )
         texts = []
-        for choice in sorted(choices, key=lambda c: c.get('index', 0) if isinstance(c, dict)
-                             else 0):
+        for choice in sorted(choices, key=_choice_index):
             message = choice.get('message') if isinstance(choice, dict) else None
             if not isinstance(message, dict):
                 raise BackendError(f'{self.endpoint}: a choice has no message')
@@ -274,6 +277,11 @@ class OpenAIBackend:
 
     def close(self) -> None:
         self._closed = True
+
+
+def _choice_index(choice: Any) -> int:
+    index = choice.get('index') if isinstance(choice, dict) else None
+    return index if isinstance(index, int) else 0
 
 
 def _content_text(content: Any) -> str:
