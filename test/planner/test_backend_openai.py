@@ -187,6 +187,12 @@ def test_short_answer_is_completed_concurrently(fake_server: Callable[..., FakeS
     assert server.max_active >= 3
 
 
+def test_text_only_request_sends_plain_text(fake_server: Callable[..., FakeServer]) -> None:
+    server = fake_server(honours_n)
+    OpenAIBackend(server.url, 'm').generate(make_request(samples=1, images=()))
+    assert server.bodies[0]['messages'][-1] == {'role': 'user', 'content': 'Plan.'}
+
+
 def test_use_n_false_sends_single_choice_requests(fake_server: Callable[..., FakeServer]) -> None:
     server = fake_server(honours_n, delay_s=0.2)
     backend = OpenAIBackend(server.url, 'm', timeout_s=5, retries=0, use_n=False)

@@ -115,7 +115,8 @@ class OpenAIBackend:
         messages: list[dict[str, Any]] = []
         if request.system_prompt:
             messages.append({'role': 'system', 'content': request.system_prompt})
-        messages.append({'role': 'user', 'content': content})
+        # Without an image, plain text content: what text-only servers accept too.
+        messages.append({'role': 'user', 'content': content if image_urls else request.user_prompt})
         body: dict[str, Any] = {
             'model': self.model,
             'messages': messages,
