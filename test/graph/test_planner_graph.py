@@ -11,6 +11,7 @@ import socket
 import time
 from collections.abc import Iterator
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
@@ -358,3 +359,37 @@ def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
     finally:
         server.close()
         assert io.set_param('backend', 'kinematic').successful
+
+
+def test_record_then_replay_with_the_recorded_backend(io: Io, tmp_path) -> None:
+    """Replies recorded from one run answer the replayed run; a frame the file lacks is a
+    counted backend failure, and the node goes on."""
+    replies = tmp_path / 'replies.jsonl'
+    assert io.set_param('record.path', str(replies)).successful
+    io.drive(275.0, 281.0, speed=1.5, yaw_rate=0.1)
+    io.camera.publish(make_image(280.0))
+    planned = io.record_for(280.0)
+    assert planned['failure'] is None, planned['failure']
+    assert io.set_param('record.path', '').successful
+    assert io.set_param('recorded.path', str(replies)).successful
+    assert io.set_param('backend', 'recorded').successful
+    try:
+        io.records.clear()
+        # The "bag" restarts: odometry goes back 6 s (a time jump), then the same drive.
+        io.drive(275.0, 283.0, speed=1.5, yaw_rate=0.1)
+        io.camera.publish(make_image(280.0))
+        replayed = io.record_for(280.0)
+        assert replayed['backend'] == 'recorded'
+        assert replayed['failure'] is None, replayed['failure']
+        assert np.allclose(replayed['trajectory'], planned['trajectory'])
+        assert replayed['prompt_hash'] == planned['prompt_hash']
+        io.camera.publish(make_image(282.0))
+        missing = io.record_for(282.0)
+        assert missing['trajectory'] is None
+        assert missing['failure'].startswith('backend_error'), missing['failure']
+    finally:
+        assert io.set_param('backend', 'kinematic').successful
+    diag = io.diagnostics.wait_for(
+        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+        and int(diag_values(s)['time_jumps']) >= 1, what='time jump counted')
+    assert diag is not None
