@@ -103,3 +103,40 @@ def test_matrix_rows_reach_the_graph(tmp_path: Path):
         assert {f['samples'] for f in frames} == {samples}
     assert (out / 'matrix.md').exists()
     assert set(json.loads((out / 'matrix.json').read_text())['rows']) == {'zs', 'offemma'}
+
+
+def test_a_graph_that_dies_stops_the_replay_with_the_frames_kept(tmp_path: Path):
+    import re
+
+    bag = make_bag(tmp_path / 'long', BagSpec(fmt='mcap', frames=60, rate_hz=10.0,
+                                              **SMALL)).path
+    out = tmp_path / 'out'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--out', str(out),
+         '--backend', 'kinematic', '--vp', 'off', '--no-progress', '--timeout', '60'],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    killed = None
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and proc.poll() is None and killed is None:
+            frames = out / 'frames.jsonl'
+            if frames.exists() and frames.read_text().count('\n') >= 2:
+                pid = re.search(r'started planner_node \(pid (\d+)\)',
+                                (out / 'graph.log').read_text())
+                assert pid
+                killed = int(pid.group(1))
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.05)
+        started = time.monotonic()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert killed is not None
+    assert proc.returncode == 1, err[-2000:]
+    assert time.monotonic() - started < 30          # not 60 s per remaining frame
+    assert 'offemma-graph exited' in err
+    report = json.loads((out / 'report.json').read_text())
+    assert 'offemma-graph exited' in report['error']
+    assert 2 <= report['frames_total'] < 60

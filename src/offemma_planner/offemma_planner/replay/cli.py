@@ -256,6 +256,8 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
                                   discovery_timeout_s=settings.startup_timeout_s,
                                   namespace=settings.namespace)
             node = ReplayNode(config, recorder)
+            if graph is not None:
+                node.abort_check = graph.death
             node.wait_for_graph(settings.startup_timeout_s)
             from tqdm import tqdm
 

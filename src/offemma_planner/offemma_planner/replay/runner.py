@@ -87,6 +87,13 @@ def _key(stamp_sec: float) -> int:
 class GraphProcess:
     """offemma-graph as a child process, its output copied to a log file."""
 
+    def death(self) -> str | None:
+        """Why the graph is gone, or None while it runs."""
+        if self.proc is None or self.proc.poll() is None:
+            return None
+        return (f'offemma-graph exited with status {self.proc.returncode} during the replay; '
+                f'last lines:\n  ' + '\n  '.join(list(self.tail)[-10:]))
+
     def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None
                  ) -> None:
         self.args = [sys.executable, '-m', 'offemma_planner.graph', *args]
@@ -292,6 +299,8 @@ class ReplayNode:
         self.reasoning: dict[int, tuple[dict[str, Any], float]] = {}
         self.paths: dict[int, Any] = {}
         self.bad_records = 0
+        # returns why the replay cannot go on (the graph died), checked while waiting
+        self.abort_check: Callable[[], str | None] = lambda: None
         n.create_subscription(String, topic_names.PLANNER_REASONING, self._on_reasoning,
                               PLAN_QOS)
         n.create_subscription(Path, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
@@ -412,6 +421,9 @@ class ReplayNode:
                 record = self._pop_near(self.reasoning, key)
                 if record is not None or time.monotonic() >= deadline:
                     break
+                why = self.abort_check()
+                if why:
+                    raise ReplayError(why)
                 self._cond.wait(max(0.0, min(0.5, deadline - time.monotonic())))
             path = self._pop_near(self.paths, key)
             if record is not None and path is None and need_path and \
