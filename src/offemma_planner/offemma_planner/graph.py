@@ -7,7 +7,8 @@
 Each node runs as `<python> -m <module> --ros-args --params-file F -r __ns:=/NS -r FROM:=TO
 -p NAME:=VALUE`, the same arguments `ros2 run` and the launch file give it. The launcher
 forwards every line a node prints with a `[node]` prefix, prints
-"offemma-graph: all nodes started" once every node is visible in the ROS graph, and stops
+"offemma-graph: all nodes started" once every node is in the ROS graph and subscribes to
+its image input (after loading its model), and stops
 the nodes on SIGINT/SIGTERM (SIGINT, wait, SIGTERM, then SIGKILL) or as soon as one of
 them dies. Exit status: 0 after a requested stop that every node survived cleanly, 2 for a
 usage error, EXIT_CODES[node] (+1 when it was killed by a signal) when a node died on its
@@ -281,8 +282,14 @@ def _describe(code: int) -> str:
     return f'exited with status {code}'
 
 
-def wait_until_visible(graph: Graph, names: Sequence[str], namespace: str) -> bool:
-    """Block until every node is in the ROS graph; False when a child died or a stop came."""
+#: A node counts as started once it subscribes to an image: both nodes load their models
+#: first and subscribe last, so frames sent from then on are processed.
+READY_TOPIC_TYPES = frozenset({'sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage'})
+
+
+def wait_until_ready(graph: Graph, names: Sequence[str], namespace: str) -> bool:
+    """Block until every node is in the ROS graph and subscribes to an image; False when a
+    child died or a stop was requested first."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -291,24 +298,33 @@ def wait_until_visible(graph: Graph, names: Sequence[str], namespace: str) -> bo
     # args: not the launcher's argv, whose --remap FROM:=TO rcl would take as its own.
     rclpy.init(args=['offemma-graph'], context=context,
                signal_handler_options=SignalHandlerOptions.NO)
+    probe = None
     try:
         probe = rclpy.create_node('offemma_graph_probe', context=context,
-                                  start_parameter_services=False,
-                                  enable_rosout=False)
+                                  start_parameter_services=False, enable_rosout=False)
+
+        def ready(name: str) -> bool:
+            try:
+                subscriptions = probe.get_subscriber_names_and_types_by_node(name, ns)
+            except Exception:  # noqa: BLE001 - not discovered yet (NodeNameNonExistentError)
+                return False
+            return any(READY_TOPIC_TYPES.intersection(types) for _, types in subscriptions)
+
         next_note = time.monotonic() + 30.0
         while not graph.stop_requested.is_set() and graph.first_dead() is None:
-            seen = {(n, s.rstrip('/') or '/') for n, s in probe.get_node_names_and_namespaces()}
-            missing = [n for n in names if (n, ns if ns != '/' else '/') not in seen]
+            missing = [name for name in names if not ready(name)]
             if not missing:
                 return True
             if time.monotonic() > next_note:
-                graph.say(f'offemma-graph: still waiting for {", ".join(missing)}')
+                graph.say(f'offemma-graph: still waiting for {", ".join(missing)} '
+                          '(loading a model?)')
                 next_note = time.monotonic() + 30.0
             graph.stop_requested.wait(0.1)
         return False
     finally:
-        with contextlib.suppress(Exception):
-            probe.destroy_node()
+        if probe is not None:
+            with contextlib.suppress(Exception):
+                probe.destroy_node()
         rclpy.shutdown(context=context)
 
 
@@ -381,7 +397,7 @@ def main(argv: list[str] | None = None) -> int:
                 graph.start(spec.name, node_command(spec, path, args.namespace, remaps,
                                                     args.log_level), env)
             graph.forward_logs()
-            if wait_until_visible(graph, [s.name for s in specs], args.namespace):
+            if wait_until_ready(graph, [s.name for s in specs], args.namespace):
                 graph.say(READY_LINE)
             while not graph.stop_requested.is_set() and graph.first_dead() is None:
                 graph.stop_requested.wait(0.2)
