@@ -385,21 +385,40 @@ def transformers_serve(tiny_qwen_dir: Path, tmp_path_factory: pytest.TempPathFac
 
 @pytest.mark.slow
 def test_transformers_serve(transformers_serve: str, tiny_qwen_dir: Path,
-                            monkeypatch: pytest.MonkeyPatch) -> None:
-    backend = OpenAIBackend(transformers_serve, str(tiny_qwen_dir), timeout_s=60, retries=0)
+                            monkeypatch: pytest.MonkeyPatch,
+                            caplog: pytest.LogCaptureFixture) -> None:
+    # The tiny checkpoint's generation_config has Qwen2.5-VL's top_k 1; transformers serve
+    # samples with it unless the request overrides it through its `generation_config` field.
+    untuned = OpenAIBackend(transformers_serve, str(tiny_qwen_dir), timeout_s=60, retries=0)
     calls: list[tuple[str, int]] = []
-    post_once = backend._post_once
+    post_once = untuned._post_once
 
     def counted(payload: bytes, timeout: float) -> dict[str, Any]:
         calls.append((threading.current_thread().name, json.loads(payload).get('n', 1)))
         return post_once(payload, timeout)
 
-    monkeypatch.setattr(backend, '_post_once', counted)
-    texts = backend.generate(make_request(samples=3, max_new_tokens=12))
-    assert len(texts) == 3 and all(isinstance(t, str) for t in texts)
+    monkeypatch.setattr(untuned, '_post_once', counted)
+    caplog.set_level(logging.WARNING, logger='offemma_planner.backends.openai_backend')
+    collapsed = untuned.generate(make_request(samples=3, max_new_tokens=12))
+    assert len(collapsed) == 3 and all(isinstance(t, str) for t in collapsed)
     # transformers serve ignores n and answers one choice: two more requests, from the pool.
     assert [n for _, n in calls] == [3, 1, 1]
     assert all(name.startswith('openai-chain') for name, _ in calls[1:])
+    assert len(set(collapsed)) == 1  # top_k 1: three seeds, one greedy chain ...
+    assert 'identical' in caplog.text  # ... and the backend says so
+
+    tuned = OpenAIBackend(transformers_serve, str(tiny_qwen_dir), timeout_s=60, retries=0,
+                          extra_body={'generation_config': json.dumps({'top_k': 0})})
+    texts = tuned.generate(make_request(samples=3, max_new_tokens=12))
+    assert len(texts) == 3 and len(set(texts)) == 3
+    assert tuned.generate(make_request(samples=3, max_new_tokens=12)) == texts  # seeded
+
+
+def test_extra_body_is_merged(fake_server: Callable[..., FakeServer]) -> None:
+    server = fake_server(honours_n)
+    backend = OpenAIBackend(server.url, 'm', extra_body={'top_k': -1, 'max_tokens': 99})
+    backend.generate(make_request(samples=2))
+    assert server.bodies[0]['top_k'] == -1 and server.bodies[0]['max_tokens'] == 99
 
 
 def test_factory_and_planner_with_a_dead_server(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -20,6 +20,7 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
+from collections.abc import Mapping
 from concurrent.futures import ThreadPoolExecutor
 from http.client import HTTPException
 from typing import Any
@@ -54,6 +55,7 @@ class OpenAIBackend:
         max_image_pixels: int = DEFAULT_MAX_PIXELS,
         image_format: str = 'png',
         max_concurrency: int = 8,
+        extra_body: Mapping[str, Any] | None = None,
     ) -> None:
         parsed = urllib.parse.urlsplit(base_url or '')
         if parsed.scheme not in ('http', 'https') or not parsed.netloc:
@@ -81,6 +83,10 @@ class OpenAIBackend:
         self.max_image_pixels = int(max_image_pixels)
         self.image_format = image_format
         self.max_concurrency = max(1, int(max_concurrency))
+        # Server-specific fields merged into every request, e.g. {'top_k': -1} for vLLM or
+        # {'generation_config': '{"top_k": 0}'} for transformers serve (see _warn_if_collapsed).
+        self.extra_body = dict(extra_body or {})
+        self._warned_collapse = False
         # Set once the server has refused n > 1 (HTTP 400) or answered it with fewer choices:
         # from then on every frame sends its N single-choice requests at once, one round trip.
         self._n_unsupported = False
@@ -128,6 +134,7 @@ class OpenAIBackend:
         }
         if n > 1:
             body['n'] = n
+        body.update(self.extra_body)
         return body
 
     def _post_once(self, payload: bytes, timeout: float) -> dict[str, Any]:
@@ -257,7 +264,31 @@ class OpenAIBackend:
         if missing > 0:
             seeds = [request.seed + len(texts) + i for i in range(missing)]
             texts.extend(self._concurrent(request, image_urls, seeds, deadline))
-        return texts[:wanted]
+        texts = texts[:wanted]
+        self._warn_if_collapsed(request, texts)
+        return texts
+
+    def _warn_if_collapsed(self, request: GenerationRequest, texts: list[str]) -> None:
+        """Warn (once) when N sampled chains came back identical.
+
+        Servers that take their default sampling from the checkpoint's generation_config
+        (vLLM by default, transformers serve) inherit Qwen2.5-VL's top_k 1, which makes every
+        chain the greedy one whatever the temperature; COT-SC then fuses N copies of one chain.
+        """
+        if self._warned_collapse or len(texts) < 2 or request.temperature <= 0:
+            return
+        if len(set(texts)) == 1:
+            self._warned_collapse = True
+            LOGGER.warning(
+                '%s: all %d sampled chains are identical at temperature %g: the server '
+                "probably samples with the model's own top_k (Qwen2.5-VL ships top_k 1). "
+                'Turn it off on the server (vLLM: --generation-config vllm) or per request '
+                "with extra_body (vLLM: {'top_k': -1}; transformers serve: "
+                '{\'generation_config\': \'{"top_k": 0}\'}).',
+                self.base_url,
+                len(texts),
+                request.temperature,
+            )
 
     def _concurrent(self, request: GenerationRequest, image_urls: list[str],
                     seeds: list[int], deadline: float) -> list[str]:
