@@ -180,3 +180,21 @@ def test_drives_curvature_profiles():
     np.testing.assert_allclose(straight.y, 0.0, atol=1e-12)
     with pytest.raises(ValueError, match='unknown drive'):
         Drive('zigzag')
+
+
+@pytest.mark.parametrize('extra, needle', [
+    (['--config', 'no-such-params.yaml'], 'no-such-params.yaml'),
+    (['--replay-config', 'no-such-replay.yaml'], 'no-such-replay.yaml'),
+    (['--matrix', 'no-such-matrix.yaml'], 'no-such-matrix.yaml'),
+    (['--stride', '0'], '--stride'),
+    (['--samples', '0'], '--samples'),
+])
+def test_bad_options_are_refused_before_anything_is_written(
+        small_ros1_bag: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        extra: list[str], needle: str):
+    out = tmp_path / 'out'
+    code, err = run_cli([str(small_ros1_bag), '--out', str(out), '--no-progress', *extra],
+                        capsys)
+    assert code == 2
+    assert len(err.splitlines()) == 1 and needle in err
+    assert not out.exists()

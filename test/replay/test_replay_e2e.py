@@ -27,7 +27,10 @@ SMALL = {'width': 480, 'height': 300}
 
 
 def replay_cmd(bag: Path, out: Path, *extra: str) -> list[str]:
-    return [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--out', str(out),
+    script = Path(sys.executable).with_name('offemma-replay')   # the console script
+    launcher = [str(script)] if script.exists() else [sys.executable, '-m',
+                                                      'offemma_planner.replay.cli']
+    return [*launcher, str(bag), '--out', str(out),
             '--backend', 'kinematic', '--no-progress', '--timeout', '30',
             '--startup-timeout', '120', *extra]
 
