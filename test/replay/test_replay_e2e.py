@@ -74,6 +74,8 @@ def test_ros1_arc_scores_near_zero(tmp_path: Path):
     assert counts['/pylon_camera_node/image_raw/compressed'] == 6
     assert counts['/odometry/filtered'] > 100
     assert counts.get('/offemma/segmentation/overlay/compressed', 0) >= 1
+    assert counts.get('/offemma/segmentation/labels', 0) >= 1       # ids kept exact, not JPEG
+    assert '/offemma/segmentation/labels/compressed' not in counts
 
 
 def test_mcap_s_curve_is_not_near_zero_and_resume_does_not_duplicate(tmp_path: Path):

@@ -2,10 +2,11 @@
 
 Messages are recorded as rclpy serialised them (CDR), into a rosbags rosbag2 writer with the
 mcap storage and the ROS 2 Jazzy typestore's schemas, then the .mcap file is moved out of the
-rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). Images can be
-kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200 rgb8
-frame is 6.9 MB), or left out. Log times are the messages' own (sim) stamps, so inputs and
-the outputs computed from them line up.
+rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). Colour images
+can be kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200
+rgb8 frame is 6.9 MB), or left out; single-channel label images stay raw, their ids exact.
+Log times are the messages' own (sim) stamps, so inputs and the outputs computed from them
+line up.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from pathlib import Path
 from typing import Any
 
 IMAGE_MODES = ('jpeg', 'raw', 'none')
+# single-channel images (segmentation label ids) are never JPEG-compressed
+SINGLE_CHANNEL = ('mono8', '8UC1', 'mono16', '16UC1')
 
 
 def msgtype_of(msg: Any) -> str:
@@ -49,16 +52,20 @@ class McapRecorder:
         self.counts: dict[str, int] = {}
 
     def write(self, topic: str, msg: Any, log_ns: int) -> None:
-        """Record an rclpy message; images follow image_mode."""
-        from rclpy.serialization import serialize_message
-
+        """Record an rclpy message; colour images follow image_mode."""
         msgtype = msgtype_of(msg)
         if msgtype == 'sensor_msgs/msg/Image' and self.image_mode != 'raw':
             if self.image_mode == 'none':
                 return
-            msg = _to_jpeg(msg)
-            topic = topic.rstrip('/') + '/compressed'
-            msgtype = 'sensor_msgs/msg/CompressedImage'
+            if str(msg.encoding) not in SINGLE_CHANNEL:   # label ids must stay exact
+                msg = _to_jpeg(msg)
+                topic = topic.rstrip('/') + '/compressed'
+                msgtype = 'sensor_msgs/msg/CompressedImage'
+        self._write(topic, msgtype, msg, log_ns)
+
+    def _write(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
+        from rclpy.serialization import serialize_message
+
         data = serialize_message(msg)
         with self._lock:
             if self._closed:
