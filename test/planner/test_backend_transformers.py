@@ -133,6 +133,21 @@ def test_greedy_gives_n_copies_from_one_call(qwen_backend: TransformersBackend,
     assert len(texts) == 4 and len(set(texts)) == 1
 
 
+def test_two_images_in_one_prompt(backend: TransformersBackend,
+                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    counter = CountingGenerate(backend.hf_model)
+    monkeypatch.setattr(backend.hf_model, 'generate', counter)
+    rng = np.random.default_rng(2)
+    images = tuple(rng.integers(0, 256, size=(50, 70, 3), dtype=np.uint8) for _ in range(2))
+    assert len(backend.generate(make_request(samples=2, images=images))) == 2
+    assert len(counter.calls) == 1
+    prompt_ids = counter.calls[0]['input_ids'][0].tolist()
+    # One image marker per image: Qwen opens each with <|vision_start|>, Mllama has <|image|>.
+    config = backend.hf_model.config
+    marker = getattr(config, 'vision_start_token_id', None) or config.image_token_index
+    assert prompt_ids.count(marker) == 2
+
+
 def test_text_only_request(qwen_backend: TransformersBackend) -> None:
     texts = qwen_backend.generate(make_request(samples=2, images=()))
     assert len(texts) == 2
