@@ -140,3 +140,19 @@ def test_a_graph_that_dies_stops_the_replay_with_the_frames_kept(tmp_path: Path)
     report = json.loads((out / 'report.json').read_text())
     assert 'offemma-graph exited' in report['error']
     assert 2 <= report['frames_total'] < 60
+
+
+def test_frames_that_time_out_are_failures_not_skipped(tmp_path: Path):
+    bag = make_bag(tmp_path / 'arc', BagSpec(fmt='mcap', frames=4, rate_hz=5.0,
+                                             **SMALL)).path
+    out = tmp_path / 'out'
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--out', str(out),
+         '--backend', 'kinematic', '--vp', 'off', '--no-progress', '--timeout', '0.000001'],
+        capture_output=True, text=True, timeout=180, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((out / 'report.json').read_text())
+    assert report['frames_total'] == 4 and report['frames_scored'] == 4
+    assert report['timeouts'] == 4 and report['failures'] == 4
+    assert report['failure_rate'] == 1.0
+    assert report['l2_avg'] is None
