@@ -223,8 +223,9 @@ class TransformersBackend:
     def messages(self, request: GenerationRequest) -> list[dict[str, Any]]:
         """The chat: system, then user with one image part per image followed by the text.
 
-        Content is always a list of typed parts: the form every multimodal chat template in
-        transformers accepts (Llama-3.2-Vision's requires it even for the system message).
+        Content is always a list of typed parts: the form transformers' processors document
+        for multimodal chats, and the one Llama-3.2-Vision's template wants even for the
+        system message.
         """
         chat: list[dict[str, Any]] = []
         if request.system_prompt:
@@ -249,8 +250,10 @@ class TransformersBackend:
             except BackendError:
                 raise
             except Exception as exc:
+                if self._torch.cuda.is_available():
+                    self._torch.cuda.empty_cache()  # after an out-of-memory, free what it held
                 raise BackendError(
-                    f'generation with {self.model} failed: {type(exc).__name__}: {exc}'
+                    f'generation with {self.model} failed: {type(exc).__name__}: {_one_line(exc)}'
                 ) from exc
 
     def _generate(self, request: GenerationRequest, images: list[Any]) -> list[str]:
