@@ -297,6 +297,9 @@ def test_bad_settings() -> None:
         backend.generate(make_request(samples=0))
     with pytest.raises(BackendError, match='uint8'):
         backend.generate(make_request(images=(IMAGE.astype(np.float64),)))
+    backend.close()
+    with pytest.raises(BackendError, match='closed'):
+        backend.generate(make_request())
 
 
 def test_api_key_is_sent_and_never_shown(fake_server: Callable[..., FakeServer],
