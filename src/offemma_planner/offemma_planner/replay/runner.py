@@ -309,6 +309,10 @@ class ReplayNode:
         for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
                       topic_names.SEGMENTATION_LABELS):
             n.create_subscription(Image, topic, self._recording(topic), IMAGE_QOS)
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS,
+                              self._recording(topic_names.DIAGNOSTICS), 10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(n)
         self._spinner = threading.Thread(target=self._spin, name='replay-spin', daemon=True)
