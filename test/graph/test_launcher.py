@@ -259,3 +259,30 @@ def test_dockerfile_refers_to_files_that_exist() -> None:
     assert os.access(REPO / 'docker' / 'entrypoint.sh', os.X_OK)
     ignored = (REPO / 'docker' / 'Dockerfile.dockerignore').read_text().split()
     assert '.venv' in ignored
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_planner_node_alone_exits_0_on_signal(sig: int) -> None:
+    """`ros2 run offemma_planner planner_node` as a user runs it: its own status is 0."""
+    import subprocess
+    import sys
+
+    process = subprocess.Popen(
+        [sys.executable, '-m', 'offemma_planner.planner_node', '--ros-args',
+         '--params-file', str(PARAMS), '-p', 'visual_prompt:=raw', '-r', '__ns:=/alone'],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert process.stdout is not None
+        for line in process.stdout:
+            if 'planner_node ready' in line:
+                break
+        else:
+            pytest.fail(f'planner_node never got ready (rc {process.wait()})')
+        process.send_signal(sig)
+        assert process.wait(timeout=20) == 0
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()

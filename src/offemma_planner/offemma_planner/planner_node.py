@@ -546,28 +546,41 @@ class PlannerNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """`ros2 run offemma_planner planner_node`; exit 0 on SIGINT/SIGTERM, 1 on bad config."""
+    """`ros2 run offemma_planner planner_node`; exit 0 on SIGINT/SIGTERM (whenever it comes,
+    even during start-up), 1 when the node cannot start (bad parameter, missing model)."""
     rclpy.init(args=args)
     node: PlannerNode | None = None
+    executor: SingleThreadedExecutor | None = None
+    code = 0
     try:
-        node = PlannerNode()
-    except Exception as exc:  # noqa: BLE001 - bad config, missing model, ...: say it, exit 1
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {type(exc).__name__}: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
+        try:
+            node = PlannerNode()
+        except Exception as exc:  # noqa: BLE001 - bad config, missing model, ...: say it
+            if rclpy.ok():
+                rclpy.logging.get_logger(NODE_NAME).fatal(
+                    f'cannot start: {type(exc).__name__}: {exc}')
+                code = 1
+            return code
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:
+        # A signal that shuts the context down while the executor builds its wait set
+        # surfaces as an RCLError; only a live context means a real error.
+        if rclpy.ok():
+            raise
     finally:
-        node.close()
-        executor.shutdown(timeout_sec=1.0)
-        with contextlib.suppress(Exception):
-            node.destroy_node()
+        if node is not None:
+            node.close()
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            with contextlib.suppress(Exception):
+                node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 if __name__ == '__main__':
