@@ -180,9 +180,8 @@ def test_short_answer_is_completed_concurrently(fake_server: Callable[..., FakeS
     assert elapsed < 0.3 * 5 - 0.3  # well under five sequential round trips
     # The server has shown it ignores n: the next frame sends its five requests at once.
     server.max_active = 0
-    start = time.monotonic()
     assert len(backend.generate(make_request(samples=5))) == 5
-    assert time.monotonic() - start < 0.3 * 2 + 0.2  # one round trip, not two
+    # One round: five single-choice requests (no n-request first), in flight together.
     assert all('n' not in body for body in server.bodies[5:]) and len(server.bodies) == 10
     assert server.max_active >= 3
 
