@@ -393,3 +393,38 @@ def test_record_then_replay_with_the_recorded_backend(io: Io, tmp_path) -> None:
         lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
         and int(diag_values(s)['time_jumps']) >= 1, what='time jump counted')
     assert diag is not None
+
+
+def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
+    """A replay restarts while a (slow) plan runs: that plan's answer belongs to the old
+    run and is never published; the next frame is planned on the new run's odometry."""
+    server = socket.socket()
+    server.bind(('127.0.0.1', 0))
+    server.listen(8)
+    port = server.getsockname()[1]
+    try:
+        for name, value in (('openai.base_url', f'http://127.0.0.1:{port}/v1'),
+                            ('openai.retries', 0), ('openai.timeout_s', 2.0),
+                            ('backend', 'openai')):
+            assert io.set_param(name, value).successful
+        io.drive(284.0, 291.0, speed=1.0, yaw_rate=0.0)
+        io.records.clear()
+        io.camera.publish(make_image(290.0))
+        io.diagnostics.wait_for(
+            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+            and float(diag_values(s)['planning_for_s']) > 0.3, timeout=10,
+            what='plan in flight')
+        io.drive(250.0, 256.0, speed=2.5, yaw_rate=0.0)   # the run restarts at 250 s
+        io.diagnostics.wait_for(
+            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+            and int(diag_values(s)['discarded_after_time_jump']) >= 1, timeout=10,
+            what='the old plan discarded')
+        assert not [m for m in io.records.messages
+                    if decode_reasoning(m.data)['stamp'] == 290.0]
+    finally:
+        server.close()
+        assert io.set_param('backend', 'kinematic').successful
+    io.camera.publish(make_image(255.0))
+    record = io.record_for(255.0)
+    assert record['failure'] is None, record['failure']
+    assert record['history']['speeds'] == pytest.approx([2.5] * 5)

@@ -510,6 +510,7 @@ class PlannerNode(Node):
             'plan_exceptions': counts.get('plan_exceptions', 0),
             'time_jumps': counts.get('time_jumps', 0),
             'frames_stale': counts.get('stale', 0),
+            'discarded_after_time_jump': counts.get('discarded_after_time_jump', 0),
             'odometry_rejected': counts.get('odometry_rejected', 0),
             'planning_for_s': f'{busy:.1f}',
             'last_failure': last_failure or '',
