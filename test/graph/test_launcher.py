@@ -123,6 +123,15 @@ def test_children_get_the_shared_memory_profile(monkeypatch: pytest.MonkeyPatch)
     assert launcher.child_environment()['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/mine.xml'
 
 
+def test_no_profile_where_the_install_lacks_it(monkeypatch: pytest.MonkeyPatch,
+                                               tmp_path: Path) -> None:
+    (tmp_path / 'legend.yaml').write_text('labels: []\n')
+    monkeypatch.setenv('OFFEMMA_CONFIG_DIR', str(tmp_path))
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    monkeypatch.delenv('FASTDDS_DEFAULT_PROFILES_FILE', raising=False)
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in launcher.child_environment()
+
+
 # -- processes -------------------------------------------------------------------------
 
 def _alive(pid: int) -> bool:

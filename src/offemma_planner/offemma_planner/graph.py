@@ -189,7 +189,9 @@ def child_environment() -> dict[str, str]:
     if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE') and not env.get(
             'FASTDDS_DEFAULT_PROFILES_FILE'):
         with contextlib.suppress(FileNotFoundError):
-            env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(config_dir() / FASTDDS_PROFILE)
+            profile = config_dir() / FASTDDS_PROFILE
+            if profile.is_file():   # an install without it keeps Fast DDS's defaults
+                env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
     return env
 
 
