@@ -67,5 +67,6 @@ planner_node:
     openai.timeout_s: 60.0
     openai.retries: 2
     openai.use_n: true              # ask for n choices in one request; else concurrent requests
+    openai.extra_body: ''           # JSON merged into each request, e.g. '{"top_k": 0}' for vLLM
     record.path: ''                 # JSONL of every reply (any backend); '' = off
     recorded.path: ''               # JSONL to replay replies from (backend: recorded)

@@ -85,3 +85,14 @@ def test_unknown_names() -> None:
         PlannerConfig.from_params(params, strict=True)
     with pytest.raises(KeyError):
         PlannerConfig().get('nope')
+
+
+def test_openai_extra_body_is_json_object_or_refused() -> None:
+    from offemma_planner.backends import make_backend
+    from offemma_planner.planner_config import PlannerConfig as Config
+
+    config = Config.from_params({'backend': 'openai', 'openai.extra_body': '{"top_k": 0}'})
+    assert make_backend(config).extra_body == {'top_k': 0}
+    for bad in ('{"top_k": ', '[1, 2]', "__import__('os')"):
+        with pytest.raises(ValueError, match=r'openai\.extra_body'):
+            Config.from_params({'openai.extra_body': bad})

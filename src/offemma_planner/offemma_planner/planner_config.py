@@ -9,6 +9,7 @@ raises a ValueError naming the parameter for anything it cannot accept.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -97,6 +98,10 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
     ParameterSpec('openai.retries', 2, 'Retries of a failed request', (0, 20)),
     ParameterSpec('openai.use_n', True,
                   'Ask for n choices in one request; else concurrent requests', None),
+    ParameterSpec('openai.extra_body', '',
+                  'JSON object merged into every request body, e.g. {"top_k": 0} so that '
+                  "sampled chains differ on servers that apply a checkpoint's top_k=1; '' = none",
+                  None),
     ParameterSpec('record.path', '', "JSONL file recording every reply; '' = off", None),
     ParameterSpec('recorded.path', '', 'JSONL of replies to replay (backend: recorded)', None),
 ]
@@ -152,6 +157,7 @@ class PlannerConfig:
     openai_timeout_s: float = 60.0
     openai_retries: int = 2
     openai_use_n: bool = True
+    openai_extra_body: str = ''
     record_path: str = ''
     recorded_path: str = ''
 
@@ -241,6 +247,22 @@ def _check(spec: ParameterSpec, value: Any) -> None:
     if choices is not None and value not in choices:
         raise ValueError(f'parameter {spec.name} = {value!r} is not one of '
                          f'{", ".join(choices)}')
+    if spec.name == 'openai.extra_body' and value:
+        parse_extra_body(value)
     if spec.name in ('history.step_s', 'horizon.dt_s', 'openai.timeout_s',
                      'generation.top_p') and value <= 0:
         raise ValueError(f'parameter {spec.name} must be positive, got {value!r}')
+
+
+def parse_extra_body(text: str) -> dict[str, Any] | None:
+    """The openai.extra_body parameter as a dict (None when empty); ValueError when it is not
+    a JSON object. JSON is parsed, never evaluated."""
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f'parameter openai.extra_body is not JSON: {exc}') from exc
+    if not isinstance(value, dict):
+        raise ValueError('parameter openai.extra_body must be a JSON object')
+    return value

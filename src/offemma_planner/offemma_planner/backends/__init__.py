@@ -33,12 +33,15 @@ def _inner_backend(config: PlannerConfig) -> Backend:
             attn_implementation=config.transformers_attn_implementation,
             max_image_pixels=config.transformers_max_image_pixels)
     if kind == 'openai':
+        from ..planner_config import parse_extra_body
         from .openai_backend import OpenAIBackend
 
         return OpenAIBackend(
             base_url=config.openai_base_url, model=config.model,
             api_key_env=config.openai_api_key_env, timeout_s=config.openai_timeout_s,
-            retries=config.openai_retries, use_n=config.openai_use_n)
+            retries=config.openai_retries, use_n=config.openai_use_n,
+            max_image_pixels=config.transformers_max_image_pixels,
+            extra_body=parse_extra_body(config.openai_extra_body))
     if kind == 'recorded':
         from .recorded import RecordedBackend
 
