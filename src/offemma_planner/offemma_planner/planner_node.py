@@ -21,6 +21,7 @@ A thin ROS adapter around offemma_planner.planner.Planner:
 from __future__ import annotations
 
 import contextlib
+import signal
 import threading
 import time
 from collections import Counter
@@ -573,6 +574,9 @@ def main(args: list[str] | None = None) -> int:
         if rclpy.ok():
             raise
     finally:
+        # One signal stops the node; the bounded clean-up below is not interrupted again.
+        with contextlib.suppress(ValueError):   # ValueError: not the main thread
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             node.close()
         if executor is not None:
@@ -580,7 +584,10 @@ def main(args: list[str] | None = None) -> int:
         if node is not None:
             with contextlib.suppress(Exception):
                 node.destroy_node()
-        rclpy.try_shutdown()
+        # rclpy's signal thread may shut the context down between try_shutdown's check
+        # and its call: that RCLError means the same thing as success.
+        with contextlib.suppress(Exception):
+            rclpy.try_shutdown()
     return code
 
 
