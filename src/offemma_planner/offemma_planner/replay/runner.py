@@ -19,6 +19,7 @@ then SIGTERM, then SIGKILL).
 from __future__ import annotations
 
 import collections
+import math
 import os
 import signal
 import subprocess
@@ -299,6 +300,7 @@ class ReplayNode:
         self.reasoning: dict[int, tuple[dict[str, Any], float]] = {}
         self.paths: dict[int, Any] = {}
         self.bad_records = 0
+        self.newest_answered = -math.inf   # stamp of the newest reasoning record received
         # returns why the replay cannot go on (the graph died), checked while waiting
         self.abort_check: Callable[[], str | None] = lambda: None
         n.create_subscription(String, topic_names.PLANNER_REASONING, self._on_reasoning,
@@ -356,6 +358,7 @@ class ReplayNode:
         self._record(topic_names.PLANNER_REASONING, msg, round(stamp * 1e9))
         with self._cond:
             self.reasoning[_key(stamp)] = (record, time.monotonic())
+            self.newest_answered = max(self.newest_answered, stamp)
             self._cond.notify_all()
 
     def _on_path(self, msg: Any) -> None:
@@ -444,6 +447,27 @@ class ReplayNode:
         key = _key(stamp)
         with self._cond:
             return any(k in self.reasoning for k in (key - 1, key, key + 1))
+
+    def passed_over(self, stamp: float) -> bool:
+        """Whether the planner answered a later frame and not this one: it never got it.
+
+        The planner handles frames in stamp order and answers every frame it gets (skipped
+        ones included), so a frame it has not answered when a later one is answered was
+        dropped upstream (by the segment node or DDS, which keep the newest frame).
+        """
+        with self._cond:
+            return self.newest_answered > stamp + 1e-3 and not any(
+                k in self.reasoning for k in (_key(stamp) - 1, _key(stamp), _key(stamp) + 1))
+
+    def wait_answer(self, stamp: float, deadline: float) -> None:
+        """Until the frame is answered, passed over, or the deadline."""
+        while time.monotonic() < deadline and not self.has_reasoning(stamp) \
+                and not self.passed_over(stamp):
+            why = self.abort_check()
+            if why:
+                raise ReplayError(why)
+            with self._cond:
+                self._cond.wait(max(0.0, min(0.2, deadline - time.monotonic())))
 
     @staticmethod
     def _pop_near(store: dict[int, Any], key: int) -> Any:
@@ -556,11 +580,13 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         while pending:
             ref, sent, rgb = pending[0]
             deadline = sent + config.timeout_s
-            if not block and not node.has_reasoning(ref.stamp) and time.monotonic() < deadline:
+            if block:
+                node.wait_answer(ref.stamp, deadline)
+            answered = node.has_reasoning(ref.stamp)
+            if not answered and not node.passed_over(ref.stamp) and \
+                    time.monotonic() < deadline:
                 return
-            record, path = node.take(ref.stamp, deadline if block else time.monotonic())
-            if record is None and not block and time.monotonic() < deadline:
-                return
+            record, path = node.take(ref.stamp, time.monotonic())
             pending.popleft()
             latency = time.monotonic() - sent if record is not None else None
             outcome = outcome_of(ref, record, path, latency, 'no_output')
