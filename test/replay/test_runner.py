@@ -1,0 +1,76 @@
+"""The replay node's bookkeeping of answers (rclpy, no graph) and outcome building."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from offemma_msgs_py import encode_reasoning, rclpy_types, trajectory_to_path
+from offemma_planner.replay.bags import FrameRef
+from offemma_planner.replay.runner import (
+    ReplayNode,
+    RunnerConfig,
+    outcome_of,
+    prediction_of_path,
+)
+
+pytestmark = pytest.mark.ros
+
+
+def record(stamp: float, trajectory: list[list[float]] | None, failure: str | None = None
+           ) -> dict:
+    return {'stamp': stamp, 'frame_id': 'base_link', 'backend': 'kinematic', 'model': 'm',
+            'method': 'cot-sc', 'samples': 2, 'trajectory': trajectory,
+            'chains': [{'index': 0, 'text': '', 'actions': None, 'trajectory': trajectory,
+                        'failure': failure}],
+            'failure': failure, 'timings_ms': {}, 'dt_s': 1.0}
+
+
+@pytest.fixture
+def node():
+    replay = ReplayNode(RunnerConfig(path_grace_s=0.2), None)
+    try:
+        yield replay
+    finally:
+        replay.close()
+
+
+def test_answers_are_matched_by_stamp_and_passed_over_frames_found(node: ReplayNode):
+    from std_msgs.msg import String
+
+    stamp = 1600000002.1
+    node._on_reasoning(String(data=encode_reasoning(record(stamp, [[1.0, 0.0]] * 3))))
+    node._on_reasoning(String(data=encode_reasoning(record(stamp + 0.2, None, 'timeout'))))
+    node._on_reasoning(String(data='not json'))
+    assert node.bad_records == 1
+    assert node.passed_over(stamp + 0.1)          # a later frame was answered, not this one
+    assert not node.passed_over(stamp)            # answered
+    assert not node.passed_over(stamp + 0.3)      # nothing later answered yet
+    started = time.monotonic()
+    got, path = node.take(stamp + 1e-7, time.monotonic() + 1.0)   # float round-off tolerated
+    assert got is not None and got['stamp'] == stamp and path is None
+    assert time.monotonic() - started < 1.0       # waited only the Path grace
+    missing, _ = node.take(stamp + 0.4, time.monotonic() + 0.1)
+    assert missing is None
+
+
+def test_outcomes_prefer_the_path_and_count_missing_plans():
+    ref = FrameRef(index=3, stamp_ns=1_600_000_002_000_000_000, log_ns=0)
+    xy = np.array([[1.0, 0.1], [2.0, 0.4], [3.0, 0.9]])
+    path = trajectory_to_path(rclpy_types(), xy, ref.stamp, 'base_link', 0.5)
+    pred = prediction_of_path(path)
+    np.testing.assert_allclose(pred.offsets, [0.5, 1.0, 1.5], atol=1e-9)
+    np.testing.assert_allclose(pred.xy, xy)
+    with_path = outcome_of(ref, record(ref.stamp, xy.tolist()), path, 0.1, 'timeout')
+    np.testing.assert_allclose(with_path.prediction.offsets, [0.5, 1.0, 1.5], atol=1e-9)
+    assert with_path.failure is None and len(with_path.chains) == 1
+    # no Path came: the record's trajectory at its dt_s
+    from_record = outcome_of(ref, record(ref.stamp, xy.tolist()), None, 0.1, 'timeout')
+    np.testing.assert_allclose(from_record.prediction.offsets, [1.0, 2.0, 3.0])
+    failed = outcome_of(ref, record(ref.stamp, None, 'no_valid_chain: no_list x2'), None, 0.1,
+                        'timeout')
+    assert failed.prediction is None and failed.failure == 'no_valid_chain: no_list x2'
+    nothing = outcome_of(ref, None, None, None, 'timeout')
+    assert nothing.failure == 'timeout' and nothing.prediction is None
