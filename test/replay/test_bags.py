@@ -198,3 +198,32 @@ def test_bad_options_are_refused_before_anything_is_written(
     assert code == 2
     assert len(err.splitlines()) == 1 and needle in err
     assert not out.exists()
+
+
+def test_zero_header_stamps_fall_back_to_log_time(small_mcap_bag: Path, tmp_path: Path):
+    # some recorders leave header stamps zero: frames and odometry then go by log time,
+    # and the replay republishes them with that stamp
+    from offemma_planner.replay.runner import rclpy_image, rclpy_odometry
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    zeroed = tmp_path / 'zeroed'
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([small_mcap_bag]) as reader, \
+            Writer(zeroed, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store)
+                 for c in reader.connections}
+        for conn, log_ns, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 0, 0
+            writer.write(conns[conn.id], log_ns, store.serialize_cdr(msg, conn.msgtype))
+    original, index = index_bags([small_mcap_bag]), index_bags([zeroed])
+    assert [f.stamp_ns for f in index.frames] == [f.stamp_ns for f in original.frames]
+    np.testing.assert_allclose(index.odometry.t, original.odometry.t)
+    ref, msg = next(iter_frames(index, {2}))
+    assert msg.header.stamp.sec == 0
+    image = rclpy_image(msg, False, ref.stamp_ns)
+    assert image.header.stamp.sec * 10**9 + image.header.stamp.nanosec == ref.stamp_ns
+    odom = rclpy_odometry(index.odometry_msgs[5], index.odometry_stamps_ns[5])
+    assert odom.header.stamp.sec * 10**9 + odom.header.stamp.nanosec == \
+        index.odometry_stamps_ns[5] == original.odometry_stamps_ns[5]

@@ -66,6 +66,7 @@ class BagIndex:
     frames: list[FrameRef]
     odometry_msgs: list[Any]
     odometry: OdometryTrack
+    odometry_stamps_ns: list[int]
     camera_info: Any
     ros1: bool
     per_file: dict[str, dict[str, int]] = field(default_factory=dict)
@@ -204,13 +205,15 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
         states = [odometry_to_ego_state(msg) for _, msg in unique]
     except ValueError as exc:
         raise BagError(f'{_names(bag_paths)}: topic {topics.odometry}: {exc}') from exc
+    # header stamps, or the bag's log time where a recorder left them zero
     track = OdometryTrack(
-        t=np.array([s.stamp for s in states]), x=np.array([s.x for s in states]),
+        t=np.array([stamp * 1e-9 for stamp, _ in unique]), x=np.array([s.x for s in states]),
         y=np.array([s.y for s in states]), yaw=np.unwrap(np.array([s.yaw for s in states])),
         speed=np.array([s.speed for s in states]),
         yaw_rate=np.array([s.yaw_rate for s in states]))
     return BagIndex(paths=bag_paths, topics=topics, camera_type=camera_types.pop(),
                     frames=refs, odometry_msgs=[m for _, m in unique], odometry=track,
+                    odometry_stamps_ns=[stamp for stamp, _ in unique],
                     camera_info=camera_info, ros1=ros1_flags.pop(), per_file=per_file)
 
 

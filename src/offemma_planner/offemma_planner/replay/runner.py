@@ -36,7 +36,6 @@ import numpy as np
 from offemma_msgs_py import (
     compressed_to_rgb,
     decode_reasoning,
-    make_header,
     numpy_to_image,
     rclpy_types,
     stamp_to_ns,
@@ -164,10 +163,20 @@ class GraphProcess:
 
 # -- rosbags messages -> rclpy messages -------------------------------------------------------
 
-def rclpy_image(msg: Any, compressed: bool) -> Any:
-    """The camera frame as an rclpy Image (a CompressedImage is decoded to rgb8)."""
+def _header_at(msg: Any, stamp_ns: int | None) -> Any:
+    """An rclpy Header like msg's, stamped exactly stamp_ns (default: msg's own stamp)."""
     types = rclpy_types()
-    header = make_header(types, stamp_to_sec(msg.header.stamp), str(msg.header.frame_id))
+    ns = stamp_to_ns(msg.header.stamp) if stamp_ns is None else int(stamp_ns)
+    sec, nanosec = divmod(ns, 1_000_000_000)
+    return types.Header(stamp=types.Time(sec=sec, nanosec=nanosec),
+                        frame_id=str(msg.header.frame_id))
+
+
+def rclpy_image(msg: Any, compressed: bool, stamp_ns: int | None = None) -> Any:
+    """The camera frame as an rclpy Image (a CompressedImage is decoded to rgb8), stamped
+    stamp_ns (the stamp the replay indexed it by) or its own header stamp."""
+    types = rclpy_types()
+    header = _header_at(msg, stamp_ns)
     if compressed:
         return numpy_to_image(types, compressed_to_rgb(msg), 'rgb8', header)
     return types.Image(header=header, height=int(msg.height), width=int(msg.width),
@@ -175,7 +184,7 @@ def rclpy_image(msg: Any, compressed: bool) -> Any:
                        step=int(msg.step), data=bytes(memoryview(msg.data).cast('B')))
 
 
-def rclpy_camera_info(msg: Any, stamp_sec: float) -> Any:
+def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
     """A camera_info (ROS 1 or ROS 2 field names) as rclpy CameraInfo stamped like the frame."""
     from sensor_msgs.msg import CameraInfo, RegionOfInterest
 
@@ -184,7 +193,7 @@ def rclpy_camera_info(msg: Any, stamp_sec: float) -> Any:
 
     roi = msg.roi
     return CameraInfo(
-        header=make_header(rclpy_types(), stamp_sec, str(msg.header.frame_id)),
+        header=_header_at(msg, stamp_ns),
         height=int(msg.height), width=int(msg.width),
         distortion_model=str(msg.distortion_model),
         d=[float(v) for v in field_of('d')], k=[float(v) for v in field_of('k')],
@@ -195,7 +204,7 @@ def rclpy_camera_info(msg: Any, stamp_sec: float) -> Any:
                              do_rectify=bool(roi.do_rectify)))
 
 
-def rclpy_odometry(msg: Any) -> Any:
+def rclpy_odometry(msg: Any, stamp_ns: int | None = None) -> Any:
     from geometry_msgs.msg import (
         Point,
         Pose,
@@ -210,8 +219,7 @@ def rclpy_odometry(msg: Any) -> Any:
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
     return Odometry(
-        header=make_header(rclpy_types(), stamp_to_sec(msg.header.stamp),
-                           str(msg.header.frame_id)),
+        header=_header_at(msg, stamp_ns),
         child_frame_id=str(msg.child_frame_id),
         pose=PoseWithCovariance(
             pose=Pose(position=Point(x=float(p.x), y=float(p.y), z=float(p.z)),
@@ -377,11 +385,12 @@ class ReplayNode:
         self.clock_pub.publish(msg)
         self._record(topic_names.CLOCK, msg, round(stamp_sec * 1e9))
 
-    def publish_odometry(self, msgs: Sequence[Any], paced: bool = True) -> None:
+    def publish_odometry(self, msgs: Sequence[Any], stamps_ns: Sequence[int],
+                         paced: bool = True) -> None:
         """Publish odometry; a long burst goes out in small groups so that no sample is
         overwritten in the writer's KEEP_LAST history before the graph has taken it."""
-        for i, msg in enumerate(msgs):
-            out = rclpy_odometry(msg)
+        for i, (msg, stamp_ns) in enumerate(zip(msgs, stamps_ns, strict=True)):
+            out = rclpy_odometry(msg, stamp_ns)
             self.odom_pub.publish(out)
             self._record(topic_names.ODOMETRY, out, stamp_to_ns(out.header.stamp))
             if paced and (i + 1) % 20 == 0:
@@ -523,7 +532,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     if not todo:
         return
     odom = index.odometry_msgs
-    odom_ns = [stamp_to_ns(m.header.stamp) for m in odom]
+    odom_ns = index.odometry_stamps_ns
     pointer = 0
     clock_ns = 0
     lookahead_ns = round(config.lookahead_s * 1e9)
@@ -534,7 +543,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         start = pointer
         while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
             pointer += 1
-        node.publish_odometry(odom[start:pointer])
+        node.publish_odometry(odom[start:pointer], odom_ns[start:pointer])
 
     def clock_to(ns: int) -> None:
         nonlocal clock_ns
@@ -549,8 +558,8 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
             clock_to(min(odom_ns[0], ref.stamp_ns) if odom_ns else ref.stamp_ns)
             publish_odometry_until(limit)
             clock_to(ref.stamp_ns)
-            image = rclpy_image(msg, index.compressed)
-            info = rclpy_camera_info(info_msg, ref.stamp) if info_msg is not None else None
+            image = rclpy_image(msg, index.compressed, ref.stamp_ns)
+            info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
             sent = time.monotonic()
             node.publish_frame(image, info)
             record, path = node.take(ref.stamp, sent + config.timeout_s)
@@ -597,12 +606,13 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         while pointer < len(odom) and odom_ns[pointer] <= ref.stamp_ns:
             sleep_until(odom_ns[pointer])
             clock_to(odom_ns[pointer])
-            node.publish_odometry(odom[pointer:pointer + 1], paced=False)
+            node.publish_odometry(odom[pointer:pointer + 1], odom_ns[pointer:pointer + 1],
+                                  paced=False)
             pointer += 1
         sleep_until(ref.stamp_ns)
         clock_to(ref.stamp_ns)
-        image = rclpy_image(msg, index.compressed)
-        info = rclpy_camera_info(info_msg, ref.stamp) if info_msg is not None else None
+        image = rclpy_image(msg, index.compressed, ref.stamp_ns)
+        info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
         node.publish_frame(image, info)
         pending.append((ref, time.monotonic(),
                         image_to_rgb(image) if ref.index in keep_rgb else None))
@@ -610,6 +620,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     while pointer < len(odom) and odom_ns[pointer] <= last_ns:
         sleep_until(odom_ns[pointer])
         clock_to(odom_ns[pointer])
-        node.publish_odometry(odom[pointer:pointer + 1], paced=False)
+        node.publish_odometry(odom[pointer:pointer + 1], odom_ns[pointer:pointer + 1],
+                                  paced=False)
         pointer += 1
     drain(block=True)
