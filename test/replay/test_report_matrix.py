@@ -47,8 +47,9 @@ def test_tables_name_the_backend_and_follow_the_paper_layouts():
     assert '| COT-SC | transformers | Qwen/Qwen2.5-VL-7B-Instruct | overlay |' in t1[3]
     assert '6.56' in t1[3]
     t3 = rep.table3(rows, (1.0, 2.0, 3.0)).splitlines()
-    assert t3[2].startswith('| - | - | 0.50 |') and t3[2].endswith('kinematic / constant |')
-    assert t3[3].startswith('| ✓ | ✓ | 0.25 |')
+    assert t3[0].startswith('| Row | VP-Block | COT-SC |')
+    assert t3[2].startswith('| a | - | - | 0.50 |') and t3[2].endswith('kinematic / constant |')
+    assert t3[3].startswith('| b | ✓ | ✓ | 0.25 |')
     md = rep.render_markdown(rows, (1.0, 2.0, 3.0), 'title')
     assert 'Mean-up-to-t' in md and 'no_valid_chain: no_list x5 x1' in md
     csv_text = rep.frames_csv([{'index': 0, 'status': 'ok', 'l2': {'l2_1s': 0.1, 'l2_2s': 0.2,

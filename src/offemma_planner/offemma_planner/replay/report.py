@@ -151,15 +151,16 @@ def table1(rows: Sequence[TableRow], horizons: Sequence[float], prefix: str = 'l
 def table3(rows: Sequence[TableRow], horizons: Sequence[float]) -> str:
     """The paper's Table 3 layout (VP-Block and COT-SC on or off), each row naming its backend."""
     heads = [f'L2(m) {h:g}s' for h in horizons]
-    lines = ['| VP-Block | COT-SC | ' + ' | '.join(heads)
+    lines = ['| Row | VP-Block | COT-SC | ' + ' | '.join(heads)
              + ' | L2(m) avg | Failure rate(%) | Backend / model |',
-             '|' + '---|' * (len(heads) + 5)]
+             '|' + '---|' * (len(heads) + 6)]
     for row in rows:
         s = row.summary
         cells = [_m(s.get(horizon_key('l2', h))) for h in horizons]
-        lines.append(f'| {"✓" if row.vp_on else "-"} | {"✓" if row.method == "cot-sc" else "-"} | '
-                     + ' | '.join(cells) + f' | {_m(s.get("l2_avg"))} | '
-                     f'{_pct(s.get("failure_rate"))} | {row.backend} / {row.model} |')
+        vp, sc = ('✓' if row.vp_on else '-'), ('✓' if row.method == 'cot-sc' else '-')
+        lines.append(f'| {row.name} | {vp} | {sc} | ' + ' | '.join(cells)
+                     + f' | {_m(s.get("l2_avg"))} | {_pct(s.get("failure_rate"))} | '
+                     f'{row.backend} / {row.model} |')
     return '\n'.join(lines)
 
 
