@@ -97,3 +97,35 @@ def test_bad_matrix_files(tmp_path: Path, text: str, message: str):
     path.write_text(text)
     with pytest.raises(UsageError, match=message):
         load_matrix(path, RunSpec())
+
+
+def test_stride_and_max_frames():
+    from offemma_planner.replay.bags import FrameRef, select_frames
+
+    frames = [FrameRef(index=i, stamp_ns=i, log_ns=i) for i in range(10)]
+    assert [f.index for f in select_frames(frames, 3)] == [0, 3, 6, 9]
+    assert [f.index for f in select_frames(frames, 2, 3)] == [0, 2, 4]
+    with pytest.raises(ValueError):
+        select_frames(frames, 0)
+
+
+def test_resume_refuses_other_settings(small_ros1_bag: Path, tmp_path: Path):
+    from offemma_planner.replay.bags import index_bags
+    from offemma_planner.replay.cli import RUN_FILE, ReplaySettings, _check_out
+
+    index = index_bags([small_ros1_bag])
+    out = tmp_path / 'out'
+    out.mkdir()
+    settings = ReplaySettings(bags=[small_ros1_bag], out=out, resume=True)
+    identity = _check_out(settings, out, RunSpec(method='cot'), index)
+    rep.write_json(out / RUN_FILE, {'identity': identity})
+    (out / rep.FRAMES_FILE).write_text('{"index": 0}\n')
+    assert _check_out(settings, out, RunSpec(method='cot'), index) == identity
+    with pytest.raises(UsageError, match='other bags or settings'):
+        _check_out(settings, out, RunSpec(method='cot-sc'), index)
+    settings.stride = 2
+    with pytest.raises(UsageError, match='other bags or settings'):
+        _check_out(settings, out, RunSpec(method='cot'), index)
+    settings.resume = False
+    with pytest.raises(UsageError, match='--resume'):
+        _check_out(settings, out, RunSpec(method='cot'), index)
