@@ -87,13 +87,6 @@ def _key(stamp_sec: float) -> int:
 class GraphProcess:
     """offemma-graph as a child process, its output copied to a log file."""
 
-    def death(self) -> str | None:
-        """Why the graph is gone, or None while it runs."""
-        if self.proc is None or self.proc.poll() is None:
-            return None
-        return (f'offemma-graph exited with status {self.proc.returncode} during the replay; '
-                f'last lines:\n  ' + '\n  '.join(list(self.tail)[-10:]))
-
     def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None
                  ) -> None:
         self.args = [sys.executable, '-m', 'offemma_planner.graph', *args]
@@ -104,6 +97,13 @@ class GraphProcess:
         self._log: TextIO | None = None
         self._reader: threading.Thread | None = None
         self.tail: collections.deque[str] = collections.deque(maxlen=30)
+
+    def death(self) -> str | None:
+        """Why the graph is gone, or None while it runs."""
+        if self.proc is None or self.proc.poll() is None:
+            return None
+        return (f'offemma-graph exited with status {self.proc.returncode} during the replay; '
+                f'last lines:\n  ' + '\n  '.join(list(self.tail)[-10:]))
 
     def start(self) -> None:
         self._log = open(self.log_path, 'a', encoding='utf-8')  # noqa: SIM115 - closed in stop
