@@ -89,6 +89,10 @@ def test_clock_jump_back_resets_history_and_pairing(graph: GraphProcess,
     # The bag restarts: /clock goes back to 5 s, then odometry (now 6 m/s) and a frame.
     clock.publish(_clock(5.0))
     planner_values(lambda v, a: v['time_jumps'] == '1')
+    # Stragglers of the first run, delivered after the jump: dropped, not a second jump.
+    odom.publish(odometry_track(101.0, 101.0, speed=2.0, yaw_rate=0.0)[0])
+    camera.publish(make_image(101.0))
+    planner_values(lambda v, a: int(v['stragglers_dropped']) >= 2)
     for msg in odometry_track(0.0, 5.5, speed=6.0, yaw_rate=0.0):
         odom.publish(msg)
     second = make_image(5.0)
@@ -104,3 +108,4 @@ def test_clock_jump_back_resets_history_and_pairing(graph: GraphProcess,
     # One reset for one restart: the new odometry did not trigger another.
     values = planner_values(lambda v, a: int(v['frames_planned']) >= 2)
     assert values['time_jumps'] == '1'
+    assert not [m for m in records.messages if decode_reasoning(m.data)['stamp'] == 101.0]

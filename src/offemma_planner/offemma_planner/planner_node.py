@@ -75,6 +75,10 @@ from .planner_config import PLANNER_PARAMETERS, PlannerConfig
 NODE_NAME = 'planner_node'
 READY_MESSAGE = 'planner_node ready'
 
+#: After /clock jumps back, messages stamped ahead of the new clock are taken for
+#: stragglers of the previous run for this long (s, wall time).
+STRAGGLER_WINDOW_S = 2.0
+
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
@@ -131,6 +135,7 @@ class PlannerNode(Node):
         self._newest_odom_stamp: float | None = None
         self._newest_image_stamp: float | None = None
         self._newest_clock: float | None = None
+        self._stragglers_until = 0.0
         self._last_published_stamp: float | None = None
         self._odom_rx: float | None = None
         self._image_rx: float | None = None
@@ -244,11 +249,22 @@ class PlannerNode(Node):
         self.get_logger().warning(f'time jumped back ({why}): odometry buffer and pending '
                                   'frame dropped')
 
+    def _is_straggler(self, stamp: float) -> bool:
+        """A message of the run before /clock jumped back, delivered after the jump (other
+        topics race /clock): its stamp lies ahead of the new clock. Dropped, and counted,
+        for a short while after the jump, instead of being taken for a second jump."""
+        if (self._newest_clock is None or time.monotonic() > self._stragglers_until
+                or stamp <= self._newest_clock + self._tolerance()):
+            return False
+        self._counts['stragglers_dropped'] += 1
+        return True
+
     def _on_clock(self, msg: Clock) -> None:
         now = stamp_to_sec(msg.clock)
         with self._cond:
             if self._newest_clock is not None and now < self._newest_clock - self._tolerance():
                 self._reset_locked(f'/clock {self._newest_clock:.3f} -> {now:.3f}')
+                self._stragglers_until = time.monotonic() + STRAGGLER_WINDOW_S
             self._newest_clock = now if self._newest_clock is None else max(now,
                                                                             self._newest_clock)
 
@@ -262,6 +278,8 @@ class PlannerNode(Node):
             return
         with self._cond:
             self._odom_rx = time.monotonic()
+            if self._is_straggler(state.stamp):
+                return
             newest = self._newest_odom_stamp
             if newest is not None and state.stamp < newest - self._tolerance():
                 self._reset_locked(f'odometry stamp {newest:.3f} -> {state.stamp:.3f}')
@@ -277,6 +295,8 @@ class PlannerNode(Node):
         with self._cond:
             self._image_rx = time.monotonic()
             self._counts['frames_received'] += 1
+            if self._is_straggler(stamp):
+                return
             newest = self._newest_image_stamp
             if newest is not None and stamp < newest - self._tolerance():
                 self._reset_locked(f'image stamp {newest:.3f} -> {stamp:.3f}')
@@ -512,6 +532,7 @@ class PlannerNode(Node):
             'time_jumps': counts.get('time_jumps', 0),
             'frames_stale': counts.get('stale', 0),
             'discarded_after_time_jump': counts.get('discarded_after_time_jump', 0),
+            'stragglers_dropped': counts.get('stragglers_dropped', 0),
             'odometry_rejected': counts.get('odometry_rejected', 0),
             'planning_for_s': f'{busy:.1f}',
             'last_failure': last_failure or '',
