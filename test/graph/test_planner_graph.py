@@ -409,6 +409,7 @@ def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
             assert io.set_param(name, value).successful
         io.drive(284.0, 291.0, speed=1.0, yaw_rate=0.0)
         io.records.clear()
+        io.diagnostics.clear()
         io.camera.publish(make_image(290.0))
         io.diagnostics.wait_for(
             lambda a: (s := diag_status(a, 'planner_node: planner')) is not None

@@ -44,6 +44,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -570,8 +571,23 @@ class PlannerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """`ros2 run offemma_planner planner_node`; exit 0 on SIGINT/SIGTERM (whenever it comes,
-    even during start-up), 1 when the node cannot start (bad parameter, missing model)."""
-    rclpy.init(args=args)
+    even while a model loads), 1 when the node cannot start (bad parameter, missing model).
+
+    The node handles the signals itself instead of rclpy: a signal only sets a flag, the
+    executor spins in short slices and stops, and the context is shut down afterwards from
+    this thread. rclpy's own handlers shut the context down from another thread while the
+    executor may be taking a message, which can end the process with a traceback.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = threading.Event()
+    starting = [True]
+
+    def on_signal(_signum: int, _frame: object) -> None:
+        stop.set()
+        if starting[0]:
+            raise KeyboardInterrupt   # abandon a model load in progress
+
+    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node: PlannerNode | None = None
     executor: SingleThreadedExecutor | None = None
     code = 0
@@ -579,25 +595,19 @@ def main(args: list[str] | None = None) -> int:
         try:
             node = PlannerNode()
         except Exception as exc:  # noqa: BLE001 - bad config, missing model, ...: say it
-            if rclpy.ok():
-                rclpy.logging.get_logger(NODE_NAME).fatal(
-                    f'cannot start: {type(exc).__name__}: {exc}')
-                code = 1
+            rclpy.logging.get_logger(NODE_NAME).fatal(
+                f'cannot start: {type(exc).__name__}: {exc}')
+            code = 1
             return code
+        starting[0] = False
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while not stop.is_set() and rclpy.ok():
+            executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except Exception:
-        # A signal that shuts the context down while the executor builds its wait set
-        # surfaces as an RCLError; only a live context means a real error.
-        if rclpy.ok():
-            raise
     finally:
-        # One signal stops the node; the bounded clean-up below is not interrupted again.
-        with contextlib.suppress(ValueError):   # ValueError: not the main thread
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        starting[0] = False
         if node is not None:
             node.close()
         if executor is not None:
@@ -605,10 +615,9 @@ def main(args: list[str] | None = None) -> int:
         if node is not None:
             with contextlib.suppress(Exception):
                 node.destroy_node()
-        # rclpy's signal thread may shut the context down between try_shutdown's check
-        # and its call: that RCLError means the same thing as success.
-        with contextlib.suppress(Exception):
-            rclpy.try_shutdown()
+        rclpy.try_shutdown()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code
 
 
