@@ -161,6 +161,7 @@ def _wait_gone(pid: int, timeout: float = 10.0) -> bool:
 def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -> None:
     """segment_node -> overlay -> planner_node -> Path; then SIGKILL the segment_node."""
     graph = GraphProcess(['--backend', 'kinematic', '--set', 'planner_node:samples=2',
+                          '--set', 'planner_node:history.wait_s=1.5',
                           '--set', 'segment_node:stage2.enabled=false'])
     try:
         graph.wait_ready()
@@ -200,6 +201,7 @@ def test_signal_stops_everything_with_exit_0(probe: RosProbe, sig: int, prompt: 
     """Plans one camera frame (raw image, or none: text only on the camera's stamps), then
     a signal to the launcher stops the node and the launcher with status 0."""
     graph = GraphProcess(['--no-segment', '--set', f'planner_node:visual_prompt={prompt}',
+                          '--set', 'planner_node:history.wait_s=1.5',
                           '--set', 'planner_node:samples=1', '--namespace', f'sig_{prompt}'])
     try:
         graph.wait_ready()

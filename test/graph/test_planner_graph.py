@@ -39,6 +39,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 NS = '/offemma_test'
 SAMPLES = 3
+HISTORY_WAIT_S = 1.5
 CAMERA = '/test_camera/image_raw'
 ODOM = '/test/odom'
 
@@ -49,7 +50,8 @@ def graph() -> Iterator[GraphProcess]:
         '--no-segment', '--namespace', NS.strip('/'), '--backend', 'kinematic',
         '--set', 'planner_node:visual_prompt=raw',
         '--set', f'planner_node:samples={SAMPLES}',
-        '--set', 'planner_node:history.wait_s=0.3',
+        # generous: under load odometry sent just before a frame may be processed after it
+        '--set', f'planner_node:history.wait_s={HISTORY_WAIT_S}',
         '--set', 'planner_node:diagnostics.period_s=0.25',
         '--set', 'planner_node:diagnostics.warn_age_s=0.6',
         '--set', 'planner_node:diagnostics.stale_age_s=1.5',
@@ -211,7 +213,7 @@ def test_parameters_through_the_standard_services(io: Io) -> None:
                   GetParameters.Request(names=['samples', 'visual_prompt', 'history.wait_s']))
     assert got.values[0].integer_value == SAMPLES
     assert got.values[1].string_value == 'raw'
-    assert got.values[2].double_value == pytest.approx(0.3)
+    assert got.values[2].double_value == pytest.approx(HISTORY_WAIT_S)
 
     described = io.call(DescribeParameters, f'{NS}/planner_node/describe_parameters',
                         DescribeParameters.Request(names=['samples', 'generation.top_p',

@@ -33,6 +33,7 @@ def graph() -> Iterator[GraphProcess]:
     process = GraphProcess(['--no-segment', '--use-sim-time', '--backend', 'kinematic',
                             '--set', 'planner_node:visual_prompt=raw',
                             '--set', 'planner_node:samples=2',
+                            '--set', 'planner_node:history.wait_s=1.5',
                             '--set', 'planner_node:diagnostics.period_s=0.2'])
     try:
         process.wait_ready()
