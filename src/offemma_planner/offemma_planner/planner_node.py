@@ -215,11 +215,15 @@ class PlannerNode(Node):
         changed = {name for name, value in changes.items() if current.get(name) != value}
         if not changed:
             return SetParametersResult(successful=True)
+        backend = None
         try:
             config = PlannerConfig.from_params({**current, **changes})
             backend = make_backend(config) if needs_new_backend(changed) else None
             planner = Planner(config, backend if backend is not None else self._planner.backend)
         except Exception as exc:  # noqa: BLE001 - any failure refuses the change
+            if backend is not None:
+                with contextlib.suppress(Exception):
+                    backend.close()
             return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
         with self._cond:
             if backend is not None:
