@@ -7,6 +7,12 @@ history depth and Fast DDS profile, and prints a Markdown table (medians over --
 
     .venv/bin/python bench/bench_transport.py [--frames 50] [--rate 10] [--repeats 3]
                                               [--variants NAME,...] [--json OUT]
+    .venv/bin/python bench/bench_transport.py --graph --frames 20 --rate 2 [--repeats 3]
+
+--graph measures the real graph instead: a camera process publishing frames and odometry,
+offemma-graph (kinematic backend, one chain) with and without segment_node, every process on
+the builtin or the SHM profile; frame published -> Path received, and how many frames the
+planner skipped (by reason) or never saw.
 
 It runs in its own DDS domain (ROS_DOMAIN_ID, default random 101-200) with localhost
 discovery, so it never talks to a running graph. Latency is receive wall time minus the
