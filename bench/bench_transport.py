@@ -389,7 +389,8 @@ def graph_main(args: argparse.Namespace, domain: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--role', choices=('bench', 'pub', 'sub', 'graphprobe'), default='bench')
+    parser.add_argument('--role', choices=('bench', 'pub', 'sub', 'graphprobe'), default='bench',
+                        help=argparse.SUPPRESS)
     parser.add_argument('--frames', type=int, default=50)
     parser.add_argument('--rate', type=float, default=10.0)
     parser.add_argument('--width', type=int, default=1920)
