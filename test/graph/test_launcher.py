@@ -52,6 +52,28 @@ def test_parse_remap_rejects_malformed(text: str) -> None:
         launcher.parse_remap(text)
 
 
+@pytest.mark.parametrize('namespace', ['car 1', '1car', 'fleet/car-1', 'a//b'])
+def test_bad_namespace_is_a_usage_error(namespace: str) -> None:
+    with pytest.raises(launcher.UsageError):
+        launcher.check_namespace(namespace)
+
+
+@pytest.mark.parametrize('namespace', ['', '/', 'car1', '/fleet/car_1/'])
+def test_good_namespaces_pass(namespace: str) -> None:
+    assert launcher.check_namespace(namespace) == namespace
+
+
+def test_broken_params_file_is_a_usage_error(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('planner_node: [unclosed\n')
+    assert launcher.main(['--params', str(broken)]) == launcher.EXIT_USAGE
+    assert 'broken.yaml' in capsys.readouterr().err
+    listing = tmp_path / 'list.yaml'
+    listing.write_text('- 1\n- 2\n')
+    assert launcher.main(['--params', str(listing)]) == launcher.EXIT_USAGE
+
+
 def test_node_params_follow_namespace_sets_and_types(tmp_path: Path) -> None:
     params = tmp_path / 'p.yaml'
     params.write_text(yaml.safe_dump({

@@ -431,3 +431,17 @@ def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
     record = io.record_for(255.0)
     assert record['failure'] is None, record['failure']
     assert record['history']['speeds'] == pytest.approx([2.5] * 5)
+
+
+def test_non_finite_odometry_is_rejected_and_counted(io: Io) -> None:
+    bad = odometry_track(256.05, 256.05, speed=1.0, yaw_rate=0.0)[0]
+    bad.twist.twist.linear.x = float('nan')
+    io.odom.publish(bad)
+    io.diagnostics.clear()
+    io.diagnostics.wait_for(
+        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
+        and int(diag_values(s)['odometry_rejected']) >= 1, what='rejected odometry counted')
+    io.camera.publish(make_image(256.0))
+    record = io.record_for(256.0)
+    assert record['failure'] is None, record['failure']
+    assert all(v == pytest.approx(2.5) for v in record['history']['speeds'])

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -90,6 +91,19 @@ def parse_set(text: str) -> tuple[str, str, str]:
     except yaml.YAMLError as exc:
         raise UsageError(f'--set {text!r}: value is not a YAML scalar: {exc}') from exc
     return node, name, value
+
+
+_NAME_TOKEN = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
+
+
+def check_namespace(namespace: str) -> str:
+    """A ROS namespace ('car1', '/fleet/car1'); raises UsageError for one rcl would refuse."""
+    tokens = [t for t in namespace.strip('/').split('/')] if namespace.strip('/') else []
+    bad = [t for t in tokens if not _NAME_TOKEN.match(t)]
+    if bad:
+        raise UsageError(f'--namespace {namespace!r}: {bad[0]!r} is not a valid name (letters, '
+                         'digits and _, not starting with a digit)')
+    return namespace
 
 
 def parse_remap(text: str) -> str:
@@ -363,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
         except FileNotFoundError:
             raise UsageError(f'params file {str(args.params or DEFAULT_PARAMS_FILE)!r} '
                              'not found') from None
+        check_namespace(args.namespace)
         sets = [parse_set(text) for text in args.sets]
         remaps = [parse_remap(text) for text in args.remaps]
         specs = [s for s in NODES if not (args.no_segment and s.name == 'segment_node')]
