@@ -141,8 +141,22 @@ def test_children_get_the_shared_memory_profile(monkeypatch: pytest.MonkeyPatch)
     env = launcher.child_environment()
     assert Path(env['FASTRTPS_DEFAULT_PROFILES_FILE']).name == 'fastdds_shm.xml'
     assert Path(env['FASTRTPS_DEFAULT_PROFILES_FILE']).is_file()
+    assert env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
     monkeypatch.setenv('FASTRTPS_DEFAULT_PROFILES_FILE', '/mine.xml')
     assert launcher.child_environment()['FASTRTPS_DEFAULT_PROFILES_FILE'] == '/mine.xml'
+
+
+def test_discovery_beyond_the_host_gets_the_network_profile() -> None:
+    """Shared memory alone with SUBNET discovery corrupted raw frames: never combine them."""
+    for discovery in ('SUBNET', 'system_default'):
+        extra = launcher.transport_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery})
+        assert Path(extra['FASTRTPS_DEFAULT_PROFILES_FILE']).name == 'fastdds_udp.xml'
+        assert 'ROS_AUTOMATIC_DISCOVERY_RANGE' not in extra
+    for discovery in ('', 'LOCALHOST'):
+        extra = launcher.transport_environment({'ROS_AUTOMATIC_DISCOVERY_RANGE': discovery})
+        assert Path(extra['FASTRTPS_DEFAULT_PROFILES_FILE']).name == 'fastdds_shm.xml'
+        assert extra['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    assert launcher.transport_environment({'FASTDDS_DEFAULT_PROFILES_FILE': '/x.xml'}) == {}
 
 
 def test_no_profile_where_the_install_lacks_it(monkeypatch: pytest.MonkeyPatch,

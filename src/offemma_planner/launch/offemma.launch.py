@@ -39,7 +39,7 @@ def _nodes(context, *_args, **_kwargs):
                   (topics.ODOMETRY, arg['odometry_topic'])]
     # The Fast DDS shared-memory profile for raw frames, unless the user set one.
     env = {k: v for k, v in child_environment().items()
-           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE',)}
+           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
     nodes = []
     for package, name in (('offemma_segment', 'segment_node'),
                           ('offemma_planner', 'planner_node')):

@@ -27,7 +27,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -49,7 +49,8 @@ STOP_GRACE_S = float(os.environ.get('OFFEMMA_GRAPH_STOP_GRACE_S', '10'))
 
 # Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
 # shared memory with segments that hold whole raw camera frames (see the README, Transport).
-FASTDDS_PROFILE = 'fastdds_shm.xml'
+FASTDDS_PROFILE = 'fastdds_shm.xml'           # every peer on this host
+FASTDDS_NETWORK_PROFILE = 'fastdds_udp.xml'   # peers on other hosts too
 
 
 @dataclass(frozen=True)
@@ -195,17 +196,38 @@ def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequ
     return argv
 
 
+def transport_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """The variables to add to `env` for the graph's Fast DDS transport.
+
+    Nothing when the user chose a profile. Otherwise, where discovery stays on this host
+    (ROS_AUTOMATIC_DISCOVERY_RANGE unset or LOCALHOST), shared memory with segments that hold
+    whole raw frames and LOCALHOST discovery: with that profile and Jazzy's default SUBNET
+    discovery, raw frames arrived corrupt here ("sequence size exceeds remaining buffer").
+    Where the user asked for discovery beyond the host (SUBNET, SYSTEM_DEFAULT), the UDP plus
+    shared-memory profile, which peers on other hosts can reach.
+    """
+    if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return {}
+    discovery = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
+    local = discovery in ('', 'LOCALHOST')
+    try:
+        profile = config_dir() / (FASTDDS_PROFILE if local else FASTDDS_NETWORK_PROFILE)
+    except FileNotFoundError:
+        return {}
+    if not profile.is_file():   # an install without it keeps Fast DDS's defaults
+        return {}
+    extra = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
+    if local:
+        extra['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return extra
+
+
 def child_environment() -> dict[str, str]:
-    """The launcher's environment plus unbuffered output and the Fast DDS profile."""
+    """The launcher's environment plus unbuffered output and the Fast DDS transport."""
     env = dict(os.environ)
     env['PYTHONUNBUFFERED'] = '1'
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
-    if not env.get('FASTRTPS_DEFAULT_PROFILES_FILE') and not env.get(
-            'FASTDDS_DEFAULT_PROFILES_FILE'):
-        with contextlib.suppress(FileNotFoundError):
-            profile = config_dir() / FASTDDS_PROFILE
-            if profile.is_file():   # an install without it keeps Fast DDS's defaults
-                env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
+    env.update(transport_environment(env))
     return env
 
 

@@ -248,30 +248,21 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     return Prediction(offsets=np.array(offsets), xy=np.array(xy))
 
 
-FASTDDS_PROFILE = 'fastdds_shm.xml'
 
 
 def use_graph_transport() -> str | None:
-    """Give this process the Fast DDS profile offemma-graph gives its nodes (shared memory
-    with segments that hold whole raw frames), unless the user chose one.
+    """Give this process the Fast DDS transport offemma-graph gives its nodes (see
+    graph.transport_environment), unless the user chose a profile; returns the profile.
 
     With the builtin transports our 512 KB shared-memory segment fills with image fragments
     and small odometry samples wait for a repair (seconds); the planner then skips frames.
     Must run before rclpy creates its first participant.
     """
-    if os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or os.environ.get(
-            'FASTDDS_DEFAULT_PROFILES_FILE'):
-        return None
-    from offemma_msgs_py.config import config_dir
+    from ..graph import transport_environment
 
-    try:
-        profile = config_dir() / FASTDDS_PROFILE
-    except FileNotFoundError:
-        return None
-    if not profile.is_file():
-        return None
-    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(profile)
-    return str(profile)
+    extra = transport_environment(os.environ)
+    os.environ.update(extra)
+    return extra.get('FASTRTPS_DEFAULT_PROFILES_FILE')
 
 
 class ReplayNode:
