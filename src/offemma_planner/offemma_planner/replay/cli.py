@@ -15,7 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
@@ -428,8 +430,16 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         progress=not args.no_progress)
 
 
+def _interrupt_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM (a CI timeout, `kill`) ends the replay the way Ctrl-C does: the frames done are
+    kept and reported, and the graph it started is stopped, not orphaned."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
     os.environ.setdefault('HF_HUB_OFFLINE', '1')
     from .matrix import load_matrix, run_matrix
 
