@@ -21,14 +21,12 @@ A thin ROS adapter around offemma_planner.planner.Planner:
 from __future__ import annotations
 
 import contextlib
-import signal
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import (
@@ -40,11 +38,9 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -62,6 +58,7 @@ from offemma_msgs_py import (
 )
 from offemma_msgs_py.diagnostics import OK, STALE, WARN, make_diagnostic_array
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
 from .history import OdometryBuffer, build_history
@@ -575,54 +572,8 @@ class PlannerNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """`ros2 run offemma_planner planner_node`; exit 0 on SIGINT/SIGTERM (whenever it comes,
-    even while a model loads), 1 when the node cannot start (bad parameter, missing model).
-
-    The node handles the signals itself instead of rclpy: a signal only sets a flag, the
-    executor spins in short slices and stops, and the context is shut down afterwards from
-    this thread. rclpy's own handlers shut the context down from another thread while the
-    executor may be taking a message, which can end the process with a traceback.
-    """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
-    starting = [True]
-
-    def on_signal(_signum: int, _frame: object) -> None:
-        stop.set()
-        if starting[0]:
-            raise KeyboardInterrupt   # abandon a model load in progress
-
-    previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    node: PlannerNode | None = None
-    executor: SingleThreadedExecutor | None = None
-    code = 0
-    try:
-        try:
-            node = PlannerNode()
-        except Exception as exc:  # noqa: BLE001 - bad config, missing model, ...: say it
-            rclpy.logging.get_logger(NODE_NAME).fatal(
-                f'cannot start: {type(exc).__name__}: {exc}')
-            code = 1
-            return code
-        starting[0] = False
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        starting[0] = False
-        if node is not None:
-            node.close()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            with contextlib.suppress(Exception):
-                node.destroy_node()
-        rclpy.try_shutdown()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return code
+    even while a model loads), 1 when the node cannot start (bad parameter, missing model)."""
+    return spin_until_signalled(args, NODE_NAME, PlannerNode, close=PlannerNode.close)
 
 
 if __name__ == '__main__':

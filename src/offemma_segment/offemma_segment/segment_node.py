@@ -17,11 +17,9 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
 
@@ -34,6 +32,7 @@ from offemma_msgs_py.image import (
     numpy_to_image,
 )
 from offemma_msgs_py.qos import IMAGE_QOS
+from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
 
 from .pipeline import BACKENDS, PipelineConfig, VisualPromptPipeline
@@ -232,27 +231,11 @@ class SegmentNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Entry point (`ros2 run offemma_segment segment_node`); exits 0 on SIGINT/SIGTERM."""
-    rclpy.init(args=args)
-    node: SegmentNode | None = None
-    code = 0
-    try:
-        node = SegmentNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (Stage1Error, ValueError, KeyError, OSError, ParameterException) as exc:
-        # a configuration that cannot work: say why and exit non-zero
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
-        code = 1
-    finally:
-        if node is not None:
-            node.stop()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    """Entry point (`ros2 run offemma_segment segment_node`); exits 0 on SIGINT/SIGTERM, 1 with
+    the reason when the configuration cannot work (bad parameter, missing weights)."""
+    return spin_until_signalled(
+        args, NODE_NAME, SegmentNode, close=SegmentNode.stop,
+        startup_errors=(Stage1Error, ValueError, KeyError, OSError, ParameterException))
 
 
 if __name__ == '__main__':
