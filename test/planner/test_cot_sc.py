@@ -38,7 +38,10 @@ def test_eps_decides_the_borderline() -> None:
 chain_strategy = st.integers(min_value=2, max_value=5).flatmap(
     lambda n_chains: st.integers(min_value=1, max_value=6).flatmap(
         lambda steps: arrays(np.float64, (n_chains, steps, 2),
-                             elements=st.floats(-1000, 1000, allow_nan=False))))
+                             # subnormals underflow sigma to 0 (a float artefact, not
+                             # the rule): metres never come that small
+                             elements=st.floats(-1000, 1000, allow_nan=False,
+                                                allow_subnormal=False))))
 
 
 @settings(max_examples=300, deadline=None)

@@ -296,7 +296,8 @@ def test_factory_passes_the_config_to_the_other_backends(monkeypatch) -> None:
     oa = make_backend(PlannerConfig(backend='openai', openai_retries=0, openai_use_n=False))
     assert oa.kwargs == {'base_url': 'http://127.0.0.1:8000/v1',
                          'model': 'Qwen/Qwen2.5-VL-7B-Instruct', 'api_key_env': 'OPENAI_API_KEY',
-                         'timeout_s': 60.0, 'retries': 0, 'use_n': False}
+                         'timeout_s': 60.0, 'retries': 0, 'use_n': False,
+                         'max_image_pixels': 1003520, 'extra_body': None}
     rec = make_backend(PlannerConfig(backend='recorded', recorded_path='/tmp/r.jsonl'))
     assert rec.kwargs == {'path': '/tmp/r.jsonl'}
 
