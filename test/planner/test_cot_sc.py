@@ -38,10 +38,9 @@ def test_eps_decides_the_borderline() -> None:
 chain_strategy = st.integers(min_value=2, max_value=5).flatmap(
     lambda n_chains: st.integers(min_value=1, max_value=6).flatmap(
         lambda steps: arrays(np.float64, (n_chains, steps, 2),
-                             # subnormals underflow sigma to 0 (a float artefact, not
-                             # the rule): metres never come that small
-                             elements=st.floats(-1000, 1000, allow_nan=False,
-                                                allow_subnormal=False))))
+                             # millimetres: near the float limit (1e-308) sigma underflows
+                             # to 0, an artefact of floats, not of the rule
+                             elements=st.integers(-10**6, 10**6).map(lambda mm: mm / 1000))))
 
 
 @settings(max_examples=300, deadline=None)
