@@ -5,7 +5,7 @@
 
   Shared memory only, with a segment large enough for whole 1920x1200 rgb8 frames (6.9 MB):
   with the builtin transports (UDPv4 + 512 KB SHM segments) a raw frame is cut into ~64 KB
-  fragments and one lost fragment loses the frame. See docs/readme-parts/graph.md for the
+  fragments and one lost fragment loses the frame. See docs/graph.md for the
   measurements. Peers on other hosts cannot reach a participant with this profile: use
   config/fastdds_udp.xml (or no profile) where RViz or a recorder runs elsewhere.
 -->

@@ -2,7 +2,7 @@
 <!--
   Fast DDS profile for a graph whose peers may be on other hosts: UDPv4 with socket buffers
   as large as the kernel allows (net.core.rmem_max / wmem_max cap them), plus shared memory
-  for local peers. Compared with the SHM-only profile in docs/readme-parts/graph.md.
+  for local peers. Compared with the SHM-only profile in docs/graph.md.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
