@@ -6,6 +6,9 @@
 # GPU: install the NVIDIA Container Toolkit on the host; `--gpus all` then exposes the GPUs
 # and PyPI's torch wheels bring their CUDA libraries. Without --gpus the graph runs on CPU.
 # --ipc=host (or --shm-size=2g) gives Fast DDS shared memory room for raw camera frames.
+# The shared-memory profile goes with LOCALHOST discovery (docs/graph.md, Transport); for
+# viewers on other hosts run with -e FASTRTPS_DEFAULT_PROFILES_FILE=.../fastdds_udp.xml
+# -e ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET.
 FROM ros:jazzy
 
 ENV DEBIAN_FRONTEND=noninteractive \
@@ -21,7 +24,7 @@ RUN apt-get update && apt-get install -y --no-install-recommends \
 COPY constraints.txt /tmp/offemma/constraints.txt
 RUN python3 -m venv --system-site-packages /opt/offemma-venv \
     && /opt/offemma-venv/bin/pip install -c /tmp/offemma/constraints.txt \
-        torch transformers accelerate safetensors tokenizers \
+        torch torchvision transformers accelerate safetensors tokenizers \
         opencv-python-headless rosbags mcap pillow
 
 COPY . /ws/src/offemma
@@ -32,6 +35,7 @@ RUN . /opt/ros/jazzy/setup.sh \
 
 ENV OFFEMMA_CONFIG_DIR=/ws/src/offemma/config \
     FASTRTPS_DEFAULT_PROFILES_FILE=/ws/src/offemma/config/fastdds_shm.xml \
+    ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST \
     HF_HOME=/models/hf
 
 ENTRYPOINT ["/ws/src/offemma/docker/entrypoint.sh"]
