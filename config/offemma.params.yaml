@@ -30,6 +30,7 @@ planner_node:
     # inputs
     visual_prompt: overlay          # overlay | mask | raw | none (the ablations)
     odometry_topic: /odometry/filtered
+    image_topic: /pylon_camera_node/image_raw   # the camera, read with visual_prompt raw or none
     base_frame: base_link
     # ego history (paper: speed m/s and curvature 1/m)
     history.step_s: 1.0
@@ -70,3 +71,8 @@ planner_node:
     openai.extra_body: ''           # JSON merged into each request, e.g. '{"top_k": 0}' for vLLM
     record.path: ''                 # JSONL of every reply (any backend); '' = off
     recorded.path: ''               # JSONL to replay replies from (backend: recorded)
+    # the node's own
+    diagnostics.period_s: 1.0       # seconds between /diagnostics messages
+    diagnostics.warn_age_s: 1.0     # an input older than this is WARN
+    diagnostics.stale_age_s: 3.0    # an input silent this long is STALE
+    time_jump.tolerance_s: 1.0      # a stamp this far behind the newest means time restarted

@@ -96,3 +96,12 @@ def test_openai_extra_body_is_json_object_or_refused() -> None:
     for bad in ('{"top_k": ', '[1, 2]', "__import__('os')"):
         with pytest.raises(ValueError, match=r'openai\.extra_body'):
             Config.from_params({'openai.extra_body': bad})
+
+
+def test_node_only_parameters_are_in_the_file_with_their_defaults(file_params: dict) -> None:
+    from offemma_planner.node_params import NODE_ONLY_PARAMETERS
+
+    for spec in NODE_ONLY_PARAMETERS:
+        assert file_params.get(spec.name) == spec.default, spec.name
+    declared = {s.name for s in PLANNER_PARAMETERS} | {s.name for s in NODE_ONLY_PARAMETERS}
+    assert set(file_params) <= declared, set(file_params) - declared
