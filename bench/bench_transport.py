@@ -35,6 +35,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from offemma_msgs_py.stamps import sec_to_sec_nanosec, stamp_to_sec
+
 REPO = Path(__file__).resolve().parents[1]
 PROFILES = {
     'builtin': None,
@@ -90,6 +92,16 @@ def _qos(reliability: str, depth: int) -> Any:
         durability=DurabilityPolicy.VOLATILE)
 
 
+def _latency_summary(latencies: list[float]) -> dict[str, float]:
+    """How many arrived, and their median and p95 latency (ms) when any did."""
+    result = {'received': float(len(latencies))}
+    if latencies:
+        ordered = sorted(latencies)
+        result['median_ms'] = statistics.median(ordered)
+        result['p95_ms'] = ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
+    return result
+
+
 def run_publisher(args: argparse.Namespace) -> int:
     """Child role: wait for the subscriber, publish the frames, linger for retransmissions."""
     import numpy as np
@@ -118,9 +130,7 @@ def run_publisher(args: argparse.Namespace) -> int:
         delay = target - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        now = time.time()
-        msg.header.stamp.sec = int(now)
-        msg.header.stamp.nanosec = int((now - int(now)) * 1e9)
+        msg.header.stamp.sec, msg.header.stamp.nanosec = sec_to_sec_nanosec(time.time())
         pub.publish(msg)
     time.sleep(1.5)
     node.destroy_node()
@@ -140,8 +150,7 @@ def run_subscriber(args: argparse.Namespace) -> int:
     last = [time.monotonic()]
 
     def on_image(msg: Image) -> None:
-        sent = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        latencies.append((time.time() - sent) * 1000.0)
+        latencies.append((time.time() - stamp_to_sec(msg.header.stamp)) * 1000.0)
         last[0] = time.monotonic()
 
     node.create_subscription(Image, 'bench/image', on_image, _qos(args.reliability, args.depth))
@@ -190,13 +199,8 @@ def run_variant(variant: Variant, args: argparse.Namespace, domain: int) -> dict
                 child.kill()
                 child.wait()
     latencies = json.loads(out.strip().splitlines()[-1]) if out.strip() else []
-    result = {'received': float(len(latencies)), 'sent': float(args.frames),
-              'publisher_rc': float(pub_rc)}
-    if latencies:
-        ordered = sorted(latencies)
-        result['median_ms'] = statistics.median(ordered)
-        result['p95_ms'] = ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
-    return result
+    return {'sent': float(args.frames), 'publisher_rc': float(pub_rc),
+            **_latency_summary(latencies)}
 
 # A default participant profile that is exactly Fast DDS's builtin transports: given to the
 # graph's nodes for the "builtin" graph variant (offemma-graph keeps a profile that is set).
@@ -213,8 +217,6 @@ def run_graph_probe(args: argparse.Namespace) -> int:
     Publishes odometry at 20 Hz and camera frames at --rate, and prints, as JSON, the
     latency from publishing each frame to receiving the Path stamped with it.
     """
-    import math
-
     import numpy as np
     import rclpy
     from nav_msgs.msg import Odometry, Path
@@ -278,16 +280,15 @@ def run_graph_probe(args: argparse.Namespace) -> int:
     while True:
         now = time.monotonic()
         if now >= next_odom and (end_of_frames is None or now < end_of_frames):
-            t = base + (now - start)
-            odometry.header.stamp.sec = int(t)
-            odometry.header.stamp.nanosec = int((t - math.floor(t)) * 1e9)
+            odometry.header.stamp.sec, odometry.header.stamp.nanosec = sec_to_sec_nanosec(
+                base + (now - start))
             odometry.pose.pose.position.x = 2.0 * (now - start)
             odom.publish(odometry)
             next_odom += 0.05
         if frames < args.frames and now >= next_frame:
-            t = base + (now - start) - 0.05   # odometry already covers the frame stamp
-            msg.header.stamp.sec = int(t)
-            msg.header.stamp.nanosec = int((t - math.floor(t)) * 1e9)
+            # odometry already covers the frame stamp
+            msg.header.stamp.sec, msg.header.stamp.nanosec = sec_to_sec_nanosec(
+                base + (now - start) - 0.05)
             sent[(msg.header.stamp.sec, msg.header.stamp.nanosec)] = time.monotonic()
             camera.publish(msg)
             frames += 1
@@ -343,14 +344,10 @@ def run_graph_variant(profile: str, segment: bool, args: argparse.Namespace,
             graph.wait()
     lines = probe.stdout.strip().splitlines()
     answer = json.loads(lines[-1]) if lines else {'latencies': [], 'records': {}}
-    latencies = answer['latencies']
-    result = {'received': float(len(latencies)), 'sent': float(args.frames),
-              'no_record': float(args.frames - sum(answer['records'].values()))}
+    result = {'sent': float(args.frames),
+              'no_record': float(args.frames - sum(answer['records'].values())),
+              **_latency_summary(answer['latencies'])}
     result.update({f'record_{k}': float(v) for k, v in answer['records'].items()})
-    if latencies:
-        ordered = sorted(latencies)
-        result['median_ms'] = statistics.median(ordered)
-        result['p95_ms'] = ordered[min(len(ordered) - 1, round(0.95 * (len(ordered) - 1)))]
     return result
 
 
@@ -444,7 +441,7 @@ def main(argv: list[str] | None = None) -> int:
               + (f'{statistics.median(med):.1f} | {statistics.median(p95):.1f} |'
                  if med else '- | - |'))
     if args.json:
-        args.json.write_text(json.dumps({k: v for k, v in runs.items()}, indent=1))
+        args.json.write_text(json.dumps(runs, indent=1))
     return 0
 
 
