@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from offemma_msgs_py.config import load_yaml
+from offemma_msgs_py.config import config_path, load_yaml
 from offemma_msgs_py.legend import GROUPS
 
 UNKNOWN = 255
@@ -44,12 +44,14 @@ def identity_map() -> ClassMap:
 
 
 def load_class_map(path: str | os.PathLike[str]) -> ClassMap:
-    """Read a mapping file (`groups: {group: [ids]}`, optional `surfaces`, `names`).
+    """Read a mapping file (`groups: {group: [ids]}`, optional `surfaces`, `names`): a path,
+    or a file of that name in config/.
 
     `groups` (the literal value) gives the identity map. Errors name the file and the entry.
     """
     if str(path) == IDENTITY:
         return identity_map()
+    path = config_path(path)
     data = load_yaml(path)
     if not isinstance(data, dict) or not isinstance(data.get('groups'), dict):
         raise ValueError(f'{path}: a class map has a mapping `groups: {{group: [ids]}}`')

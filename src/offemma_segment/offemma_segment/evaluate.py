@@ -18,7 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from offemma_msgs_py.config import config_path, load_node_params
+from offemma_msgs_py.config import load_node_params
 from offemma_msgs_py.legend import GROUPS, Legend
 
 from .class_map import UNKNOWN, ClassMap, load_class_map
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         pipeline = VisualPromptPipeline.from_params(load_node_params('segment_node',
                                                                      args.params))
-        class_map = load_class_map(config_path(args.class_map))
+        class_map = load_class_map(args.class_map)
         scores, result = evaluate_frame(pipeline, args.image, args.label, class_map)
     except (OSError, ValueError, KeyError, RuntimeError) as exc:
         print(f'error: {exc}', file=sys.stderr)

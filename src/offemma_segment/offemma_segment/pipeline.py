@@ -15,10 +15,9 @@ from typing import Any, ClassVar
 import cv2
 import numpy as np
 
-from offemma_msgs_py.config import config_path
 from offemma_msgs_py.legend import GROUPS, Legend, load_legend
 
-from .class_map import IDENTITY, UNKNOWN, load_class_map
+from .class_map import UNKNOWN, load_class_map
 from .stage1 import (
     IMAGENET_MEAN,
     IMAGENET_STD,
@@ -123,10 +122,8 @@ def make_stage1(config: PipelineConfig) -> Stage1:
     """The configured stage-1 backend; Stage1Error with a clear message when it cannot start."""
     if config.stage1_backend == 'builtin':
         return BuiltinHeuristic(work_width=config.work_width)
-    class_map_name = config.stage1_class_map
     try:
-        class_map = load_class_map(class_map_name if class_map_name == IDENTITY
-                                   else config_path(class_map_name))
+        class_map = load_class_map(config.stage1_class_map)
     except (OSError, ValueError) as exc:
         raise Stage1Error(f'stage1.class_map: {exc}') from exc
     if config.stage1_backend == 'segformer':

@@ -26,7 +26,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from offemma_msgs_py.config import config_path
 from offemma_msgs_py.legend import GROUPS
 
 from .class_map import UNKNOWN, ClassMap, load_class_map
@@ -152,7 +151,7 @@ def _positive(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None
 def train(args: argparse.Namespace) -> dict[str, Any]:
     """The training run; returns the report it also writes to OUT/training_report.json."""
     # data errors first: they should not wait for torch and transformers to import
-    class_map = load_class_map(config_path(args.class_map))
+    class_map = load_class_map(args.class_map)
     height, width = args.size
     size = (width, height)
     # the lists are checked whole now; the pixels are read batch by batch (a RELLIS-3D split
