@@ -22,7 +22,7 @@ from offemma_msgs_py.config import load_node_params
 from offemma_msgs_py.legend import GROUPS, Legend
 
 from .class_map import UNKNOWN, ClassMap, load_class_map
-from .pipeline import SegmentationResult, VisualPromptPipeline
+from .pipeline import GROUP_LABELS, SegmentationResult, VisualPromptPipeline
 from .stage2 import SURFACES
 
 IGNORE = 255
@@ -61,21 +61,14 @@ def iou(pred: np.ndarray, truth: np.ndarray, value: int, valid: np.ndarray) -> f
     return None if union == 0 else int((p & t).sum()) / union
 
 
-def truth_groups(label: np.ndarray, class_map: ClassMap) -> np.ndarray:
-    """RELLIS label ids -> group indices (UNKNOWN where unmapped)."""
-    return class_map.groups(label)
-
-
 def truth_labels(label: np.ndarray, class_map: ClassMap, legend: Legend) -> np.ndarray:
     """RELLIS label ids -> legend ids of the VP-Block's output (IGNORE where unmapped)."""
     lut = np.full(256, IGNORE, dtype=np.uint8)
-    group_label = {'sky': 'sky', 'traversable': 'other_traversable',
-                   'non_traversable': 'non_traversable', 'obstacle': 'obstacle'}
     for class_id in range(256):
         group = class_map.group_of[class_id]
         if group == UNKNOWN:
             continue
-        name = class_map.surface_of.get(class_id, group_label[GROUPS[group]])
+        name = class_map.surface_of.get(class_id, GROUP_LABELS[GROUPS[group]])
         lut[class_id] = legend.by_name(name).id
     return lut[label]
 

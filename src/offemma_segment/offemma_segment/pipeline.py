@@ -32,6 +32,10 @@ from .stage2 import OTHER, SURFACES, split_surfaces
 
 BACKENDS = ('builtin', 'segformer', 'torchscript')
 
+GROUP_LABELS = {'sky': 'sky', 'traversable': OTHER, 'non_traversable': 'non_traversable',
+                'obstacle': 'obstacle'}
+"""Stage-1 group -> the legend label it is painted with (traversable before stage 2)."""
+
 
 @dataclass(frozen=True)
 class PipelineConfig:
@@ -141,15 +145,9 @@ class VisualPromptPipeline:
         self.config = (config or PipelineConfig()).checked()
         self.legend: Legend = load_legend(self.config.legend_file)
         self.stage1: Stage1 = stage1 if stage1 is not None else make_stage1(self.config)
-        group_label = {
-            'sky': self.legend.by_name('sky').id,
-            'traversable': self.legend.by_name(OTHER).id,
-            'non_traversable': self.legend.by_name('non_traversable').id,
-            'obstacle': self.legend.by_name('obstacle').id,
-        }
         self._group_lut = np.full(256, self.legend.by_name('unknown').id, dtype=np.uint8)
         for index, group in enumerate(GROUPS):
-            self._group_lut[index] = group_label[group]
+            self._group_lut[index] = self.legend.by_name(GROUP_LABELS[group]).id
         self._surface_ids = np.array([self.legend.by_name(s).id for s in SURFACES],
                                      dtype=np.uint8)
         self._palette = self.legend.palette
@@ -245,5 +243,5 @@ def _ms_since(start: float) -> float:
     return (time.perf_counter() - start) * 1000.0
 
 
-__all__ = ['BACKENDS', 'UNKNOWN', 'PipelineConfig', 'SegmentationResult', 'Stage1Error',
-           'VisualPromptPipeline', 'make_stage1']
+__all__ = ['BACKENDS', 'GROUP_LABELS', 'UNKNOWN', 'PipelineConfig', 'SegmentationResult',
+           'Stage1Error', 'VisualPromptPipeline', 'make_stage1']

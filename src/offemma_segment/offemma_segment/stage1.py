@@ -20,7 +20,7 @@ import numpy as np
 
 from offemma_msgs_py.legend import GROUPS
 
-from .class_map import UNKNOWN, ClassMap
+from .class_map import ClassMap
 
 SKY, TRAVERSABLE, NON_TRAVERSABLE, OBSTACLE = (GROUPS.index(g) for g in GROUPS)
 
@@ -257,7 +257,3 @@ class TorchScriptStage1:
             raise Stage1Error('TorchScript stage 1 must return 1xCxHxW logits, got '
                               f'{type(output).__name__}')
         return _logits_to_groups(output, self.class_map, size)
-
-
-def unknown_fraction(groups: np.ndarray) -> float:
-    return float((groups == UNKNOWN).mean())
