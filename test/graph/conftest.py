@@ -22,7 +22,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-READY_LINE = 'offemma-graph: all nodes started'
+from offemma_msgs_py import sec_to_sec_nanosec
+from offemma_planner.graph import READY_LINE
+
 START_TIMEOUT_S = 60.0
 WAIT_S = 20.0
 
@@ -91,6 +93,18 @@ class GraphProcess:
                 pid = int(line.rsplit('(pid ', 1)[1].rstrip(')'))
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
+
+
+def serve_graph(args: list[str]) -> Iterator[GraphProcess]:
+    """The body of a module's graph fixture: offemma-graph started with args and ready;
+    afterwards stopped, which it must survive with status 0."""
+    process = GraphProcess(args)
+    try:
+        process.wait_ready()
+        yield process
+    finally:
+        rc = process.stop()   # kills what is left, as kill() does
+    assert rc == 0, '\n'.join(process.lines[-30:])
 
 
 class Collector:
@@ -173,9 +187,7 @@ class RosProbe:
 
 
 def set_stamp(header: Any, stamp: float) -> None:
-    sec = math.floor(stamp)
-    header.stamp.sec = int(sec)
-    header.stamp.nanosec = round((stamp - sec) * 1e9)
+    header.stamp.sec, header.stamp.nanosec = sec_to_sec_nanosec(stamp)
 
 
 def make_image(stamp: float, width: int = 480, height: int = 300,

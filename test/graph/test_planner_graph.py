@@ -32,6 +32,7 @@ from .conftest import (
     level_of,
     make_image,
     odometry_track,
+    serve_graph,
     stamp_of,
 )
 
@@ -46,7 +47,7 @@ ODOM = '/test/odom'
 
 @pytest.fixture(scope='module')
 def graph() -> Iterator[GraphProcess]:
-    process = GraphProcess([
+    yield from serve_graph([
         '--no-segment', '--namespace', NS.strip('/'), '--backend', 'kinematic',
         '--set', 'planner_node:visual_prompt=raw',
         '--set', f'planner_node:samples={SAMPLES}',
@@ -58,13 +59,6 @@ def graph() -> Iterator[GraphProcess]:
         '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
         '--remap', f'/odometry/filtered:={ODOM}',
     ])
-    try:
-        process.wait_ready()
-        yield process
-    finally:
-        rc = process.stop()
-        process.kill()
-    assert rc == 0, '\n'.join(process.lines[-30:])
 
 
 class Io:

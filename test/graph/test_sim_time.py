@@ -12,7 +12,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
-from offemma_msgs_py import decode_reasoning, path_to_trajectory
+from offemma_msgs_py import decode_reasoning, path_to_trajectory, sec_to_sec_nanosec
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
 from .conftest import (
@@ -22,6 +22,7 @@ from .conftest import (
     diag_values,
     make_image,
     odometry_track,
+    serve_graph,
     stamp_of,
 )
 
@@ -30,24 +31,16 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 @pytest.fixture(scope='module')
 def graph() -> Iterator[GraphProcess]:
-    process = GraphProcess(['--no-segment', '--use-sim-time', '--backend', 'kinematic',
+    yield from serve_graph(['--no-segment', '--use-sim-time', '--backend', 'kinematic',
                             '--set', 'planner_node:visual_prompt=raw',
                             '--set', 'planner_node:samples=2',
                             '--set', 'planner_node:history.wait_s=1.5',
                             '--set', 'planner_node:diagnostics.period_s=0.2'])
-    try:
-        process.wait_ready()
-        yield process
-    finally:
-        rc = process.stop()
-        process.kill()
-    assert rc == 0, '\n'.join(process.lines[-30:])
 
 
 def _clock(seconds: float) -> Clock:
     msg = Clock()
-    msg.clock.sec = int(seconds)
-    msg.clock.nanosec = round((seconds - int(seconds)) * 1e9)
+    msg.clock.sec, msg.clock.nanosec = sec_to_sec_nanosec(seconds)
     return msg
 
 
