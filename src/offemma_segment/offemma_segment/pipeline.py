@@ -19,8 +19,6 @@ from offemma_msgs_py.legend import GROUPS, Legend, load_legend
 
 from .class_map import UNKNOWN, load_class_map
 from .stage1 import (
-    IMAGENET_MEAN,
-    IMAGENET_STD,
     TRAVERSABLE,
     BuiltinHeuristic,
     SegformerStage1,
@@ -133,8 +131,7 @@ def make_stage1(config: PipelineConfig) -> Stage1:
     if config.stage1_backend == 'segformer':
         return SegformerStage1(config.stage1_weights, class_map, config.stage1_device)
     return TorchScriptStage1(config.stage1_weights, class_map, config.stage1_device,
-                             input_size=(config.stage1_input_width, config.stage1_input_height),
-                             mean=IMAGENET_MEAN, std=IMAGENET_STD)
+                             input_size=(config.stage1_input_width, config.stage1_input_height))
 
 
 class VisualPromptPipeline:
@@ -145,12 +142,15 @@ class VisualPromptPipeline:
         self.config = (config or PipelineConfig()).checked()
         self.legend: Legend = load_legend(self.config.legend_file)
         self.stage1: Stage1 = stage1 if stage1 is not None else make_stage1(self.config)
-        self._group_lut = np.full(256, self.legend.by_name('unknown').id, dtype=np.uint8)
+        self._unknown_id = self.legend.by_name('unknown').id
+        self._group_lut = np.full(256, self._unknown_id, dtype=np.uint8)
         for index, group in enumerate(GROUPS):
             self._group_lut[index] = self.legend.by_name(GROUP_LABELS[group]).id
         self._surface_ids = np.array([self.legend.by_name(s).id for s in SURFACES],
                                      dtype=np.uint8)
         self._palette = self.legend.palette
+        self._display_names = {label.id: label.name.replace('_', ' ')
+                               for label in self.legend.labels}
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> VisualPromptPipeline:
@@ -209,13 +209,12 @@ class VisualPromptPipeline:
         min_pixels = self.config.overlay_min_region * labels_small.size
         font_scale = max(0.4, overlay.shape[1] / 1600.0)
         thickness = max(1, round(font_scale * 2))
-        unknown = self.legend.by_name('unknown').id
         for label_id in np.unique(labels_small):
-            if label_id == unknown:
+            if label_id == self._unknown_id:
                 continue
             count, components, stats, _ = cv2.connectedComponentsWithStats(
                 (labels_small == label_id).astype(np.uint8), connectivity=8)
-            name = self.legend.by_id(int(label_id)).name.replace('_', ' ')
+            name = self._display_names[int(label_id)]
             for component in range(1, count):
                 if stats[component, cv2.CC_STAT_AREA] < min_pixels:
                     continue
