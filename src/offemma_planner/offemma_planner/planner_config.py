@@ -15,8 +15,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
+from .cot_sc import FUSION_RULES
+
 METHODS = ('zero-shot', 'cot', 'cot-sc')
-FUSION_RULE_CHOICES = ('sigma', 'robust')
 BACKENDS = ('transformers', 'openai', 'kinematic', 'recorded')
 VISUAL_PROMPTS = ('overlay', 'mask', 'raw', 'none')
 DTYPES = ('auto', 'bfloat16', 'float16', 'float32')
@@ -110,7 +111,7 @@ _SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
 #: Parameters every ROS node has, which are not the planner's business.
 _ROS_OWN = ('use_sim_time', 'start_type_description_service')
 _CHOICES = {'visual_prompt': VISUAL_PROMPTS, 'method': METHODS,
-            'fusion.rule': FUSION_RULE_CHOICES, 'backend': BACKENDS,
+            'fusion.rule': FUSION_RULES, 'backend': BACKENDS,
             'transformers.dtype': DTYPES}
 
 

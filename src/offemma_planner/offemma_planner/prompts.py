@@ -19,9 +19,9 @@ from offemma_msgs_py.config import config_path, load_yaml
 from offemma_msgs_py.legend import Legend
 
 from .history import EgoHistory
+from .planner_config import VISUAL_PROMPTS as IMAGE_MODES
 
 DEFAULT_TEMPLATES = 'prompts/offroad.yaml'
-IMAGE_MODES = ('overlay', 'mask', 'raw', 'none')
 _HASH_HISTORY_MARK = '<ego history>'
 
 
