@@ -87,7 +87,7 @@ class PlanResult:
     @property
     def chain_failures(self) -> Counter[str]:
         """How many chains failed for each reason (parse failure value or backend note)."""
-        return Counter(str(c.failure).split(':', 1)[0] for c in self.chains if c.failure)
+        return _failure_counts(self.chains)
 
     def to_record(self, frame_id: str) -> dict[str, Any]:
         """The reasoning record (offemma_msgs_py.reasoning.encode_reasoning's fields)."""
@@ -99,6 +99,10 @@ class PlanResult:
             'timings_ms': dict(self.timings_ms), 'prompt_hash': self.prompt_hash,
             'fusion_rule': self.fusion_rule, 'dt_s': self.dt_s,
         }
+
+
+def _failure_counts(chains: Sequence[ChainResult]) -> Counter[str]:
+    return Counter(str(c.failure).split(':', 1)[0] for c in chains if c.failure)
 
 
 def _xy_list(xy: np.ndarray | None) -> list[list[float]] | None:
@@ -237,8 +241,8 @@ class Planner:
                   for i, (text, actions, failure) in enumerate(parsed)]
         failure = None
         if fused is None:
-            reasons = Counter(str(c.failure).split(':', 1)[0] for c in chains)
-            summary = ', '.join(f'{reason} x{count}' for reason, count in sorted(reasons.items()))
+            summary = ', '.join(f'{reason} x{count}'
+                                for reason, count in sorted(_failure_counts(chains).items()))
             failure = f'no_valid_chain: {summary}'
         return result(fused, chains, failure, prompt)
 
