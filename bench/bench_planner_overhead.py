@@ -26,6 +26,7 @@ import numpy as np
 from offemma_msgs_py import EgoState
 from offemma_planner import OdometryBuffer, Planner, PlannerConfig
 from offemma_planner.backends import GenerationRequest
+from offemma_planner.planner import TIMING_KEYS
 
 REASONING = """**Step 1. Scene description**
 The vehicle is on a brown dirt track through green grass; purple trees line both sides and a
@@ -115,8 +116,7 @@ def main() -> None:
          PlannerConfig(method='cot-sc', samples=args.samples, fusion_rule='robust')),
         ('zero-shot N=1', PlannerConfig(method='zero-shot')),
     ]
-    keys = ['history (30 s buffer)', 'prompt', 'generate', 'parse', 'integrate', 'fuse',
-            'total']
+    keys = ['history (30 s buffer)', *TIMING_KEYS]
     print(f'# planner overhead per frame, ms (median / p90 of {args.frames} frames); '
           f'{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, '
           f'Python {platform.python_version()}')
