@@ -133,6 +133,7 @@ class SegmentNode(Node):
         else:
             self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS)
         self.transport = transport
+        self._decode = compressed_to_rgb if transport == 'compressed' else image_to_rgb
         self.diag_timer = self.create_timer(float(params['diagnostics_period_s']),
                                             self.publish_diagnostics)
         self.worker = threading.Thread(target=self._work, name='segment_worker', daemon=True)
@@ -163,10 +164,7 @@ class SegmentNode(Node):
     def _process(self, msg: Any) -> None:
         start = time.perf_counter()
         try:
-            if self.transport == 'compressed':
-                rgb = compressed_to_rgb(msg)
-            else:
-                rgb = image_to_rgb(msg)
+            rgb = self._decode(msg)
         except (ImageConversionError, ValueError, TypeError) as exc:
             self._report_bad(f'bad camera frame: {exc}')
             return
