@@ -593,13 +593,18 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
             outcome.rgb = rgb
             on_outcome(outcome)
 
-    for ref, msg in frames_iter:
-        while pointer < len(odom) and odom_ns[pointer] <= ref.stamp_ns:
+    def play_odometry_until(limit_ns: int) -> None:
+        """Odometry one sample at a time on the bag's timeline, /clock following it."""
+        nonlocal pointer
+        while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
             sleep_until(odom_ns[pointer])
             clock_to(odom_ns[pointer])
             node.publish_odometry(odom[pointer:pointer + 1], odom_ns[pointer:pointer + 1],
                                   paced=False)
             pointer += 1
+
+    for ref, msg in frames_iter:
+        play_odometry_until(ref.stamp_ns)
         sleep_until(ref.stamp_ns)
         clock_to(ref.stamp_ns)
         image = rclpy_image(msg, index.compressed, ref.stamp_ns)
@@ -607,11 +612,5 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         node.publish_frame(image, info)
         pending.append((ref, time.monotonic(),
                         image_to_rgb(image) if ref.index in keep_rgb else None))
-    last_ns = todo[-1].stamp_ns + lookahead_ns
-    while pointer < len(odom) and odom_ns[pointer] <= last_ns:
-        sleep_until(odom_ns[pointer])
-        clock_to(odom_ns[pointer])
-        node.publish_odometry(odom[pointer:pointer + 1], odom_ns[pointer:pointer + 1],
-                                  paced=False)
-        pointer += 1
+    play_odometry_until(todo[-1].stamp_ns + lookahead_ns)
     drain(block=True)
