@@ -38,6 +38,7 @@ from offemma_msgs_py import (
     decode_reasoning,
     numpy_to_image,
     rclpy_types,
+    sec_to_sec_nanosec,
     stamp_to_ns,
     stamp_to_sec,
 )
@@ -369,10 +370,9 @@ class ReplayNode:
     # -- publishing ---------------------------------------------------------------------
 
     def publish_clock(self, stamp_sec: float) -> None:
-        from rosgraph_msgs.msg import Clock
-
-        msg = Clock(clock=rclpy_types().Time(**dict(zip(
-            ('sec', 'nanosec'), divmod(round(stamp_sec * 1e9), 1_000_000_000), strict=True))))
+        types = rclpy_types()
+        sec, nanosec = sec_to_sec_nanosec(stamp_sec)
+        msg = types.Clock(clock=types.Time(sec=sec, nanosec=nanosec))
         self.clock_pub.publish(msg)
         self._record(topic_names.CLOCK, msg, round(stamp_sec * 1e9))
 
