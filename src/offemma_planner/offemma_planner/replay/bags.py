@@ -83,6 +83,11 @@ class BagIndex:
                 'odometry_span_s': [float(self.odometry.t[0]), float(self.odometry.t[-1])]}
 
 
+def camera_info_field(msg: Any, name: str) -> Any:
+    """A CameraInfo matrix field by its ROS 2 name (d, k, r, p), ROS 1 bags naming it D, K..."""
+    return getattr(msg, name) if hasattr(msg, name) else getattr(msg, name.upper())
+
+
 def _names(paths: Sequence[Path]) -> str:
     return ', '.join(str(p) for p in paths)
 

@@ -29,8 +29,15 @@ import numpy as np
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params, load_yaml
 
 from . import report as rep
-from .bags import BagError, BagIndex, TopicSelection, index_bags, select_frames
-from .scene import CameraModel
+from .bags import (
+    BagError,
+    BagIndex,
+    TopicSelection,
+    camera_info_field,
+    index_bags,
+    select_frames,
+)
+from .scene import MOUNT_PITCH, MOUNT_X, MOUNT_Y, MOUNT_Z, CameraModel
 from .scoring import ScoringConfig, aggregate, ego_ground_truth, is_parse_failure, score_frame
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -220,12 +227,12 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
     keep_rgb = set(sorted(keep_rgb)[:settings.overlay_frames])
     info = index.camera_info
     if info is not None:
-        k = getattr(info, 'k', None)
-        k = k if k is not None else info.K
         mount = settings.mount
-        camera = CameraModel(mount_x=mount.get('x', 0.3), mount_y=mount.get('y', 0.0),
-                             mount_z=mount.get('z', 0.7), pitch=mount.get('pitch', 0.0)
-                             ).with_intrinsics(k, int(info.width), int(info.height))
+        camera = CameraModel(mount_x=mount.get('x', MOUNT_X), mount_y=mount.get('y', MOUNT_Y),
+                             mount_z=mount.get('z', MOUNT_Z),
+                             pitch=mount.get('pitch', MOUNT_PITCH)
+                             ).with_intrinsics(camera_info_field(info, 'k'), int(info.width),
+                                               int(info.height))
     else:
         camera = CameraModel.rellis()
     t_first = index.frames[0].stamp

@@ -44,7 +44,7 @@ from offemma_msgs_py import (
 )
 from offemma_msgs_py import topics as topic_names
 
-from .bags import BagIndex, FrameRef, iter_frames
+from .bags import BagIndex, FrameRef, camera_info_field, iter_frames
 from .recorder import McapRecorder
 from .scoring import Prediction
 
@@ -189,16 +189,15 @@ def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
     """A camera_info (ROS 1 or ROS 2 field names) as rclpy CameraInfo stamped like the frame."""
     from sensor_msgs.msg import CameraInfo, RegionOfInterest
 
-    def field_of(name: str) -> Any:
-        return getattr(msg, name, None) if hasattr(msg, name) else getattr(msg, name.upper())
+    def field_of(name: str) -> list[float]:
+        return [float(v) for v in camera_info_field(msg, name)]
 
     roi = msg.roi
     return CameraInfo(
         header=_header_at(msg, stamp_ns),
         height=int(msg.height), width=int(msg.width),
         distortion_model=str(msg.distortion_model),
-        d=[float(v) for v in field_of('d')], k=[float(v) for v in field_of('k')],
-        r=[float(v) for v in field_of('r')], p=[float(v) for v in field_of('p')],
+        d=field_of('d'), k=field_of('k'), r=field_of('r'), p=field_of('p'),
         binning_x=int(msg.binning_x), binning_y=int(msg.binning_y),
         roi=RegionOfInterest(x_offset=int(roi.x_offset), y_offset=int(roi.y_offset),
                              height=int(roi.height), width=int(roi.width),
