@@ -36,6 +36,8 @@ import yaml
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
 
+from .node_params import ROS_OWN_PARAMETERS, planner_node_parameters
+
 READY_LINE = 'offemma-graph: all nodes started'
 
 # Exit status when a node dies on its own: EXIT_CODES[name] when it exited (its own status is
@@ -65,8 +67,8 @@ NODES = (
     NodeSpec('planner_node', 'offemma_planner.planner_node', 'planner_node'),
 )
 NODE_NAMES = tuple(spec.name for spec in NODES)
-#: Parameters every rclpy node has besides its own.
-ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+#: The declared type of each planner_node parameter.
+PLANNER_PARAMETER_TYPES = {spec.name: type(spec.default) for spec in planner_node_parameters()}
 
 
 class UsageError(ValueError):
@@ -115,22 +117,19 @@ def parse_remap(text: str) -> str:
     return text
 
 
-def _planner_parameter_types() -> dict[str, type]:
-    """The declared type of each planner_node parameter (empty when the table is absent)."""
-    try:
-        from .node_params import planner_node_parameters
-    except ImportError:  # the planner core is not installed: skip type checks
-        return {}
-    return {spec.name: type(spec.default) for spec in planner_node_parameters()}
+def _is_planner_parameter(name: str) -> bool:
+    """Whether planner_node takes a parameter of this name (its own, rclpy's or a QoS one)."""
+    return (name in PLANNER_PARAMETER_TYPES or name in ROS_OWN_PARAMETERS
+            or name.startswith('qos_overrides.'))
 
 
-def _coerce(node: str, name: str, value: Any, types: dict[str, type]) -> Any:
+def _coerce(node: str, name: str, value: Any) -> Any:
     """Give a value the type its parameter is declared with (1 -> 1.0 for a float).
 
     ROS 2 refuses an integer for a double parameter at start-up; this turns the common slip
     into the intended value and any real mismatch into a clear UsageError.
     """
-    wanted = types.get(name) if node == 'planner_node' else None
+    wanted = PLANNER_PARAMETER_TYPES.get(name) if node == 'planner_node' else None
     if wanted is None:
         return value
     if wanted is float and isinstance(value, int) and not isinstance(value, bool):
@@ -154,12 +153,9 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     Resolved here, with the namespace, because a params-file section named `planner_node`
     does not apply to `/ns/planner_node` in ROS 2; the launch file does the same.
     """
-    types = _planner_parameter_types()
     params = dict(load_node_params(node, params_file, namespace))
-    if types and node == 'planner_node':
-        unknown = sorted(name for name in params if name not in types
-                         and name not in ROS_OWN_PARAMETERS
-                         and not name.startswith('qos_overrides.'))
+    if node == 'planner_node':
+        unknown = sorted(name for name in params if not _is_planner_parameter(name))
         if unknown:
             raise UsageError(f'{params_file}: planner_node has no parameter(s) '
                              f'{", ".join(unknown)}')
@@ -170,14 +166,13 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     for target, name, text in overrides:
         if target != node:
             continue
-        if (types and node == 'planner_node' and name not in types
-                and name not in ROS_OWN_PARAMETERS and not name.startswith('qos_overrides.')):
+        if node == 'planner_node' and not _is_planner_parameter(name):
             raise UsageError(f'--set {target}:{name}=...: planner_node has no parameter '
                              f'{name!r}')
         params[name] = yaml.safe_load(text) if text.strip() else ''
     if use_sim_time:
         params['use_sim_time'] = True
-    return {name: _coerce(node, name, value, types) for name, value in params.items()}
+    return {name: _coerce(node, name, value) for name, value in params.items()}
 
 
 def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequence[str],

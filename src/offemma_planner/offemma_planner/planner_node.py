@@ -64,6 +64,7 @@ from .backends import make_backend
 from .history import OdometryBuffer, build_history
 from .node_params import (
     READ_ONLY_PARAMETERS,
+    ROS_OWN_PARAMETERS,
     needs_new_backend,
     planner_node_parameters,
 )
@@ -192,8 +193,7 @@ class PlannerNode(Node):
             self.declare_parameter(spec.name, spec.default,
                                    _descriptor(spec.name, spec.default, spec.description,
                                                spec.range))
-        unknown = sorted(set(overrides) - known - {'use_sim_time',
-                                                   'start_type_description_service'})
+        unknown = sorted(set(overrides) - known - ROS_OWN_PARAMETERS)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
 
