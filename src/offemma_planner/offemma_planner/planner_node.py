@@ -95,6 +95,11 @@ class Frame:
     epoch: int           # the time-jump epoch it belongs to
 
 
+def _newest(stamp: float, newest: float | None) -> float:
+    """The newer of a stamp and the newest one so far (None: none yet)."""
+    return stamp if newest is None else max(stamp, newest)
+
+
 def _descriptor(name: str, default: Any, description: str,
                 value_range: tuple[float, float] | None) -> ParameterDescriptor:
     kinds = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -236,6 +241,10 @@ class PlannerNode(Node):
     def _tolerance(self) -> float:
         return float(self.get_parameter('time_jump.tolerance_s').value)
 
+    def _jumped_back(self, stamp: float, newest: float | None) -> bool:
+        """Whether a stamp lies more than the tolerance behind the newest one so far."""
+        return newest is not None and stamp < newest - self._tolerance()
+
     def _reset_locked(self, why: str) -> None:
         """Time went back: forget odometry, the pending frame and every stamp seen."""
         self._odometry.reset()
@@ -264,11 +273,10 @@ class PlannerNode(Node):
     def _on_clock(self, msg: Clock) -> None:
         now = stamp_to_sec(msg.clock)
         with self._cond:
-            if self._newest_clock is not None and now < self._newest_clock - self._tolerance():
+            if self._jumped_back(now, self._newest_clock):
                 self._reset_locked(f'/clock {self._newest_clock:.3f} -> {now:.3f}')
                 self._stragglers_until = time.monotonic() + STRAGGLER_WINDOW_S
-            self._newest_clock = now if self._newest_clock is None else max(now,
-                                                                            self._newest_clock)
+            self._newest_clock = _newest(now, self._newest_clock)
 
     def _on_odometry(self, msg: Odometry) -> None:
         try:
@@ -283,12 +291,11 @@ class PlannerNode(Node):
             if self._is_straggler(state.stamp):
                 return
             newest = self._newest_odom_stamp
-            if newest is not None and state.stamp < newest - self._tolerance():
+            if self._jumped_back(state.stamp, newest):
                 self._reset_locked(f'odometry stamp {newest:.3f} -> {state.stamp:.3f}')
             if not self._odometry.add(state):
                 self._counts['odometry_rejected'] += 1
-            self._newest_odom_stamp = (state.stamp if self._newest_odom_stamp is None
-                                       else max(state.stamp, self._newest_odom_stamp))
+            self._newest_odom_stamp = _newest(state.stamp, self._newest_odom_stamp)
             self._cond.notify_all()
 
     def _on_image(self, msg: Image) -> None:
@@ -300,10 +307,9 @@ class PlannerNode(Node):
             if self._is_straggler(stamp):
                 return
             newest = self._newest_image_stamp
-            if newest is not None and stamp < newest - self._tolerance():
+            if self._jumped_back(stamp, newest):
                 self._reset_locked(f'image stamp {newest:.3f} -> {stamp:.3f}')
-            self._newest_image_stamp = stamp if self._newest_image_stamp is None else max(
-                stamp, self._newest_image_stamp)
+            self._newest_image_stamp = _newest(stamp, self._newest_image_stamp)
             superseded = self._pending
             self._pending = Frame(msg, stamp, time.monotonic(), self._epoch)
             self._cond.notify_all()
