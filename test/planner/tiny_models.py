@@ -11,6 +11,7 @@ replies are garbage, which is what the planner's failure path needs.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 # A paragraph to train the tokenizer on: the words, digits and punctuation of the task.
 TRAINING_TEXT = """
@@ -114,6 +115,18 @@ def _train_tokenizer(special_tokens: tuple[str, ...]) -> object:
     return tokenizer
 
 
+def _fast_tokenizer(special_tokens: tuple[str, ...], **named_tokens: str
+                    ) -> tuple[Any, dict[str, int]]:
+    """The trained tokenizer as a transformers fast tokenizer, and its special tokens' ids."""
+    from transformers import PreTrainedTokenizerFast
+
+    tokenizer = PreTrainedTokenizerFast(
+        tokenizer_object=_train_tokenizer(special_tokens), model_max_length=4096,
+        **named_tokens)
+    ids = {token: tokenizer.convert_tokens_to_ids(token) for token in special_tokens}
+    return tokenizer, ids
+
+
 def build_tiny_qwen2_5_vl(directory: Path | str, seed: int = 0) -> Path:
     """A tiny random Qwen2.5-VL checkpoint in `directory` (2 text layers, 2 vision blocks).
 
@@ -122,7 +135,6 @@ def build_tiny_qwen2_5_vl(directory: Path | str, seed: int = 0) -> Path:
     """
     import torch
     from transformers import (
-        PreTrainedTokenizerFast,
         Qwen2_5_VLConfig,
         Qwen2_5_VLForConditionalGeneration,
         Qwen2_5_VLProcessor,
@@ -132,13 +144,8 @@ def build_tiny_qwen2_5_vl(directory: Path | str, seed: int = 0) -> Path:
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tokenizer = PreTrainedTokenizerFast(
-        tokenizer_object=_train_tokenizer(QWEN_SPECIAL_TOKENS),
-        eos_token='<|im_end|>',
-        pad_token='<|endoftext|>',
-        model_max_length=4096,
-    )
-    ids = {token: tokenizer.convert_tokens_to_ids(token) for token in QWEN_SPECIAL_TOKENS}
+    tokenizer, ids = _fast_tokenizer(QWEN_SPECIAL_TOKENS, eos_token='<|im_end|>',
+                                     pad_token='<|endoftext|>')
     # Small images: at most 16 merged patches (tokens) per image keeps generation fast.
     pixels = {'min_pixels': 28 * 28 * 4, 'max_pixels': 28 * 28 * 16}
     processor = Qwen2_5_VLProcessor(
@@ -213,20 +220,14 @@ def build_tiny_mllama(directory: Path | str, seed: int = 0) -> Path:
         MllamaConfig,
         MllamaForConditionalGeneration,
         MllamaProcessor,
-        PreTrainedTokenizerFast,
     )
     from transformers.models.mllama.image_processing_pil_mllama import MllamaImageProcessorPil
 
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    tokenizer = PreTrainedTokenizerFast(
-        tokenizer_object=_train_tokenizer(MLLAMA_SPECIAL_TOKENS),
-        bos_token='<|begin_of_text|>',
-        eos_token='<|eot_id|>',
-        pad_token='<|finetune_right_pad_id|>',
-        model_max_length=4096,
-    )
-    ids = {token: tokenizer.convert_tokens_to_ids(token) for token in MLLAMA_SPECIAL_TOKENS}
+    tokenizer, ids = _fast_tokenizer(MLLAMA_SPECIAL_TOKENS, bos_token='<|begin_of_text|>',
+                                     eos_token='<|eot_id|>',
+                                     pad_token='<|finetune_right_pad_id|>')
     # The PIL-backed image processor, so that this model needs no torchvision.
     image_processor = MllamaImageProcessorPil(size={'height': 56, 'width': 56}, max_image_tiles=2)
     processor = MllamaProcessor(
