@@ -29,6 +29,7 @@ import numpy as np
 from offemma_msgs_py.legend import GROUPS
 
 from .class_map import UNKNOWN, ClassMap, load_class_map
+from .evaluate import read_label, read_rgb
 from .stage1 import IMAGENET_MEAN, IMAGENET_STD
 
 ARCHS = ('b0', 'tiny')
@@ -70,14 +71,9 @@ def read_split(list_file: str | Path, data_root: str | Path | None = None) -> li
 def load_pair(sample: Sample, size: tuple[int, int], class_map: ClassMap
               ) -> tuple[np.ndarray, np.ndarray]:
     """RGB image and group-index target (UNKNOWN = ignored), both resized to (width, height)."""
-    bgr = cv2.imread(str(sample.image), cv2.IMREAD_COLOR)
-    label = cv2.imread(str(sample.label), cv2.IMREAD_UNCHANGED)
-    if bgr is None:
-        raise ValueError(f'{sample.image}: cannot read as an image')
-    if label is None or label.ndim != 2 or label.dtype != np.uint8:
-        raise ValueError(f'{sample.label}: not a single-channel 8-bit label image')
-    rgb = cv2.resize(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), size, interpolation=cv2.INTER_AREA)
-    target = cv2.resize(class_map.groups(label), size, interpolation=cv2.INTER_NEAREST)
+    rgb = cv2.resize(read_rgb(sample.image), size, interpolation=cv2.INTER_AREA)
+    target = cv2.resize(class_map.groups(read_label(sample.label)), size,
+                        interpolation=cv2.INTER_NEAREST)
     return rgb, target
 
 
