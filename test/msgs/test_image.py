@@ -5,7 +5,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from rosbags.typesys import Stores, get_typestore
 
 from offemma_msgs_py import (
     ImageConversionError,
@@ -16,18 +15,7 @@ from offemma_msgs_py import (
     numpy_to_image,
     rclpy_types,
     rgb_to_compressed,
-    typestore_types,
 )
-
-TYPES = {
-    'rclpy': rclpy_types(),
-    'rosbags': typestore_types(get_typestore(Stores.ROS2_JAZZY)),
-}
-
-
-@pytest.fixture(params=sorted(TYPES))
-def types(request):
-    return TYPES[request.param]
 
 
 def _rgb(height=6, width=7, seed=0):

@@ -22,17 +22,9 @@ from offemma_msgs_py import (
     sec_to_sec_nanosec,
     stamp_to_sec,
     trajectory_to_path,
-    typestore_types,
     yaw_to_quaternion,
 )
 from offemma_msgs_py.config import load_node_params
-
-TYPES = {'rclpy': rclpy_types(), 'rosbags': typestore_types(get_typestore(Stores.ROS2_JAZZY))}
-
-
-@pytest.fixture(params=sorted(TYPES))
-def types(request):
-    return TYPES[request.param]
 
 
 def _odometry(types, stamp, x, y, yaw, speed, yaw_rate):
