@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .odometry import quaternion_to_yaw, yaw_to_quaternion
+from .odometry import yaw_to_quaternion
 from .stamps import sec_to_sec_nanosec
 from .types import MsgTypes
 
@@ -55,9 +55,3 @@ def path_to_trajectory(msg: Any, drop_origin: bool = True) -> np.ndarray:
         xy = xy[1:]
     return xy
 
-
-def path_yaws(msg: Any) -> np.ndarray:
-    """Headings of each pose of a Path, radians."""
-    return np.array([quaternion_to_yaw(p.pose.orientation.x, p.pose.orientation.y,
-                                       p.pose.orientation.z, p.pose.orientation.w)
-                     for p in msg.poses])
