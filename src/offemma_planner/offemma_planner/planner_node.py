@@ -49,7 +49,6 @@ from visualization_msgs.msg import Marker, MarkerArray
 from offemma_msgs_py import (
     encode_reasoning,
     image_to_rgb,
-    make_header,
     odometry_to_ego_state,
     rclpy_types,
     stamp_to_sec,
@@ -472,17 +471,14 @@ class PlannerNode(Node):
                                       dt)
             path.header.stamp = header_stamp   # exactly the image stamp, no float round trip
             self._path_pub.publish(path)
+        header = self._types.Header(stamp=header_stamp, frame_id=base_frame)
         markers = MarkerArray()
-        clear = Marker(action=Marker.DELETEALL, ns='chains')
-        clear.header = make_header(self._types, frame.stamp, base_frame)
-        markers.markers.append(clear)
+        markers.markers.append(Marker(header=header, action=Marker.DELETEALL, ns='chains'))
         for chain in result.chains:
             if chain.trajectory is None:
                 continue
-            marker = Marker(ns='chains', id=int(chain.index), type=Marker.LINE_STRIP,
-                            action=Marker.ADD)
-            marker.header.frame_id = base_frame
-            marker.header.stamp = header_stamp
+            marker = Marker(header=header, ns='chains', id=int(chain.index),
+                            type=Marker.LINE_STRIP, action=Marker.ADD)
             marker.pose.orientation.w = 1.0
             marker.scale.x = 0.08 if chain.kept else 0.04
             r, g, b = _CHAIN_COLOURS[chain.index % len(_CHAIN_COLOURS)]
