@@ -89,8 +89,10 @@ def bench_node(rgb: np.ndarray, seconds: float, rate_hz: float) -> None:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
 
+    from offemma_msgs_py import topics
     from offemma_msgs_py.image import numpy_to_image
     from offemma_msgs_py.qos import IMAGE_QOS
+    from offemma_msgs_py.stamps import stamp_to_ns
     from offemma_msgs_py.types import rclpy_types
 
     script = Path(sys.executable).with_name('segment_node')
@@ -106,7 +108,7 @@ def bench_node(rgb: np.ndarray, seconds: float, rate_hz: float) -> None:
     diagnostics: dict[str, str] = {}
 
     def on_labels(msg: Image) -> None:
-        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        key = stamp_to_ns(msg.header.stamp)
         if key in sent:
             latencies.append((time.perf_counter() - sent[key]) * 1000.0)
 
@@ -115,9 +117,9 @@ def bench_node(rgb: np.ndarray, seconds: float, rate_hz: float) -> None:
             if status.name.startswith('segment_node'):
                 diagnostics.update({kv.key: kv.value for kv in status.values})
 
-    node.create_subscription(Image, '/offemma/segmentation/labels', on_labels, IMAGE_QOS)
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 10)
-    camera = node.create_publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+    node.create_subscription(Image, '/' + topics.SEGMENTATION_LABELS, on_labels, IMAGE_QOS)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_diag, 10)
+    camera = node.create_publisher(Image, topics.CAMERA_IMAGE, IMAGE_QOS)
     types = rclpy_types()
     try:
         deadline = time.monotonic() + 30.0  # wait for the node to come up and match
@@ -130,7 +132,7 @@ def bench_node(rgb: np.ndarray, seconds: float, rate_hz: float) -> None:
             header = types.Header(frame_id='pylon_camera')
             header.stamp.sec, header.stamp.nanosec = 1000 + count, 0
             msg = numpy_to_image(types, rgb, 'rgb8', header)
-            sent[(1000 + count) * 1_000_000_000] = time.perf_counter()
+            sent[stamp_to_ns(header.stamp)] = time.perf_counter()
             camera.publish(msg)
             next_frame = start + count / rate_hz
             while time.monotonic() < next_frame:
