@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -44,12 +45,13 @@ class Legend:
                 return label
         raise KeyError(f'no label with id {label_id} in the legend')
 
-    @property
+    @cached_property
     def palette(self) -> np.ndarray:
-        """256x3 uint8 lookup table: label id -> RGB (unknown ids black)."""
+        """256x3 uint8 lookup table: label id -> RGB (unknown ids black); built once, read-only."""
         lut = np.zeros((256, 3), dtype=np.uint8)
         for label in self.labels:
             lut[label.id] = label.color
+        lut.flags.writeable = False
         return lut
 
     def colorize(self, label_ids: np.ndarray) -> np.ndarray:
