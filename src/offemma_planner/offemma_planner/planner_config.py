@@ -250,8 +250,9 @@ def _check(spec: ParameterSpec, value: Any) -> None:
                          f'{", ".join(choices)}')
     if spec.name == 'openai.extra_body' and value:
         parse_extra_body(value)
-    if spec.name in ('history.step_s', 'horizon.dt_s', 'openai.timeout_s',
-                     'generation.top_p') and value <= 0:
+    # The other positive parameters have ranges starting above 0; top_p's closed range
+    # (what ROS declares) must start at 0.
+    if spec.name == 'generation.top_p' and value <= 0:
         raise ValueError(f'parameter {spec.name} must be positive, got {value!r}')
 
 
