@@ -49,30 +49,51 @@ class Param:
     range: tuple[float, float] | None = None
 
 
+_PIPELINE_DEFAULTS = PipelineConfig()
+
+
+def _pipeline(name: str, description: str,
+              value_range: tuple[float, float] | None = None) -> Param:
+    """A parameter of the pipeline itself: its default is PipelineConfig's."""
+    return Param(getattr(_PIPELINE_DEFAULTS, PipelineConfig.PARAMS[name]), description,
+                 value_range)
+
+
 PARAMETERS: dict[str, Param] = {
     'image_topic': Param(topics.CAMERA_IMAGE, 'Camera topic (raw Image; with image_transport '
                          'compressed, CompressedImage on <image_topic>/compressed).'),
     'image_transport': Param('raw', 'raw (sensor_msgs/Image) or compressed '
                              '(sensor_msgs/CompressedImage).'),
-    'legend_file': Param('legend.yaml', 'Colour legend of the labels (config/ or a path).'),
-    'stage1.backend': Param('builtin', f'Stage-1 segmenter: {" | ".join(BACKENDS)}; builtin '
-                            'is a heuristic with no trained weights.'),
-    'stage1.weights': Param('', 'Checkpoint directory (segformer) or TorchScript file.'),
-    'stage1.class_map': Param('rellis_to_groups.yaml', 'Network class id -> group table; '
-                              "'groups' for a network whose classes are the four groups."),
-    'stage1.device': Param('cpu', 'Torch device of a network stage 1: cpu, cuda, cuda:N.'),
-    'stage1.input_width': Param(1024, 'TorchScript input width, pixels.', (16, 8192)),
-    'stage1.input_height': Param(640, 'TorchScript input height, pixels.', (16, 8192)),
-    'work_width': Param(320, 'Working width of stage 2 and the builtin stage 1, pixels.',
-                        (16, 4096)),
-    'stage2.enabled': Param(True, 'Split the traversable region by colour clustering.'),
-    'stage2.clusters': Param(4, 'k of the k-means in CIE Lab.', (1, 16)),
-    'stage2.sample_pixels': Param(20000, 'Pixels the k-means is fitted on.', (100, 10_000_000)),
-    'stage2.seed': Param(0, 'Seed of the pixel sample and the k-means++ start.', (0, 2**31 - 1)),
-    'overlay.alpha': Param(0.5, 'Weight of the mask in the overlay.', (0.0, 1.0)),
-    'overlay.names': Param(True, 'Draw label names on large regions (Set-of-Mark style).'),
-    'overlay.min_region': Param(0.02, 'Smallest named region, fraction of the image.',
-                                (0.0, 1.0)),
+    'legend_file': _pipeline('legend_file',
+                             'Colour legend of the labels (config/ or a path).'),
+    'stage1.backend': _pipeline('stage1.backend', f'Stage-1 segmenter: {" | ".join(BACKENDS)}; '
+                                'builtin is a heuristic with no trained weights.'),
+    'stage1.weights': _pipeline('stage1.weights',
+                                'Checkpoint directory (segformer) or TorchScript file.'),
+    'stage1.class_map': _pipeline('stage1.class_map', 'Network class id -> group table; '
+                                  "'groups' for a network whose classes are the four groups."),
+    'stage1.device': _pipeline('stage1.device',
+                               'Torch device of a network stage 1: cpu, cuda, cuda:N.'),
+    'stage1.input_width': _pipeline('stage1.input_width', 'TorchScript input width, pixels.',
+                                    (16, 8192)),
+    'stage1.input_height': _pipeline('stage1.input_height', 'TorchScript input height, pixels.',
+                                     (16, 8192)),
+    'work_width': _pipeline('work_width',
+                            'Working width of stage 2 and the builtin stage 1, pixels.',
+                            (16, 4096)),
+    'stage2.enabled': _pipeline('stage2.enabled',
+                                'Split the traversable region by colour clustering.'),
+    'stage2.clusters': _pipeline('stage2.clusters', 'k of the k-means in CIE Lab.', (1, 16)),
+    'stage2.sample_pixels': _pipeline('stage2.sample_pixels', 'Pixels the k-means is fitted on.',
+                                      (100, 10_000_000)),
+    'stage2.seed': _pipeline('stage2.seed', 'Seed of the pixel sample and the k-means++ start.',
+                             (0, 2**31 - 1)),
+    'overlay.alpha': _pipeline('overlay.alpha', 'Weight of the mask in the overlay.',
+                               (0.0, 1.0)),
+    'overlay.names': _pipeline('overlay.names',
+                               'Draw label names on large regions (Set-of-Mark style).'),
+    'overlay.min_region': _pipeline('overlay.min_region',
+                                    'Smallest named region, fraction of the image.', (0.0, 1.0)),
     'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
     'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
