@@ -302,10 +302,8 @@ class OpenAIBackend:
         workers = min(len(seeds), self.max_concurrency)
         with ThreadPoolExecutor(max_workers=workers, thread_name_prefix='openai-chain') as pool:
             futures = [pool.submit(one, seed) for seed in seeds]
-            results = []
-            for future in futures:
-                results.append(future.result())  # the first failure is raised (BackendError)
-            return results
+            # in seed order; the first failure is raised (BackendError)
+            return [future.result() for future in futures]
 
     def close(self) -> None:
         self._closed = True
