@@ -15,9 +15,8 @@ half the chains may be outliers (two against two: the median lies between them a
 is dropped); chains that agree are all kept (with N = 5 normal chains and mad_k = 3, none
 of 20 000 simulated frames dropped one). When most chains give the very same answer the
 MAD is 0 and only that answer is kept: a majority vote, as self-consistency intends. Whole
-chains, because a chain is one line
-of reasoning: a chain whose answer is far off is wrong at every step, and mixing its steps
-with others' makes a trajectory no chain proposed.
+chains, because a chain is one line of reasoning: a chain whose answer is far off is wrong at
+every step, and mixing its steps with others' makes a trajectory no chain proposed.
 """
 
 from __future__ import annotations
