@@ -60,7 +60,7 @@ from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
-from .history import OdometryBuffer, build_history
+from .history import EgoHistory, OdometryBuffer
 from .node_params import (
     READ_ONLY_PARAMETERS,
     ROS_OWN_PARAMETERS,
@@ -338,15 +338,14 @@ class PlannerNode(Node):
                 if self._pending is not frame:
                     continue  # superseded (recorded by _on_image) or dropped by a reset
                 self._pending = None
-                covered = self._odometry.covers(frame.stamp)
-                states = self._odometry.states()
                 planner = self._planner
+                history = self._history_locked(frame.stamp, planner.config)
                 retired, self._retired = self._retired, []
                 self._busy_since = time.monotonic()
             for old in retired:
                 self._close_planner(old)
             try:
-                self._handle(frame, covered, states, planner)
+                self._handle(frame, history, planner)
             except Exception as exc:  # noqa: BLE001 - the worker must survive anything
                 with self._cond:
                     self._counts['plan_exceptions'] += 1
@@ -357,22 +356,27 @@ class PlannerNode(Node):
             finally:
                 self._busy_since = None
 
-    def _handle(self, frame: Frame, covered: bool, states: tuple[Any, ...],
+    def _history_locked(self, stamp: float, cfg: PlannerConfig) -> EgoHistory | tuple[str, str]:
+        """The ego history at a frame stamp from the buffered odometry (only the states of
+        its window are read), or why there is none: a skip reason and its detail."""
+        latest = self._odometry.latest_stamp
+        if latest is None:
+            return 'no_odometry', 'no odometry received yet'
+        if not self._odometry.covers(stamp):
+            return 'odometry_behind', (f'odometry ends at {latest:.3f}, before the frame stamp '
+                                       f'{stamp:.3f} (waited {cfg.history_wait_s:.2f} s)')
+        try:
+            return self._odometry.history(stamp, cfg.history_step_s, cfg.history_steps,
+                                          cfg.history_min_speed_mps)
+        except ValueError as exc:
+            return 'no_history', str(exc)
+
+    def _handle(self, frame: Frame, history: EgoHistory | tuple[str, str],
                 planner: Planner) -> None:
         cfg = planner.config
-        if not states:
-            self._skip(frame, 'no_odometry', 'no odometry received yet', planner)
-            return
-        if not covered:
-            self._skip(frame, 'odometry_behind',
-                       f'odometry ends at {states[-1].stamp:.3f}, before the frame stamp '
-                       f'{frame.stamp:.3f} (waited {cfg.history_wait_s:.2f} s)', planner)
-            return
-        try:
-            history = build_history(states, frame.stamp, cfg.history_step_s, cfg.history_steps,
-                                    cfg.history_min_speed_mps)
-        except ValueError as exc:
-            self._skip(frame, 'no_history', str(exc), planner)
+        if isinstance(history, tuple):
+            reason, detail = history
+            self._skip(frame, reason, detail, planner)
             return
         images = []
         if cfg.visual_prompt != 'none':
