@@ -15,6 +15,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from typing import Any, NamedTuple
 
+from offemma_msgs_py import topics
+
 from .cot_sc import FUSION_RULES
 
 METHODS = ('zero-shot', 'cot', 'cot-sc')
@@ -41,9 +43,9 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
                   f'Image given to the model: {_choices(VISUAL_PROMPTS)} (overlay: camera '
                   'image blended with the label colours; mask: the colour mask alone; raw: '
                   'the camera image without VP; none: text only)', None),
-    ParameterSpec('odometry_topic', '/odometry/filtered',
+    ParameterSpec('odometry_topic', topics.ODOMETRY,
                   'nav_msgs/Odometry topic of the ego history', None),
-    ParameterSpec('base_frame', 'base_link', 'frame_id of the published Path', None),
+    ParameterSpec('base_frame', topics.BASE_FRAME, 'frame_id of the published Path', None),
     ParameterSpec('history.step_s', 1.0, 'Seconds between ego-history samples', (0.05, 10.0)),
     ParameterSpec('history.steps', 5, 'Number of ego-history samples (the last at the stamp)',
                   (1, 60)),
@@ -124,8 +126,8 @@ class PlannerConfig:
     """Every planner_node parameter; field names are the dotted names with '_' for '.'."""
 
     visual_prompt: str = 'overlay'
-    odometry_topic: str = '/odometry/filtered'
-    base_frame: str = 'base_link'
+    odometry_topic: str = topics.ODOMETRY
+    base_frame: str = topics.BASE_FRAME
     history_step_s: float = 1.0
     history_steps: int = 5
     history_min_speed_mps: float = 0.3
