@@ -123,7 +123,7 @@ class SegmentationResult:
 def make_stage1(config: PipelineConfig) -> Stage1:
     """The configured stage-1 backend; Stage1Error with a clear message when it cannot start."""
     if config.stage1_backend == 'builtin':
-        return BuiltinHeuristic(work_width=config.work_width)
+        return BuiltinHeuristic()
     try:
         class_map = load_class_map(config.stage1_class_map)
     except (OSError, ValueError) as exc:

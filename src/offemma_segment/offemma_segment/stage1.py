@@ -49,8 +49,8 @@ def _majority(labels: np.ndarray, classes: int, ksize: int) -> np.ndarray:
 class BuiltinHeuristic:
     """A weight-free stand-in for a trained stage-1 network; fast and honest, not accurate.
 
-    At a reduced width it computes CIE Lab colour and a local texture measure (mean gradient
-    magnitude), then:
+    At the size it is asked for (the pipeline's working resolution) it computes CIE Lab
+    colour and a local texture measure (mean gradient magnitude), then:
     - sky: bright, low-chroma or blue, smooth pixels connected to the top edge;
     - horizon: the lowest row the sky reaches (robustly), or 40 % of the height without sky;
     - obstacle: strongly saturated colours that vegetation and soil do not have (red, magenta,
@@ -63,19 +63,14 @@ class BuiltinHeuristic:
     A majority filter then removes speckle.
     """
 
-    work_width: int = 320
     name: str = BUILTIN_NAME
 
     def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        height, width = rgb.shape[:2]
-        work_w = min(self.work_width, width)
-        work_h = max(1, round(height * work_w / width))
+        """Classifies at `size` itself: the pipeline's working resolution."""
+        work_w, work_h = size
         mid = cv2.resize(rgb, (work_w * 2, work_h * 2), interpolation=cv2.INTER_AREA)
         small = cv2.resize(mid, (work_w, work_h), interpolation=cv2.INTER_AREA)
-        groups = self.classify(small, mid)
-        if (work_w, work_h) != tuple(size):
-            groups = cv2.resize(groups, size, interpolation=cv2.INTER_NEAREST)
-        return groups
+        return self.classify(small, mid)
 
     def classify(self, small: np.ndarray, mid: np.ndarray) -> np.ndarray:
         from .stage2 import rgb_to_lab
