@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from pathlib import Path
 
 import pytest
-import yaml
 
 from offemma_msgs_py import EgoState, load_legend
+from offemma_msgs_py.config import load_yaml
 from offemma_planner import EgoHistory, build_history, parse_actions
 from offemma_planner.prompts import (
+    DEFAULT_TEMPLATES,
     answer_format,
     build_prompt,
     history_text,
@@ -114,12 +114,12 @@ def test_bad_calls(templates) -> None:
     assert answer_format(2) == '[(v1, c1), (v2, c2)]'
 
 
-def _template_data(repo_root: Path) -> dict:
-    return yaml.safe_load((repo_root / 'config' / 'prompts' / 'offroad.yaml').read_text())
+def _template_data() -> dict:
+    return load_yaml(DEFAULT_TEMPLATES)
 
 
-def test_broken_template_files_are_refused(repo_root: Path) -> None:
-    data = _template_data(repo_root)
+def test_broken_template_files_are_refused() -> None:
+    data = _template_data()
     no_motion = {**data, 'methods': {**data['methods'], 'cot': ['scene', 'flying']}}
     with pytest.raises(ValueError, match='unknown steps'):
         templates_from_dict(no_motion)
@@ -134,8 +134,8 @@ def test_broken_template_files_are_refused(repo_root: Path) -> None:
         build_prompt('cot', HISTORY, 5, 1.0, None, unknown)
 
 
-def test_placeholders_are_substituted_never_evaluated(repo_root: Path) -> None:
-    data = _template_data(repo_root)
+def test_placeholders_are_substituted_never_evaluated() -> None:
+    data = _template_data()
     sneaky = templates_from_dict({**data, 'system': "{n.__class__} $$n ${n} {__import__('os')}"})
     system = build_prompt('cot', HISTORY, 5, 1.0, None, sneaky).system
     assert system == "{n.__class__} $n 5 {__import__('os')}"
