@@ -68,7 +68,7 @@ from .node_params import (
     planner_node_parameters,
 )
 from .planner import Planner, PlanResult
-from .planner_config import PLANNER_PARAMETERS, PlannerConfig
+from .planner_config import PLANNER_PARAMETERS, ParameterSpec, PlannerConfig
 
 NODE_NAME = 'planner_node'
 READY_MESSAGE = 'planner_node ready'
@@ -79,6 +79,8 @@ STRAGGLER_WINDOW_S = 2.0
 
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+
+_PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
 
 _CHAIN_COLOURS = ((0.9, 0.3, 0.1), (0.1, 0.6, 0.9), (0.2, 0.8, 0.2), (0.9, 0.8, 0.1),
                   (0.7, 0.3, 0.9), (0.1, 0.9, 0.8), (0.9, 0.4, 0.7), (0.5, 0.5, 0.5))
@@ -99,18 +101,17 @@ def _newest(stamp: float, newest: float | None) -> float:
     return stamp if newest is None else max(stamp, newest)
 
 
-def _descriptor(name: str, default: Any, description: str,
-                value_range: tuple[float, float] | None) -> ParameterDescriptor:
+def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     kinds = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
              float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
-    descriptor = ParameterDescriptor(name=name, type=kinds[type(default)],
-                                     description=description,
-                                     read_only=name in READ_ONLY_PARAMETERS)
-    if name in READ_ONLY_PARAMETERS:
+    read_only = spec.name in READ_ONLY_PARAMETERS
+    descriptor = ParameterDescriptor(name=spec.name, type=kinds[type(spec.default)],
+                                     description=spec.description, read_only=read_only)
+    if read_only:
         descriptor.additional_constraints = 'fixed at start-up (subscriptions depend on it)'
-    if value_range is not None:
-        low, high = value_range
-        if isinstance(default, int) and not isinstance(default, bool):
+    if spec.range is not None:
+        low, high = spec.range
+        if isinstance(spec.default, int) and not isinstance(spec.default, bool):
             descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
                                                      step=0)]
         else:
@@ -194,9 +195,7 @@ class PlannerNode(Node):
                 # A params file that says `wait_s: 1` means 1.0; ROS would refuse it.
                 overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE,
                                                  float(override.value))
-            self.declare_parameter(spec.name, spec.default,
-                                   _descriptor(spec.name, spec.default, spec.description,
-                                               spec.range))
+            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
         unknown = sorted(set(overrides) - known - ROS_OWN_PARAMETERS)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
@@ -208,8 +207,7 @@ class PlannerNode(Node):
 
     def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """Rebuild the planner for the new values, or refuse them with the reason."""
-        planner_names = {spec.name for spec in PLANNER_PARAMETERS}
-        changes = {p.name: p.value for p in parameters if p.name in planner_names}
+        changes = {p.name: p.value for p in parameters if p.name in _PLANNER_PARAMETER_NAMES}
         if not changes:
             return SetParametersResult(successful=True)
         current = self._planner_params()
