@@ -21,8 +21,10 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import CompressedImage, Image
 
 from offemma_msgs_py.config import load_node_params
+from offemma_msgs_py.image import image_to_numpy, numpy_to_image
 from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.qos import IMAGE_QOS
+from offemma_msgs_py.types import rclpy_types
 
 from .conftest import make_scene
 
@@ -117,10 +119,7 @@ def raw_image(sec: int, rgb: np.ndarray, encoding: str = 'rgb8') -> Image:
         data[1::2, 1::2] = rgb[1::2, 1::2, 2]
     else:
         raise ValueError(encoding)
-    channels = 1 if data.ndim == 2 else 3
-    return Image(header=header(sec), height=data.shape[0], width=data.shape[1],
-                 encoding=encoding, is_bigendian=0, step=data.shape[1] * channels,
-                 data=data.tobytes())
+    return numpy_to_image(rclpy_types(), data, encoding, header(sec))
 
 
 def stamps(msgs: list[Any]) -> set[tuple[int, str]]:
@@ -147,8 +146,8 @@ def check_outputs(probe: Probe, sec: int, prefix: str = '') -> None:
     assert (mask.encoding, overlay.encoding, labels.encoding) == ('rgb8', 'rgb8', 'mono8')
     assert mask.header.stamp.nanosec == 123_000_000
     assert (labels.width, labels.height) == (WIDTH, HEIGHT)
-    ids = np.frombuffer(bytes(labels.data), dtype=np.uint8).reshape(HEIGHT, WIDTH)
-    rgb = np.frombuffer(bytes(mask.data), dtype=np.uint8).reshape(HEIGHT, WIDTH, 3)
+    ids = image_to_numpy(labels)
+    rgb = image_to_numpy(mask)
     assert np.array_equal(rgb, legend.colorize(ids))
     names = {legend.by_id(int(i)).name for i in np.unique(ids)}
     assert {'sky', 'grass', 'dirt_mud'} <= names
@@ -301,7 +300,7 @@ def test_network_backend_is_named_in_diagnostics(probe: Probe, tmp_path: Path) -
                     for kv in s.values if kv.key == 'stage1_backend'}
         assert any(b.startswith('torchscript ground.pt') for b in backends), backends
         labels = next(m for m in probe.received['n_labels'] if m.header.stamp.sec == 30)
-        ids = set(np.frombuffer(bytes(labels.data), dtype=np.uint8).tolist())
+        ids = set(image_to_numpy(labels).ravel().tolist())
         legend = load_legend('legend.yaml')
         assert legend.by_name('sky').id not in ids  # the network, not the heuristic, decided
         assert legend.by_name('grass').id in ids
