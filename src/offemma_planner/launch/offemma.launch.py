@@ -9,13 +9,16 @@ including a namespaced `/NS/node` one, then backend/use_sim_time), because a pla
 `planner_node:` section does not apply to `/NS/planner_node` in ROS 2.
 """
 
+import os
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from offemma_msgs_py import topics
-from offemma_planner.graph import build_node_params, child_environment
+from offemma_msgs_py.config import config_path
+from offemma_planner.graph import build_node_params, transport_environment
 
 ARGUMENTS = {
     'namespace': ('', 'namespace of both nodes'),
@@ -29,21 +32,22 @@ ARGUMENTS = {
 }
 
 
+def _true(text):
+    return text.lower() in ('true', '1', 'yes')
+
+
 def _nodes(context, *_args, **_kwargs):
     arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
-    from offemma_msgs_py.config import config_path
-
     params_file = config_path(arg['params_file'])
-    sim_time = arg['use_sim_time'].lower() in ('true', '1', 'yes')
+    sim_time = _true(arg['use_sim_time'])
     remappings = [(topics.CAMERA_IMAGE, arg['camera_topic']),
                   (topics.ODOMETRY, arg['odometry_topic'])]
     # The Fast DDS shared-memory profile for raw frames, unless the user set one.
-    env = {k: v for k, v in child_environment().items()
-           if k in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+    env = transport_environment(os.environ)
     nodes = []
     for package, name in (('offemma_segment', 'segment_node'),
                           ('offemma_planner', 'planner_node')):
-        if name == 'segment_node' and arg['start_segment'].lower() not in ('true', '1', 'yes'):
+        if name == 'segment_node' and not _true(arg['start_segment']):
             continue
         params = build_node_params(name, params_file, arg['namespace'], use_sim_time=sim_time,
                                    backend=arg['backend'] or None)
