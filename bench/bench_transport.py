@@ -383,7 +383,6 @@ def graph_main(args: argparse.Namespace, domain: int) -> int:
     return 0
 
 
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--role', choices=('bench', 'pub', 'sub', 'graphprobe'), default='bench',
@@ -410,13 +409,12 @@ def main(argv: list[str] | None = None) -> int:
     if args.role == 'graphprobe':
         return run_graph_probe(args)
 
+    domain = int(os.environ.get('BENCH_ROS_DOMAIN_ID', random.randint(101, 200)))
     if args.graph:
-        return graph_main(args, int(os.environ.get('BENCH_ROS_DOMAIN_ID',
-                                                   random.randint(101, 200))))
+        return graph_main(args, domain)
     wanted = [v for v in VARIANTS if not args.variants or v.name in args.variants.split(',')]
     if not wanted:
         parser.error(f'no variant named {args.variants!r}')
-    domain = int(os.environ.get('BENCH_ROS_DOMAIN_ID', random.randint(101, 200)))
     runs: dict[str, list[dict[str, float]]] = {}
     for variant in wanted:
         for _ in range(args.repeats):
