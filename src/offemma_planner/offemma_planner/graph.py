@@ -101,7 +101,7 @@ _NAME_TOKEN = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
 
 def check_namespace(namespace: str) -> str:
     """A ROS namespace ('car1', '/fleet/car1'); raises UsageError for one rcl would refuse."""
-    tokens = [t for t in namespace.strip('/').split('/')] if namespace.strip('/') else []
+    tokens = namespace.strip('/').split('/') if namespace.strip('/') else []
     bad = [t for t in tokens if not _NAME_TOKEN.match(t)]
     if bad:
         raise UsageError(f'--namespace {namespace!r}: {bad[0]!r} is not a valid name (letters, '
