@@ -7,13 +7,13 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import pytest
 
 from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.replay.runner import GraphProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -22,38 +22,21 @@ SMALL = {'width': 320, 'height': 200}
 
 
 @pytest.fixture
-def external_graph():
+def external_graph(tmp_path: Path):
     """offemma-graph in namespace 'ext' (kinematic, raw image, no segment_node)."""
-    cmd = [sys.executable, '-m', 'offemma_planner.graph', '--params',
-           str(REPO / 'config' / 'offemma.params.yaml'), '--use-sim-time', '--namespace', 'ext',
-           '--backend', 'kinematic', '--no-segment', '--set', 'planner_node:visual_prompt=raw']
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
-    ready = threading.Event()
-    lines: list[str] = []
-
-    def pump() -> None:
-        assert proc.stdout is not None
-        for line in proc.stdout:
-            lines.append(line)
-            if 'offemma-graph: all nodes started' in line:
-                ready.set()
-
-    threading.Thread(target=pump, daemon=True).start()
+    graph = GraphProcess(['--params', str(REPO / 'config' / 'offemma.params.yaml'),
+                          '--use-sim-time', '--namespace', 'ext', '--backend', 'kinematic',
+                          '--no-segment', '--set', 'planner_node:visual_prompt=raw'],
+                         tmp_path / 'external-graph.log')
+    graph.start()
     try:
-        assert ready.wait(120), ''.join(lines[-20:])
-        yield proc
+        graph.wait_ready(120)
+        yield graph
     finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGINT)
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(5)
+        graph.stop()
 
 
-def test_rate_mode_into_an_external_graph(tmp_path: Path, external_graph: subprocess.Popen):
+def test_rate_mode_into_an_external_graph(tmp_path: Path, external_graph: GraphProcess):
     bag = make_bag(tmp_path / 'arc', BagSpec(fmt='mcap', frames=8, rate_hz=5.0, drive='arc',
                                              **SMALL)).path
     out = tmp_path / 'out'
