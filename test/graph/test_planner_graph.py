@@ -9,7 +9,8 @@ from __future__ import annotations
 import math
 import socket
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
@@ -25,6 +26,7 @@ from offemma_msgs_py import decode_reasoning, path_to_trajectory
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
 from .conftest import (
+    WAIT_S,
     GraphProcess,
     RosProbe,
     diag_status,
@@ -43,6 +45,7 @@ SAMPLES = 3
 HISTORY_WAIT_S = 1.5
 CAMERA = '/test_camera/image_raw'
 ODOM = '/test/odom'
+PLANNER_STATUS = 'planner_node: planner'
 
 
 @pytest.fixture(scope='module')
@@ -90,6 +93,14 @@ class Io:
             lambda m: abs(decode_reasoning(m.data)['stamp'] - stamp) < 1e-6, timeout,
             f'reasoning record for stamp {stamp}')
         return decode_reasoning(msg.data)
+
+    def planner_status(self, predicate: Callable[[dict[str, str]], bool], what: str,
+                       timeout: float = WAIT_S) -> Any:
+        """The planner's status in the first /diagnostics whose values pass predicate."""
+        array = self.diagnostics.wait_for(
+            lambda a: (s := diag_status(a, PLANNER_STATUS)) is not None
+            and predicate(diag_values(s)), timeout, what)
+        return diag_status(array, PLANNER_STATUS)
 
     def call(self, srv_type, name: str, request):
         client = self.probe.node.create_client(srv_type, name)
@@ -190,10 +201,9 @@ def test_undecodable_image_is_a_counted_failure(io: Io) -> None:
     record = io.record_for(stamp)
     assert record['trajectory'] is None
     assert record['failure'].startswith('bad_image')
-    diag = io.diagnostics.wait_for(
-        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-        and int(diag_values(s)['frames_failed']) >= 1, what='failure counted in diagnostics')
-    assert diag_values(diag_status(diag, 'planner_node: planner'))['backend'] == 'kinematic'
+    status = io.planner_status(lambda v: int(v['frames_failed']) >= 1,
+                               'failure counted in diagnostics')
+    assert diag_values(status)['backend'] == 'kinematic'
 
 
 def test_parameters_through_the_standard_services(io: Io) -> None:
@@ -253,10 +263,9 @@ def test_backend_that_cannot_answer_is_counted_and_the_node_lives(io: Io) -> Non
             assert record['backend'] == 'openai'
             assert record['failure'].startswith('backend_error'), record['failure']
             time.sleep(0.05)
-        diag = io.diagnostics.wait_for(
-            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-            and int(diag_values(s)['backend_errors']) >= 2, what='backend errors counted')
-        assert level_of(diag_status(diag, 'planner_node: planner')) == 1   # WARN
+        status = io.planner_status(lambda v: int(v['backend_errors']) >= 2,
+                                   'backend errors counted')
+        assert level_of(status) == 1   # WARN
     finally:
         assert io.set_param('backend', 'kinematic').successful
     io.drive(241.0, 246.0, speed=1.0, yaw_rate=0.0)
@@ -317,10 +326,8 @@ def test_a_frame_not_newer_than_the_last_plan_is_not_published(io: Io) -> None:
     assert record['trajectory'] is None and record['failure'].startswith('stale')
     time.sleep(0.3)
     assert not io.paths.messages and not io.chains.messages
-    diag = io.diagnostics.wait_for(
-        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-        and int(diag_values(s)['frames_stale']) >= 1, what='stale frame counted')
-    assert diag is not None
+    assert io.planner_status(lambda v: int(v['frames_stale']) >= 1,
+                             'stale frame counted') is not None
 
 
 def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
@@ -338,10 +345,8 @@ def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
         io.diagnostics.clear()
         started = time.monotonic()
         io.camera.publish(make_image(270.0))
-        io.diagnostics.wait_for(
-            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-            and float(diag_values(s)['planning_for_s']) > 0.5, timeout=10,
-            what='diagnostics while planning')
+        io.planner_status(lambda v: float(v['planning_for_s']) > 0.5,
+                          'diagnostics while planning', timeout=10)
         t0 = time.monotonic()
         got = io.call(GetParameters, f'{NS}/planner_node/get_parameters',
                       GetParameters.Request(names=['samples']))
@@ -385,10 +390,8 @@ def test_record_then_replay_with_the_recorded_backend(io: Io, tmp_path) -> None:
         assert missing['failure'].startswith('backend_error'), missing['failure']
     finally:
         assert io.set_param('backend', 'kinematic').successful
-    diag = io.diagnostics.wait_for(
-        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-        and int(diag_values(s)['time_jumps']) >= 1, what='time jump counted')
-    assert diag is not None
+    assert io.planner_status(lambda v: int(v['time_jumps']) >= 1,
+                             'time jump counted') is not None
 
 
 def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
@@ -407,15 +410,11 @@ def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
         io.records.clear()
         io.diagnostics.clear()
         io.camera.publish(make_image(290.0))
-        io.diagnostics.wait_for(
-            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-            and float(diag_values(s)['planning_for_s']) > 0.3, timeout=10,
-            what='plan in flight')
+        io.planner_status(lambda v: float(v['planning_for_s']) > 0.3, 'plan in flight',
+                          timeout=10)
         io.drive(250.0, 256.0, speed=2.5, yaw_rate=0.0)   # the run restarts at 250 s
-        io.diagnostics.wait_for(
-            lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-            and int(diag_values(s)['discarded_after_time_jump']) >= 1, timeout=10,
-            what='the old plan discarded')
+        io.planner_status(lambda v: int(v['discarded_after_time_jump']) >= 1,
+                          'the old plan discarded', timeout=10)
         assert not [m for m in io.records.messages
                     if decode_reasoning(m.data)['stamp'] == 290.0]
     finally:
@@ -432,9 +431,8 @@ def test_non_finite_odometry_is_rejected_and_counted(io: Io) -> None:
     bad.twist.twist.linear.x = float('nan')
     io.odom.publish(bad)
     io.diagnostics.clear()
-    io.diagnostics.wait_for(
-        lambda a: (s := diag_status(a, 'planner_node: planner')) is not None
-        and int(diag_values(s)['odometry_rejected']) >= 1, what='rejected odometry counted')
+    io.planner_status(lambda v: int(v['odometry_rejected']) >= 1,
+                      'rejected odometry counted')
     io.camera.publish(make_image(256.0))
     record = io.record_for(256.0)
     assert record['failure'] is None, record['failure']
