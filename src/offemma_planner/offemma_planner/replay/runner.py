@@ -419,10 +419,13 @@ class ReplayNode:
 
     def take(self, stamp: float, deadline: float, need_path: bool = True
              ) -> tuple[dict[str, Any] | None, Any | None]:
-        """The reasoning record (and Path) of a frame, waiting until the wall deadline."""
+        """The reasoning record (and Path) of a frame, waiting until the wall deadline.
+
+        A record that arrived after the deadline (while the caller was still busy, e.g.
+        recording the frame it had just sent) is a timeout too, not an answer.
+        """
         key = _key(stamp)
         with self._cond:
-            record = None
             while True:
                 record = self._pop_near(self.reasoning, key)
                 if record is not None or time.monotonic() >= deadline:
@@ -431,6 +434,8 @@ class ReplayNode:
                 if why:
                     raise ReplayError(why)
                 self._cond.wait(max(0.0, min(0.5, deadline - time.monotonic())))
+            if record is not None and record[1] > deadline:
+                record = None
             path = self._pop_near(self.paths, key)
             if record is not None and path is None and need_path and \
                     record[0].get('trajectory') is not None:
