@@ -6,6 +6,7 @@ this process publishing camera and odometry as the vehicle would.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import socket
 import time
@@ -16,8 +17,8 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.parameter import Parameter as RclpyParameter
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
@@ -115,18 +116,32 @@ class Io:
         finally:
             self.probe.node.destroy_client(client)
 
-    def set_param(self, name: str, value: object):
-        pv = ParameterValue()
-        if isinstance(value, bool):
-            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-        elif isinstance(value, int):
-            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-        elif isinstance(value, float):
-            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-        else:
-            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
-        request = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
+    def set_param(self, name: str, value: bool | int | float | str):
+        request = SetParameters.Request(
+            parameters=[RclpyParameter(name, value=value).to_parameter_msg()])
         return self.call(SetParameters, f'{NS}/planner_node/set_parameters', request).results[0]
+
+    @contextlib.contextmanager
+    def silent_openai_backend(self, timeout_s: float, *, listening: bool) -> Iterator[None]:
+        """planner_node on the openai backend at a local port that never answers (a server
+        that accepts and stays silent when listening, else a port nobody listens on), then
+        back on the kinematic backend."""
+        server = socket.socket()
+        try:
+            if listening:
+                server.bind(('127.0.0.1', 0))
+                server.listen(8)    # accepts connections (kernel backlog) and never answers
+                port = server.getsockname()[1]
+            else:
+                port = _free_port()   # nothing listens there
+            for name, value in (('openai.base_url', f'http://127.0.0.1:{port}/v1'),
+                                ('openai.retries', 0), ('openai.timeout_s', timeout_s),
+                                ('backend', 'openai')):
+                assert self.set_param(name, value).successful
+            yield
+        finally:
+            server.close()
+            assert self.set_param('backend', 'kinematic').successful
 
 
 @pytest.fixture(scope='module')
@@ -249,12 +264,7 @@ def _free_port() -> int:
 
 
 def test_backend_that_cannot_answer_is_counted_and_the_node_lives(io: Io) -> None:
-    port = _free_port()   # nothing listens there
-    assert io.set_param('openai.base_url', f'http://127.0.0.1:{port}/v1').successful
-    assert io.set_param('openai.retries', 0).successful
-    assert io.set_param('openai.timeout_s', 1.0).successful
-    assert io.set_param('backend', 'openai').successful
-    try:
+    with io.silent_openai_backend(1.0, listening=False):
         io.drive(231.0, 241.0, speed=1.0, yaw_rate=0.0)
         for stamp in (240.0, 240.5):
             io.camera.publish(make_image(stamp))
@@ -266,8 +276,6 @@ def test_backend_that_cannot_answer_is_counted_and_the_node_lives(io: Io) -> Non
         status = io.planner_status(lambda v: int(v['backend_errors']) >= 2,
                                    'backend errors counted')
         assert level_of(status) == 1   # WARN
-    finally:
-        assert io.set_param('backend', 'kinematic').successful
     io.drive(241.0, 246.0, speed=1.0, yaw_rate=0.0)
     io.camera.publish(make_image(245.0))
     assert io.record_for(245.0)['failure'] is None
@@ -332,15 +340,7 @@ def test_a_frame_not_newer_than_the_last_plan_is_not_published(io: Io) -> None:
 
 def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
     """The VLM call runs on the worker: a 3 s plan does not block the executor."""
-    server = socket.socket()
-    server.bind(('127.0.0.1', 0))
-    server.listen(8)    # accepts connections (kernel backlog) and never answers
-    port = server.getsockname()[1]
-    try:
-        for name, value in (('openai.base_url', f'http://127.0.0.1:{port}/v1'),
-                            ('openai.retries', 0), ('openai.timeout_s', 3.0),
-                            ('backend', 'openai')):
-            assert io.set_param(name, value).successful
+    with io.silent_openai_backend(3.0, listening=True):
         io.drive(266.0, 271.0, speed=1.0, yaw_rate=0.0)
         io.diagnostics.clear()
         started = time.monotonic()
@@ -357,9 +357,6 @@ def test_services_and_diagnostics_answer_during_a_slow_plan(io: Io) -> None:
         assert record['failure'].startswith('backend_error'), record['failure']
         assert elapsed >= 2.5, 'the plan was expected to wait for the 3 s timeout'
         assert answered_in < 1.0, f'get_parameters took {answered_in:.2f} s during the plan'
-    finally:
-        server.close()
-        assert io.set_param('backend', 'kinematic').successful
 
 
 def test_record_then_replay_with_the_recorded_backend(io: Io, tmp_path) -> None:
@@ -397,15 +394,7 @@ def test_record_then_replay_with_the_recorded_backend(io: Io, tmp_path) -> None:
 def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
     """A replay restarts while a (slow) plan runs: that plan's answer belongs to the old
     run and is never published; the next frame is planned on the new run's odometry."""
-    server = socket.socket()
-    server.bind(('127.0.0.1', 0))
-    server.listen(8)
-    port = server.getsockname()[1]
-    try:
-        for name, value in (('openai.base_url', f'http://127.0.0.1:{port}/v1'),
-                            ('openai.retries', 0), ('openai.timeout_s', 2.0),
-                            ('backend', 'openai')):
-            assert io.set_param(name, value).successful
+    with io.silent_openai_backend(2.0, listening=True):
         io.drive(284.0, 291.0, speed=1.0, yaw_rate=0.0)
         io.records.clear()
         io.diagnostics.clear()
@@ -417,9 +406,6 @@ def test_plan_in_flight_when_time_jumps_back_is_dropped(io: Io) -> None:
                           'the old plan discarded', timeout=10)
         assert not [m for m in io.records.messages
                     if decode_reasoning(m.data)['stamp'] == 290.0]
-    finally:
-        server.close()
-        assert io.set_param('backend', 'kinematic').successful
     io.camera.publish(make_image(255.0))
     record = io.record_for(255.0)
     assert record['failure'] is None, record['failure']
