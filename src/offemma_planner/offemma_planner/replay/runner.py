@@ -417,8 +417,7 @@ class ReplayNode:
             time.sleep(0.1)
         time.sleep(0.5)  # let the reliable endpoints finish matching
 
-    def take(self, stamp: float, deadline: float, need_path: bool = True
-             ) -> tuple[dict[str, Any] | None, Any | None]:
+    def take(self, stamp: float, deadline: float) -> tuple[dict[str, Any] | None, Any | None]:
         """The reasoning record (and Path) of a frame, waiting until the wall deadline.
 
         A record that arrived after the deadline (while the caller was still busy, e.g.
@@ -437,8 +436,7 @@ class ReplayNode:
             if record is not None and record[1] > deadline:
                 record = None
             path = self._pop_near(self.paths, key)
-            if record is not None and path is None and need_path and \
-                    record[0].get('trajectory') is not None:
+            if record is not None and path is None and record[0].get('trajectory') is not None:
                 grace = time.monotonic() + self.config.path_grace_s
                 while path is None and time.monotonic() < grace:
                     self._cond.wait(max(0.0, grace - time.monotonic()))
