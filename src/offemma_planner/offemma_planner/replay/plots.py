@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from .scene import CameraModel
+from .scoring import horizon_key
 
 
 def _xy(value: Any) -> np.ndarray | None:
@@ -92,9 +93,8 @@ def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
     fig, ax = plt.subplots(figsize=(9, 4))
     t = np.array([r.get('t_rel', 0.0) for r in scored])
     for h in horizons:
-        key = f'l2_{h:g}s'
-        values = np.array([(r.get('l2') or {}).get(key, np.nan) if r.get('l2') else np.nan
-                           for r in scored], dtype=float)
+        key = horizon_key('l2', h)
+        values = np.array([(r.get('l2') or {}).get(key, np.nan) for r in scored], dtype=float)
         ax.plot(t, values, '.-', label=f'L2 @ {h:g} s')
     failed = [r.get('t_rel', 0.0) for r in scored if r.get('status') == 'failure']
     if failed:
