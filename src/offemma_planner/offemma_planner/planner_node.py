@@ -127,15 +127,15 @@ class PlannerNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self._types = rclpy_types()
         self._declare_parameters()
-        self._config = PlannerConfig.from_params(self._planner_params())
-        self._planner = Planner(self._config, make_backend(self._config))
+        config = PlannerConfig.from_params(self._planner_params())
+        self._planner = Planner(config, make_backend(config))
         self._retired: list[Planner] = []
 
         self._cond = threading.Condition()
         self._stopping = False
         self._pending: Frame | None = None
         self._epoch = 0
-        self._odometry = OdometryBuffer(self._config.history_buffer_s)
+        self._odometry = OdometryBuffer(config.history_buffer_s)
         self._newest_odom_stamp: float | None = None
         self._newest_image_stamp: float | None = None
         self._newest_clock: float | None = None
@@ -159,14 +159,14 @@ class PlannerNode(Node):
 
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        prompt = self._config.visual_prompt
+        prompt = config.visual_prompt
         self._image_topic = (self.get_parameter('image_topic').value
                              if prompt in ('raw', 'none') else topics.VISUAL_PROMPT_TOPICS[prompt])
         self._worker = threading.Thread(target=self._work, name='planner-worker', daemon=True)
         self._worker.start()
         # Subscriptions last: a publisher that waits for a matched subscriber then knows
         # the backend is loaded and frames will be planned.
-        self.create_subscription(Odometry, self._config.odometry_topic, self._on_odometry,
+        self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
                                  ODOMETRY_QOS)
         self.create_subscription(Image, self._image_topic, self._on_image, IMAGE_QOS)
         if self.get_parameter('use_sim_time').value:
@@ -177,10 +177,10 @@ class PlannerNode(Node):
             clock=RosClock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(
             f'{READY_MESSAGE}: backend {self._planner.backend.name} '
-            f'({self._planner.backend.model}), method {self._config.method}, '
+            f'({self._planner.backend.model}), method {config.method}, '
             f'{self._planner.samples} chain(s), image {self.resolve_topic_name(self._image_topic)}'
             f' (visual_prompt {prompt}), odometry '
-            f'{self.resolve_topic_name(self._config.odometry_topic)}')
+            f'{self.resolve_topic_name(config.odometry_topic)}')
 
     # -- parameters -------------------------------------------------------------------
 
@@ -228,7 +228,6 @@ class PlannerNode(Node):
             if backend is not None:
                 self._retired.append(self._planner)
             self._planner = planner
-            self._config = config
         self.get_logger().info(f'parameters {", ".join(sorted(changed))} changed: planner '
                                f'rebuilt{" with a new backend" if backend else ""}')
         return SetParametersResult(successful=True)
@@ -517,7 +516,7 @@ class PlannerNode(Node):
             planner = self._planner
             rate = (self._chains_failed / self._chains_total) if self._chains_total else 0.0
             busy = (time.monotonic() - self._busy_since) if self._busy_since else 0.0
-            odom = self._input_status('odometry', self._config.odometry_topic, self._odom_rx,
+            odom = self._input_status('odometry', planner.config.odometry_topic, self._odom_rx,
                                       self._newest_odom_stamp)
             image = self._input_status('image', self._image_topic, self._image_rx,
                                        self._newest_image_stamp)
