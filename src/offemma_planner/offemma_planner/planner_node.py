@@ -492,9 +492,9 @@ class PlannerNode(Node):
             self._chains_pub.publish(markers)
 
     def _input_status(self, label: str, topic: str, received: float | None,
-                      newest_stamp: float | None) -> dict[str, Any]:
-        warn_s = float(self.get_parameter('diagnostics.warn_age_s').value)
-        stale_s = float(self.get_parameter('diagnostics.stale_age_s').value)
+                      newest_stamp: float | None, ages: tuple[float, float]) -> dict[str, Any]:
+        """An input's diagnostic status; ages: the WARN and STALE ages (s)."""
+        warn_s, stale_s = ages
         age = None if received is None else time.monotonic() - received
         if age is None:
             level, message = STALE, 'no message received yet'
@@ -510,6 +510,8 @@ class PlannerNode(Node):
                            'newest_stamp': '' if newest_stamp is None else f'{newest_stamp:.3f}'}}
 
     def _publish_diagnostics(self) -> None:
+        ages = (float(self.get_parameter('diagnostics.warn_age_s').value),
+                float(self.get_parameter('diagnostics.stale_age_s').value))
         with self._cond:
             counts = dict(self._counts)
             skips = dict(self._skip_reasons)
@@ -517,9 +519,9 @@ class PlannerNode(Node):
             rate = (self._chains_failed / self._chains_total) if self._chains_total else 0.0
             busy = (time.monotonic() - self._busy_since) if self._busy_since else 0.0
             odom = self._input_status('odometry', planner.config.odometry_topic, self._odom_rx,
-                                      self._newest_odom_stamp)
+                                      self._newest_odom_stamp, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
-                                       self._newest_image_stamp)
+                                       self._newest_image_stamp, ages)
             last_failure, plan_error = self._last_failure, self._last_plan_error
             latency = self._last_latency_ms
         values = {
