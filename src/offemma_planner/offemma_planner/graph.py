@@ -36,7 +36,8 @@ import yaml
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
 
-from .node_params import ROS_OWN_PARAMETERS, planner_node_parameters
+from .node_params import planner_node_parameters
+from .planner_config import ROS_OWN_PARAMETERS
 
 READY_LINE = 'offemma-graph: all nodes started'
 

@@ -26,9 +26,6 @@ NODE_ONLY_PARAMETERS: list[ParameterSpec] = [
                   'means time restarted: buffers and pending frames are dropped', (0.0, 3600.0)),
 ]
 
-#: Parameters every rclpy node has besides its own.
-ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
-
 #: Parameters that are fixed once the node runs (subscriptions are made at start-up):
 #: declared read-only, so `ros2 param set` is refused with a reason.
 READ_ONLY_PARAMETERS = frozenset({'visual_prompt', 'odometry_topic', 'image_topic',

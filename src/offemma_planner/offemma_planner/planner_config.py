@@ -110,8 +110,8 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
 ]
 
 _SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
-#: Parameters every ROS node has, which are not the planner's business.
-_ROS_OWN = ('use_sim_time', 'start_type_description_service')
+#: Parameters every rclpy node has besides its own, which are not the planner's business.
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 _CHOICES = {'visual_prompt': VISUAL_PROMPTS, 'method': METHODS,
             'fusion.rule': FUSION_RULES, 'backend': BACKENDS,
             'transformers.dtype': DTYPES}
@@ -197,7 +197,7 @@ class PlannerConfig:
     def unknown_params(params: Mapping[str, Any]) -> list[str]:
         """Names in params that are no planner parameter (typos, for a warning)."""
         return sorted(name for name in params if name not in _SPEC_BY_NAME
-                      and name not in _ROS_OWN and not name.startswith('qos_overrides.'))
+                      and name not in ROS_OWN_PARAMETERS and not name.startswith('qos_overrides.'))
 
     @classmethod
     def from_params(cls, params: Mapping[str, Any], *, strict: bool = False) -> PlannerConfig:

@@ -63,12 +63,16 @@ from .backends import make_backend
 from .history import EgoHistory, OdometryBuffer
 from .node_params import (
     READ_ONLY_PARAMETERS,
-    ROS_OWN_PARAMETERS,
     needs_new_backend,
     planner_node_parameters,
 )
 from .planner import Planner, PlanResult
-from .planner_config import PLANNER_PARAMETERS, ParameterSpec, PlannerConfig
+from .planner_config import (
+    PLANNER_PARAMETERS,
+    ROS_OWN_PARAMETERS,
+    ParameterSpec,
+    PlannerConfig,
+)
 
 NODE_NAME = 'planner_node'
 READY_MESSAGE = 'planner_node ready'
