@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from offemma_msgs_py import sec_to_sec_nanosec
+from offemma_msgs_py import decode_reasoning, sec_to_sec_nanosec, stamp_to_sec
 from offemma_planner.graph import READY_LINE
 
 START_TIMEOUT_S = 60.0
@@ -113,6 +113,7 @@ class Collector:
     def __init__(self) -> None:
         self.messages: list[Any] = []
         self.cond = threading.Condition()
+        self.subscription: Any = None
 
     def __call__(self, msg: Any) -> None:
         with self.cond:
@@ -168,16 +169,28 @@ class RosProbe:
 
     def collect(self, msg_type: Any, topic: str, qos: Any) -> Collector:
         collector = Collector()
-        self.node.create_subscription(msg_type, topic, collector, qos)
+        collector.subscription = self.node.create_subscription(msg_type, topic, collector, qos)
         return collector
 
     @staticmethod
-    def wait_matched(pub: Any, timeout: float = START_TIMEOUT_S) -> None:
+    def wait_matched(*endpoints: Any, timeout: float = START_TIMEOUT_S,
+                     settle_s: float = 0.3) -> None:
+        """Until every publisher has a matched subscriber and every collector a matched
+        publisher, then a short settle: DDS matches the two sides of an endpoint pair
+        separately, and a volatile sample written before the writer side matched is lost."""
         deadline = time.monotonic() + timeout
-        while pub.get_subscription_count() < 1:
-            if time.monotonic() > deadline:
-                raise AssertionError(f'no subscriber matched {pub.topic_name}')
-            time.sleep(0.05)
+        for endpoint in endpoints:
+            if isinstance(endpoint, Collector):
+                count, name = endpoint.subscription.get_publisher_count, 'publisher'
+                topic = endpoint.subscription.topic_name
+            else:
+                count, name, topic = endpoint.get_subscription_count, 'subscriber', \
+                    endpoint.topic_name
+            while count() < 1:
+                if time.monotonic() > deadline:
+                    raise AssertionError(f'no {name} matched {topic}')
+                time.sleep(0.05)
+        time.sleep(settle_s)
 
     def close(self) -> None:
         self.context.try_shutdown()
@@ -230,6 +243,68 @@ def odometry_track(start: float, end: float, speed: float, yaw_rate: float,
         msg.twist.twist.angular.z = yaw_rate
         messages.append(msg)
     return messages
+
+
+def plan_until_answered(camera: Any, odom: Any, first_stamp: float,
+                        *wanted: tuple[Collector, Callable[[Any], float | None]],
+                        speed: float = 1.0, yaw_rate: float = 0.0, clock: Any = None,
+                        step_s: float = 0.25, period_s: float = 3.0,
+                        tries: int = 8) -> tuple[float, list[Any]]:
+    """Odometry, then a camera frame at first_stamp, and a newer frame every period_s until
+    the graph has answered one frame on every wanted collector (each with a function giving
+    the stamp a message answers, or None). Returns that stamp and the answers.
+
+    The first frame is normally the one answered. The later ones cover what waiting for
+    matched endpoints cannot see: whether the graph's own writers have matched this
+    process's readers yet (a volatile answer written before that is lost)."""
+    last = first_stamp + (tries - 1) * step_s
+    if clock is not None:
+        clock.publish(clock_at(last))
+    for msg in odometry_track(first_stamp - 6.0, last + 0.5, speed, yaw_rate):
+        odom.publish(msg)
+    sent: list[float] = []
+
+    def answer_to(collector: Collector, stamp_fn: Callable[[Any], float | None],
+                  stamp: float) -> Any:
+        with collector.cond:
+            return next((m for m in collector.messages if (a := stamp_fn(m)) is not None
+                         and abs(a - stamp) < 1e-6), None)
+
+    for _ in range(tries):
+        sent.append(first_stamp + len(sent) * step_s)
+        camera.publish(make_image(sent[-1]))
+        try_until = time.monotonic() + period_s
+        while time.monotonic() < try_until:
+            for stamp in sent:
+                answers = [answer_to(c, fn, stamp) for c, fn in wanted]
+                if all(a is not None for a in answers):
+                    return stamp, answers
+            time.sleep(0.05)
+    raise AssertionError(f'no answer to {tries} camera frames from {first_stamp} s: '
+                         + ', '.join(f'{len(c.messages)} messages' for c, _ in wanted))
+
+
+def record_stamp(msg: Any) -> float | None:
+    """The stamp a reasoning record answers."""
+    return float(decode_reasoning(msg.data)['stamp'])
+
+
+def planned_record_stamp(msg: Any) -> float | None:
+    """The stamp a reasoning record answers with a plan (no failure)."""
+    record = decode_reasoning(msg.data)
+    return None if record['failure'] is not None else float(record['stamp'])
+
+
+def header_stamp(msg: Any) -> float:
+    return stamp_to_sec(msg.header.stamp)
+
+
+def clock_at(seconds: float) -> Any:
+    from rosgraph_msgs.msg import Clock
+
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = sec_to_sec_nanosec(seconds)
+    return msg
 
 
 def stamp_of(msg: Any) -> tuple[int, int]:

@@ -23,7 +23,14 @@ from offemma_msgs_py import decode_reasoning, path_to_trajectory
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_planner import graph as launcher
 
-from .conftest import GraphProcess, RosProbe, make_image, odometry_track, stamp_of
+from .conftest import (
+    GraphProcess,
+    RosProbe,
+    header_stamp,
+    plan_until_answered,
+    planned_record_stamp,
+    record_stamp,
+)
 
 REPO = Path(__file__).resolve().parents[2]
 PARAMS = REPO / 'config' / 'offemma.params.yaml'
@@ -207,18 +214,12 @@ def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -
         odom = probe.publisher(Odometry, '/odometry/filtered', ODOMETRY_QOS)
         paths = probe.collect(PathMsg, 'offemma/planner/path', PLAN_QOS)
         records = probe.collect(String, 'offemma/planner/reasoning', PLAN_QOS)
-        probe.wait_matched(camera)
-        probe.wait_matched(odom)
-        time.sleep(0.3)
-        for msg in odometry_track(10.0, 16.5, speed=1.5, yaw_rate=0.0):
-            odom.publish(msg)
-        image = make_image(16.0)
-        camera.publish(image)
-        path = paths.wait_for(lambda m: stamp_of(m) == stamp_of(image), timeout=40,
-                              what='path planned on the overlay of the camera frame')
+        probe.wait_matched(camera, odom, paths, records)
+        # the path planned on the overlay of a camera frame
+        _, (path, record_msg) = plan_until_answered(
+            camera, odom, 16.0, (paths, header_stamp), (records, record_stamp), speed=1.5)
         assert path_to_trajectory(path)[-1] == pytest.approx([7.5, 0.0], abs=0.05)
-        record = decode_reasoning(records.wait_for(
-            lambda m: decode_reasoning(m.data)['stamp'] == 16.0).data)
+        record = decode_reasoning(record_msg.data)
         assert record['node']['visual_prompt'] == 'overlay'
 
         os.kill(segment_pid, signal.SIGKILL)
@@ -245,15 +246,10 @@ def test_signal_stops_everything_with_exit_0(probe: RosProbe, sig: int, prompt: 
         camera = probe.publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
         odom = probe.publisher(Odometry, '/odometry/filtered', ODOMETRY_QOS)
         records = probe.collect(String, f'/sig_{prompt}/offemma/planner/reasoning', PLAN_QOS)
-        probe.wait_matched(camera)
-        probe.wait_matched(odom)
-        time.sleep(0.3)
-        for msg in odometry_track(30.0, 36.0, speed=1.0, yaw_rate=0.0):
-            odom.publish(msg)
-        camera.publish(make_image(35.0))
-        record = decode_reasoning(records.wait_for(
-            lambda m: decode_reasoning(m.data)['stamp'] == 35.0, what='record').data)
-        assert record['failure'] is None, record['failure']
+        probe.wait_matched(camera, odom, records)
+        _, (record_msg,) = plan_until_answered(camera, odom, 35.0,
+                                               (records, planned_record_stamp))
+        record = decode_reasoning(record_msg.data)
         assert record['node']['visual_prompt'] == prompt
         assert _alive(pid)
         rc = graph.stop(sig)

@@ -32,9 +32,12 @@ from .conftest import (
     RosProbe,
     diag_status,
     diag_values,
+    header_stamp,
     level_of,
     make_image,
     odometry_track,
+    plan_until_answered,
+    planned_record_stamp,
     serve_graph,
     stamp_of,
 )
@@ -65,6 +68,10 @@ def graph() -> Iterator[GraphProcess]:
     ])
 
 
+def chains_stamp(msg: MarkerArray) -> float | None:
+    return header_stamp(msg.markers[-1]) if msg.markers else None
+
+
 class Io:
     """The probe's publishers and collectors for this graph."""
 
@@ -76,13 +83,13 @@ class Io:
         self.chains = probe.collect(MarkerArray, f'{NS}/offemma/planner/chains', PLAN_QOS)
         self.records = probe.collect(String, f'{NS}/offemma/planner/reasoning', PLAN_QOS)
         self.diagnostics = probe.collect(DiagnosticArray, '/diagnostics', 10)
-        probe.wait_matched(self.camera)
-        probe.wait_matched(self.odom)
-        deadline = time.monotonic() + 20
-        while self.probe.node.count_publishers(f'{NS}/offemma/planner/reasoning') < 1:
-            assert time.monotonic() < deadline, 'planner outputs not discovered'
-            time.sleep(0.05)
-        time.sleep(0.3)  # reliable readers settle
+        probe.wait_matched(self.camera, self.odom, self.paths, self.chains, self.records,
+                           self.diagnostics)
+        # One planned frame before the tests: every output's writer has matched our reader.
+        plan_until_answered(self.camera, self.odom, 50.0, (self.records, planned_record_stamp),
+                            (self.paths, header_stamp), (self.chains, chains_stamp))
+        for collector in (self.paths, self.chains, self.records, self.diagnostics):
+            collector.clear()
 
     def drive(self, start: float, end: float, speed: float = 2.0,
               yaw_rate: float = 0.2) -> None:

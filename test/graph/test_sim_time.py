@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 
 import pytest
@@ -20,8 +19,11 @@ from .conftest import (
     RosProbe,
     diag_status,
     diag_values,
+    header_stamp,
     make_image,
     odometry_track,
+    plan_until_answered,
+    record_stamp,
     serve_graph,
     stamp_of,
 )
@@ -52,9 +54,10 @@ def test_clock_jump_back_resets_history_and_pairing(graph: GraphProcess,
     paths = probe.collect(Path, 'offemma/planner/path', PLAN_QOS)
     records = probe.collect(String, 'offemma/planner/reasoning', PLAN_QOS)
     diagnostics = probe.collect(DiagnosticArray, '/diagnostics', 10)
-    for pub in (clock, camera, odom):
-        probe.wait_matched(pub)
-    time.sleep(0.3)
+    probe.wait_matched(clock, camera, odom, paths, records, diagnostics)
+    # The graph answers at all (its writers matched ours), on a clock that only moves on.
+    plan_until_answered(camera, odom, 50.0, (records, record_stamp), (paths, header_stamp),
+                        clock=clock)
 
     def record_for(stamp: float) -> dict:
         msg = records.wait_for(lambda m: decode_reasoning(m.data)['stamp'] == stamp,
