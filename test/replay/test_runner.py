@@ -74,3 +74,40 @@ def test_outcomes_prefer_the_path_and_count_missing_plans():
     assert failed.prediction is None and failed.failure == 'no_valid_chain: no_list x2'
     nothing = outcome_of(ref, None, None, None, 'timeout')
     assert nothing.failure == 'timeout' and nothing.prediction is None
+
+
+def _odometry_report(stamp: str, topic: str = '/odometry/filtered') -> object:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    status = DiagnosticStatus(name='planner_node: odometry input', hardware_id=topic,
+                              values=[KeyValue(key='newest_stamp', value=stamp)])
+    return DiagnosticArray(status=[status])
+
+
+def test_first_odometry_is_confirmed_by_the_planners_report(node: ReplayNode):
+    """confirm_odometry waits for a report of exactly the sample it sent: a report of another
+    topic, of no odometry yet, or of a newer run still held by the graph does not count."""
+    import threading
+
+    from nav_msgs.msg import Odometry
+
+    stamp_ns = 1_600_000_001_234_567_890
+    reports = [_odometry_report('1600000001.235', '/other/odom'), _odometry_report(''),
+               _odometry_report('1600000099.000'), _odometry_report('1600000001.235')]
+
+    def planner() -> None:
+        for report in reports:
+            time.sleep(0.15)
+            node._on_diagnostics(report)
+
+    thread = threading.Thread(target=planner)
+    started = time.monotonic()
+    thread.start()
+    assert node.confirm_odometry(Odometry(), stamp_ns, timeout_s=5.0)
+    assert time.monotonic() - started >= 0.55    # only the last report confirmed it
+    thread.join()
+    # A planner that never reports it: False once the timeout has passed.
+    node._on_diagnostics(_odometry_report('1600000099.000'))
+    started = time.monotonic()
+    assert not node.confirm_odometry(Odometry(), stamp_ns, timeout_s=0.3)
+    assert time.monotonic() - started >= 0.3

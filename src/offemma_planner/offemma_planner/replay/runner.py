@@ -63,6 +63,7 @@ class RunnerConfig:
     lookahead_s: float = 0.1
     path_grace_s: float = 1.0
     discovery_timeout_s: float = 60.0
+    odometry_confirm_s: float = 10.0   # how long to wait for the graph to report odometry
     namespace: str = ''
 
 
@@ -300,10 +301,11 @@ class ReplayNode:
         self.paths: dict[int, Any] = {}
         self.bad_records = 0
         self.newest_answered = -math.inf   # stamp of the newest reasoning record received
+        self.graph_odometry_stamp = -math.inf   # the planner's newest odometry, last report
         # returns why the replay cannot go on (the graph died), checked while waiting
         self.abort_check: Callable[[], str | None] = lambda: None
-        n.create_subscription(String, topic_names.PLANNER_REASONING, self._on_reasoning,
-                              PLAN_QOS)
+        self.reasoning_sub = n.create_subscription(
+            String, topic_names.PLANNER_REASONING, self._on_reasoning, PLAN_QOS)
         n.create_subscription(Path, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
         n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
                               self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
@@ -312,8 +314,8 @@ class ReplayNode:
             n.create_subscription(Image, topic, self._recording(topic), IMAGE_QOS)
         from diagnostic_msgs.msg import DiagnosticArray
 
-        n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS,
-                              self._recording(topic_names.DIAGNOSTICS), 10)
+        n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
+                              10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(n)
         self._spinner = threading.Thread(target=self._spin, name='replay-spin', daemon=True)
@@ -360,6 +362,22 @@ class ReplayNode:
             self.newest_answered = max(self.newest_answered, stamp)
             self._cond.notify_all()
 
+    def _on_diagnostics(self, msg: Any) -> None:
+        self._record(topic_names.DIAGNOSTICS, msg, stamp_to_ns(msg.header.stamp))
+        odometry_topic = self.resolved(topic_names.ODOMETRY)
+        for status in msg.status:
+            if not (status.name.endswith(': odometry input')
+                    and status.hardware_id == odometry_topic):
+                continue
+            values = {kv.key: kv.value for kv in status.values}
+            try:
+                stamp = float(values.get('newest_stamp', ''))
+            except ValueError:
+                continue
+            with self._cond:
+                self.graph_odometry_stamp = stamp
+                self._cond.notify_all()
+
     def _on_path(self, msg: Any) -> None:
         self._record(topic_names.PLANNER_PATH, msg, stamp_to_ns(msg.header.stamp))
         with self._cond:
@@ -395,16 +413,37 @@ class ReplayNode:
 
     # -- waiting ------------------------------------------------------------------------
 
+    def confirm_odometry(self, msg: Any, stamp_ns: int, timeout_s: float) -> bool:
+        """Publish one odometry sample and wait until the planner's diagnostics report it.
+
+        Endpoints match on each side separately: until the graph's reader has matched our
+        writer, a burst of odometry would be lost beyond the writer's KEEP_LAST depth, and
+        the first frames planned on a thinner history than the bag has. False on timeout."""
+        stamp = stamp_ns * 1e-9
+        self.publish_odometry([msg], [stamp_ns], paced=False)
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            # the report has millisecond resolution; a graph still holding a newer run
+            # resets on this older sample (time jumped back) and then reports exactly it
+            while abs(self.graph_odometry_stamp - stamp) > 1.5e-3:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(min(remaining, 0.2))
+        return True
+
     def wait_for_graph(self, timeout_s: float) -> None:
-        """Until the graph subscribes to our inputs and publishes its reasoning."""
+        """Until the graph's endpoints have matched ours: its subscriptions to our camera and
+        odometry, and its reasoning publisher to our subscription. Matched, not merely
+        discovered: a volatile sample sent before its pair matched is lost."""
         deadline = time.monotonic() + timeout_s
         needs = {
             'a subscriber of ' + self.resolved(topic_names.CAMERA_IMAGE):
-                lambda: self.node.count_subscribers(topic_names.CAMERA_IMAGE) > 0,
+                lambda: self.image_pub.get_subscription_count() > 0,
             'a subscriber of ' + self.resolved(topic_names.ODOMETRY):
-                lambda: self.node.count_subscribers(topic_names.ODOMETRY) > 0,
+                lambda: self.odom_pub.get_subscription_count() > 0,
             'a publisher of ' + self.resolved(topic_names.PLANNER_REASONING):
-                lambda: self.node.count_publishers(topic_names.PLANNER_REASONING) > 0,
+                lambda: self.reasoning_sub.get_publisher_count() > 0,
         }
         while True:
             missing = [what for what, ok in needs.items() if not ok()]
@@ -415,7 +454,7 @@ class ReplayNode:
                                   + ', no '.join(missing)
                                   + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
             time.sleep(0.1)
-        time.sleep(0.5)  # let the reliable endpoints finish matching
+        time.sleep(0.5)  # the other side of each pair, and the graph's own inner pairs
 
     def take(self, stamp: float, deadline: float) -> tuple[dict[str, Any] | None, Any | None]:
         """The reasoning record (and Path) of a frame, waiting until the wall deadline.
@@ -543,6 +582,15 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
         if ns > clock_ns:
             clock_ns = ns
             node.publish_clock(ns * 1e-9)
+
+    if odom and odom_ns[0] <= todo[0].stamp_ns + lookahead_ns:
+        clock_to(odom_ns[0])
+        if not node.confirm_odometry(odom[0], odom_ns[0], config.odometry_confirm_s):
+            print(f'offemma-replay: warning: the planner did not report the first odometry '
+                  f'sample on {node.resolved(topic_names.ODOMETRY)} within '
+                  f'{config.odometry_confirm_s:.0f} s (no planner diagnostics?); going on',
+                  file=sys.stderr)
+        pointer = 1
 
     frames_iter: Iterator[tuple[FrameRef, Any]] = iter_frames(index, {f.index for f in todo})
     if config.mode == 'lockstep':
