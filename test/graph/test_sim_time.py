@@ -102,7 +102,10 @@ def test_clock_jump_back_resets_history_and_pairing(graph: GraphProcess,
     assert record['history']['complete'] is True
     path = paths.wait_for(lambda m: stamp_of(m) == stamp_of(second), what='second path')
     assert path_to_trajectory(path)[-1] == pytest.approx([30.0, 0.0], abs=0.05)
-    # One reset for one restart: the new odometry did not trigger another.
-    values = planner_values(lambda v, a: int(v['frames_planned']) >= 2)
+    # One reset for one restart: the new odometry did not trigger another (a status
+    # published after the second plan, which is done: its Path has come).
+    diagnostics.clear()
+    values = planner_values(lambda v, a: True)
     assert values['time_jumps'] == '1'
+    assert int(values['frames_planned']) >= 2
     assert not [m for m in records.messages if decode_reasoning(m.data)['stamp'] == 101.0]

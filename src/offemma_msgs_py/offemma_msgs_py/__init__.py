@@ -1,8 +1,8 @@
 """Shared vocabulary of the OFF-EMMA graph: topic names, QoS profiles, message<->numpy
 conversions, the reasoning record schema and the colour legend.
 
-Nothing here imports rclpy at import time except `qos` and `diagnostics`, so the replay
-tool and the plain algorithm modules can use it on rosbags messages alone.
+Nothing here imports rclpy at import time except `qos`, `diagnostics` and `parameters`, so
+the replay tool and the plain algorithm modules can use it on rosbags messages alone.
 """
 
 from .ego import EgoState

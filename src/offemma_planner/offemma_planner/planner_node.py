@@ -29,13 +29,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
-    ParameterType,
-    SetParametersResult,
-)
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -56,6 +50,7 @@ from offemma_msgs_py import (
     trajectory_to_path,
 )
 from offemma_msgs_py.diagnostics import OK, STALE, WARN, make_diagnostic_array
+from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
@@ -106,22 +101,10 @@ def _newest(stamp: float, newest: float | None) -> float:
 
 
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    kinds = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
-             float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
     read_only = spec.name in READ_ONLY_PARAMETERS
-    descriptor = ParameterDescriptor(name=spec.name, type=kinds[type(spec.default)],
-                                     description=spec.description, read_only=read_only)
-    if read_only:
-        descriptor.additional_constraints = 'fixed at start-up (subscriptions depend on it)'
-    if spec.range is not None:
-        low, high = spec.range
-        if isinstance(spec.default, int) and not isinstance(spec.default, bool):
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
-                                                     step=0)]
-        else:
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(low), to_value=float(high), step=0.0)]
-    return descriptor
+    return parameter_descriptor(
+        spec.name, spec.default, spec.description, spec.range, read_only=read_only,
+        constraints='fixed at start-up (subscriptions depend on it)' if read_only else '')
 
 
 class PlannerNode(Node):

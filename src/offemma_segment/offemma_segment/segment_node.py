@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
@@ -31,6 +31,7 @@ from offemma_msgs_py.image import (
     image_to_rgb,
     numpy_to_image,
 )
+from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import IMAGE_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
@@ -103,16 +104,8 @@ PARAMETERS: dict[str, Param] = {
 
 
 def _descriptor(name: str, param: Param) -> ParameterDescriptor:
-    descriptor = ParameterDescriptor(name=name, description=param.description, read_only=True)
-    if param.range is not None:
-        low, high = param.range
-        if isinstance(param.default, float):
-            descriptor.floating_point_range = [FloatingPointRange(
-                from_value=float(low), to_value=float(high), step=0.0)]
-        else:
-            descriptor.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
-                                                     step=1)]
-    return descriptor
+    return parameter_descriptor(name, param.default, param.description, param.range,
+                                read_only=True)
 
 
 class SegmentNode(Node):
