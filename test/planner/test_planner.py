@@ -231,6 +231,17 @@ def test_record_passes_the_reasoning_schema() -> None:
     assert json.loads(encode_reasoning(record))['timings_ms']['total'] > 0
 
 
+def test_a_frame_not_planned_has_the_record_layout_of_a_planned_one() -> None:
+    planner = make_planner(ScriptedBackend([STRAIGHT] * 5))
+    planned = planner.plan([IMAGE], HISTORY, stamp=10.0).to_record('base_link')
+    skipped = planner.not_planned(11.0, 'skipped_no_odometry: none yet').to_record('base_link')
+    assert set(skipped) == set(planned)
+    decoded = decode_reasoning(encode_reasoning(skipped))
+    assert decoded['trajectory'] is None and decoded['chains'] == []
+    assert decoded['failure'] == 'skipped_no_odometry: none yet'
+    assert (decoded['backend'], decoded['samples']) == (planned['backend'], planned['samples'])
+
+
 def test_overflowing_trajectories_fail_the_chain_not_the_frame() -> None:
     huge = '[(1e308, 0), (1e308, 0), (1e308, 0), (1e308, 0), (1e308, 0)]'
     planner = make_planner(ScriptedBackend([huge, STRAIGHT]), samples=2,

@@ -146,6 +146,16 @@ class Planner:
     def close(self) -> None:
         self.backend.close()
 
+    def not_planned(self, stamp: float, failure: str) -> PlanResult:
+        """The result of a frame that never reached plan() (skipped, or a bad image), so
+        that its reasoning record has the layout of every other one."""
+        cfg = self.config
+        return PlanResult(
+            stamp=stamp, trajectory=None, chains=[], failure=failure, timings_ms={},
+            backend=str(getattr(self.backend, 'name', '?')),
+            model=str(getattr(self.backend, 'model', '?')), method=cfg.method,
+            samples=self.samples, prompt_hash='', dt_s=cfg.horizon_dt_s)
+
     def plan(self, images: Sequence[np.ndarray], history: EgoHistory,
              stamp: float) -> PlanResult:
         """Plan one frame; failures are reported in the result, never raised."""

@@ -420,11 +420,9 @@ class PlannerNode(Node):
     def _empty_record(self, stamp: float, planner: Planner | None,
                       failure: str) -> dict[str, Any]:
         planner = planner or self._planner
-        return {'stamp': stamp, 'frame_id': planner.config.base_frame,
-                'backend': str(planner.backend.name), 'model': str(planner.backend.model),
-                'method': planner.config.method, 'samples': planner.samples,
-                'trajectory': None, 'chains': [], 'failure': failure, 'timings_ms': {},
-                'node': {'visual_prompt': planner.config.visual_prompt}}
+        record = planner.not_planned(stamp, failure).to_record(planner.config.base_frame)
+        record['node'] = {'visual_prompt': planner.config.visual_prompt}
+        return record
 
     def _skip(self, frame: Frame, reason: str, detail: str,
               planner: Planner | None = None) -> None:
