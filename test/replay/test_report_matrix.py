@@ -129,3 +129,26 @@ def test_resume_refuses_other_settings(small_ros1_bag: Path, tmp_path: Path):
     settings.resume = False
     with pytest.raises(UsageError, match='--resume'):
         _check_out(settings, out, RunSpec(method='cot'), index)
+
+
+def test_run_params_are_resolved_as_the_launcher_does(tmp_path: Path):
+    spec = RunSpec(backend='kinematic', samples=3,
+                   sets=('planner_node:fusion.eps=0.25', 'segment_node:stage2.clusters=3'))
+    params = spec.planner_params('car1')
+    assert params['backend'] == 'kinematic' and params['samples'] == 3
+    assert params['fusion.eps'] == 0.25            # typed, as the node receives it
+    with pytest.raises(UsageError, match=r"no parameter 'fusion\.epsilon'"):
+        RunSpec(sets=('planner_node:fusion.epsilon=1',)).planner_params()
+
+
+def test_a_bad_set_is_refused_before_anything_runs(small_ros1_bag: Path, tmp_path: Path,
+                                                   capsys: pytest.CaptureFixture[str]):
+    from offemma_planner.replay import cli
+
+    out = tmp_path / 'out'
+    code = cli.main([str(small_ros1_bag), '--out', str(out), '--no-progress',
+                     '--set', 'planner_node:no_such_param=1'])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == cli.EXIT_USAGE and len(err) == 1
+    assert 'no_such_param' in err[0] and err[0].startswith('offemma-replay: error: ')
+    assert not out.exists()

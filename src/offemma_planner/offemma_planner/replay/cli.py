@@ -28,6 +28,7 @@ import numpy as np
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params, load_yaml
 
+from .. import graph as launcher
 from . import report as rep
 from .bags import (
     BagError,
@@ -62,20 +63,22 @@ class RunSpec:
     model: str | None = None
     sets: tuple[str, ...] = ()
 
+    def planner_sets(self) -> list[str]:
+        """This run's options as offemma-graph `--set NODE:NAME=VALUE` items."""
+        own = [f'planner_node:{key}={value}' for key, value in (
+            ('method', self.method), ('samples', self.samples),
+            ('visual_prompt', self.visual_prompt), ('model', self.model)) if value is not None]
+        return [*own, *self.sets]
+
     def planner_params(self, namespace: str = '') -> dict[str, Any]:
-        """The planner parameters this run ends up with (params file, then overrides)."""
-        params = load_node_params('planner_node', self.params_file, namespace)
-        for key, value in (('method', self.method), ('samples', self.samples),
-                           ('visual_prompt', self.visual_prompt), ('backend', self.backend),
-                           ('model', self.model)):
-            if value is not None:
-                params[key] = value
-        for item in self.sets:
-            node, _, assignment = item.partition(':')
-            name, _, value = assignment.partition('=')
-            if node == 'planner_node' and name:
-                params[name] = value
-        return params
+        """The planner parameters the graph starts with, resolved by offemma-graph's own
+        code (params file, --backend, then the sets); a bad name or value is a UsageError."""
+        try:
+            sets = [launcher.parse_set(item) for item in self.planner_sets()]
+            return launcher.build_node_params('planner_node', config_path(self.params_file),
+                                              namespace, sets=sets, backend=self.backend)
+        except (launcher.UsageError, FileNotFoundError) as exc:
+            raise UsageError(f'{self.name}: {exc}') from exc
 
     def graph_args(self, namespace: str) -> list[str]:
         args = ['--params', str(config_path(self.params_file)), '--use-sim-time']
@@ -83,11 +86,7 @@ class RunSpec:
             args += ['--namespace', namespace]
         if self.backend:
             args += ['--backend', self.backend]
-        for key, value in (('method', self.method), ('samples', self.samples),
-                           ('visual_prompt', self.visual_prompt), ('model', self.model)):
-            if value is not None:
-                args += ['--set', f'planner_node:{key}={value}']
-        for item in self.sets:
+        for item in self.planner_sets():
             args += ['--set', item]
         if self.planner_params(namespace).get('visual_prompt') in ('raw', 'none'):
             args.append('--no-segment')
@@ -457,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
                        backend=args.backend, model=args.model, sets=tuple(args.sets))
         rows = load_matrix(args.matrix, base) if args.matrix else None
+        for spec in rows or [base]:
+            spec.planner_params(settings.namespace)   # a bad --set fails before any row runs
         if args.external_graph and (args.backend or args.model or args.method or args.samples
                                     or args.vp or args.sets or args.matrix):
             print('offemma-replay: warning: with --external-graph the running graph keeps its '
