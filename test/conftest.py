@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import random
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -11,9 +13,32 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SHARED_EXAMPLE = REPO.parent / 'shared' / 'data' / 'rellis3d-example'
 
-# Every test run gets its own DDS domain and discovers peers on localhost only, so parallel
-# runs (and other machines) never see each other. Child processes inherit these.
-os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random(os.getpid()).randint(1, 100)))
+
+
+def _claim_ros_domain() -> int:
+    """A ROS domain (1-100) that no other run of this suite on the machine holds: each run
+    takes an exclusive lock on one lock file per domain and keeps it until it exits."""
+    domains = list(range(1, 101))
+    random.Random(os.getpid()).shuffle(domains)
+    for domain in domains:
+        path = Path(tempfile.gettempdir()) / f'offemma-test-ros-domain-{domain}.lock'
+        fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue
+        _HELD_DOMAIN_LOCKS.append(fd)   # released by the OS when this process ends
+        return domain
+    return domains[0]   # a hundred runs at once: share one
+
+
+_HELD_DOMAIN_LOCKS: list[int] = []
+
+# Every test run gets its own DDS domain (never the user's: a vehicle stack may run there)
+# and discovers peers on localhost only, so parallel runs and other machines never see each
+# other. Child processes inherit these.
+os.environ['ROS_DOMAIN_ID'] = str(_claim_ros_domain())
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('ROS_LOCALHOST_ONLY', None)
 os.environ.setdefault('OFFEMMA_CONFIG_DIR', str(REPO / 'config'))
