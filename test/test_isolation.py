@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import os
 import subprocess
@@ -24,10 +25,8 @@ def test_each_run_claims_a_ros_domain_that_no_other_run_holds() -> None:
             path = Path(tempfile.gettempdir()) / f'offemma-test-ros-domain-{domain}.lock'
             fd = os.open(path, os.O_CREAT | os.O_RDWR, 0o666)
             held.append(fd)
-            try:
+            with contextlib.suppress(OSError):   # another run holds it: as good here
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                pass   # another run holds it: as good for this test
         env = {k: v for k, v in os.environ.items() if k != 'ROS_DOMAIN_ID'}
         env['ROS_DOMAIN_ID'] = '0'   # the user's domain: never used by the suite
         claimed = subprocess.run(
