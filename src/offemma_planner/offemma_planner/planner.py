@@ -146,15 +146,23 @@ class Planner:
     def close(self) -> None:
         self.backend.close()
 
+    def _result(self, stamp: float, trajectory: np.ndarray | None, chains: list[ChainResult],
+                failure: str | None, *, timings_ms: dict[str, float],
+                prompt: Prompt | None) -> PlanResult:
+        """A PlanResult carrying this planner's backend, model and method settings."""
+        cfg = self.config
+        return PlanResult(
+            stamp=stamp, trajectory=trajectory, chains=chains, failure=failure,
+            timings_ms=timings_ms, backend=str(getattr(self.backend, 'name', '?')),
+            model=str(getattr(self.backend, 'model', '?')), method=cfg.method,
+            samples=self.samples, prompt_hash=prompt.hash if prompt else '',
+            fusion_rule=cfg.fusion_rule if cfg.method == 'cot-sc' else None,
+            dt_s=cfg.horizon_dt_s, prompt=prompt)
+
     def not_planned(self, stamp: float, failure: str) -> PlanResult:
         """The result of a frame that never reached plan() (skipped, or a bad image), so
         that its reasoning record has the layout of every other one."""
-        cfg = self.config
-        return PlanResult(
-            stamp=stamp, trajectory=None, chains=[], failure=failure, timings_ms={},
-            backend=str(getattr(self.backend, 'name', '?')),
-            model=str(getattr(self.backend, 'model', '?')), method=cfg.method,
-            samples=self.samples, prompt_hash='', dt_s=cfg.horizon_dt_s)
+        return self._result(stamp, None, [], failure, timings_ms={}, prompt=None)
 
     def plan(self, images: Sequence[np.ndarray], history: EgoHistory,
              stamp: float) -> PlanResult:
@@ -167,13 +175,8 @@ class Planner:
         def result(trajectory: np.ndarray | None, chains: list[ChainResult],
                    failure: str | None, prompt: Prompt | None) -> PlanResult:
             timings['total'] = (time.perf_counter() - start) * 1e3
-            return PlanResult(
-                stamp=stamp, trajectory=trajectory, chains=chains, failure=failure,
-                timings_ms=timings, backend=str(getattr(self.backend, 'name', '?')),
-                model=str(getattr(self.backend, 'model', '?')), method=cfg.method,
-                samples=self.samples, prompt_hash=prompt.hash if prompt else '',
-                fusion_rule=cfg.fusion_rule if cfg.method == 'cot-sc' else None,
-                dt_s=dt, prompt=prompt)
+            return self._result(stamp, trajectory, chains, failure, timings_ms=timings,
+                                prompt=prompt)
 
         t0 = time.perf_counter()
         prompt = build_prompt(cfg.method, history, n, dt, self.legend, self.templates,

@@ -302,6 +302,7 @@ class ReplayNode:
         self.bad_records = 0
         self.newest_answered = -math.inf   # stamp of the newest reasoning record received
         self.graph_odometry_stamp = -math.inf   # the planner's newest odometry, last report
+        self._odometry_topic = n.resolve_topic_name(topic_names.ODOMETRY)
         # returns why the replay cannot go on (the graph died), checked while waiting
         self.abort_check: Callable[[], str | None] = lambda: None
         self.reasoning_sub = n.create_subscription(
@@ -364,10 +365,9 @@ class ReplayNode:
 
     def _on_diagnostics(self, msg: Any) -> None:
         self._record(topic_names.DIAGNOSTICS, msg, stamp_to_ns(msg.header.stamp))
-        odometry_topic = self.resolved(topic_names.ODOMETRY)
         for status in msg.status:
             if not (status.name.endswith(': odometry input')
-                    and status.hardware_id == odometry_topic):
+                    and status.hardware_id == self._odometry_topic):
                 continue
             values = {kv.key: kv.value for kv in status.values}
             try:
