@@ -29,6 +29,7 @@ import numpy as np
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params, load_yaml
 
 from .. import graph as launcher
+from ..camera import CameraModel
 from . import report as rep
 from .bags import (
     BagError,
@@ -38,7 +39,6 @@ from .bags import (
     index_bags,
     select_frames,
 )
-from .scene import MOUNT_PITCH, MOUNT_X, MOUNT_Y, MOUNT_Z, CameraModel
 from .scoring import ScoringConfig, aggregate, ego_ground_truth, is_parse_failure, score_frame
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -226,14 +226,10 @@ def replay_one(settings: ReplaySettings, run: RunSpec, out: Path, index: BagInde
     keep_rgb = set(sorted(keep_rgb)[:settings.overlay_frames])
     info = index.camera_info
     if info is not None:
-        mount = settings.mount
-        camera = CameraModel(mount_x=mount.get('x', MOUNT_X), mount_y=mount.get('y', MOUNT_Y),
-                             mount_z=mount.get('z', MOUNT_Z),
-                             pitch=mount.get('pitch', MOUNT_PITCH)
-                             ).with_intrinsics(camera_info_field(info, 'k'), int(info.width),
-                                               int(info.height))
+        camera = CameraModel.from_mount(settings.mount).with_intrinsics(
+            camera_info_field(info, 'k'), int(info.width), int(info.height))
     else:
-        camera = CameraModel.rellis()
+        camera = CameraModel.from_mount(settings.mount)
     t_first = index.frames[0].stamp
     run_info = {'backend': planner.get('backend'), 'model': planner.get('model'),
                 'method': planner.get('method'), 'samples': planner.get('samples')}

@@ -26,8 +26,9 @@ from rosbags.typesys import Stores, get_typestore
 from offemma_msgs_py import make_header, numpy_to_image, rgb_to_compressed, topics, typestore_types
 from offemma_msgs_py.odometry import yaw_to_quaternion
 
+from ..camera import RELLIS_DISTORTION, CameraModel
 from .drives import DRIVE_KINDS, Drive
-from .scene import RELLIS_DISTORTION, CameraModel, SceneRenderer, SceneSpec
+from .scene import SceneRenderer, SceneSpec
 
 FORMATS = ('ros1', 'mcap', 'sqlite3')
 START_TIME_S = 1_600_000_000.0  # bag clock at the drive's start (RELLIS was recorded in 2020)

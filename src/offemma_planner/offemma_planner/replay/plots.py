@@ -2,7 +2,7 @@
 
 The camera overlay is the paper's Fig. 4: the fused path (and the chains, and the ground
 truth) drawn into the camera image through the camera intrinsics and the camera-to-base_link
-mount of scene.CameraModel.
+mount of camera.CameraModel.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .scene import CameraModel
+from ..camera import CameraModel
 from .scoring import horizon_key
 
 
