@@ -153,7 +153,8 @@ class SegmentNode(Node):
         self.worker = threading.Thread(target=self._work, name='segment_worker', daemon=True)
         self.worker.start()
         self.get_logger().info(
-            f'segmenting {topic} ({transport}); stage 1: {self.pipeline.stage1_name}')
+            f'segmenting {self.sub.topic_name} ({transport}); stage 1: '   # remapped name
+            f'{self.pipeline.stage1_name}')
 
     def _on_image(self, msg: Any) -> None:
         with self._lock:
