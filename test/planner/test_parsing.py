@@ -134,7 +134,7 @@ def test_limits_reject_but_never_clip() -> None:
     for text in (fast, sharp, backwards):
         result = parse_actions(text, 5, limits)
         assert result.failure is ParseFailure.OUT_OF_LIMITS, text
-        assert parse_actions(text, 5).failure is None  # without limits it parses
+        assert parse_actions(text, 5, None).failure is None  # without limits it parses
     edge = '[(15, 1), (-3, -1), (0, 0), (1, 0), (1, 0)]'
     assert parse_actions(edge, 5, limits).failure is None
 
@@ -167,7 +167,7 @@ def test_huge_replies_return_quickly_and_read_the_tail() -> None:
                ('| 1 | 2 |\n' * 300_000, True), (answer + 'y' * 5_000_000, False)]
     for text, parses in hostile:
         start = time.perf_counter()
-        result = parse_actions(text, 5)
+        result = parse_actions(text, 5, None)  # the pairs, not their range, are tested
         assert time.perf_counter() - start < 3.0, text[:20]
         assert (result.failure is None) == parses, text[:20]
     assert len(hostile[0][0]) > MAX_CHARS
