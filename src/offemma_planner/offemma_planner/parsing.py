@@ -80,6 +80,10 @@ class ActionLimits:
         return None
 
 
+#: The limits parse_actions applies unless told otherwise (config limits.* has the same values).
+DEFAULT_LIMITS = ActionLimits()
+
+
 @dataclass(frozen=True)
 class ParseResult:
     """actions: n (v, c) pairs, or None with failure set (and detail saying more)."""
@@ -185,10 +189,13 @@ def _to_float(token: str) -> float:
         return math.nan
 
 
-def parse_actions(text: object, n: int, limits: ActionLimits | None = None) -> ParseResult:
+def parse_actions(text: object, n: int,
+                  limits: ActionLimits | None = DEFAULT_LIMITS) -> ParseResult:
     """The first n (v, c) pairs of the last motion list in text; never raises for any text.
 
-    n < 1 is a programming error and raises ValueError.
+    Actions outside `limits` fail (the safe defaults unless given; a speed of 1e308 is a
+    number but not a plan); only an explicit limits=None skips the range check. n < 1 is a
+    programming error and raises ValueError.
     """
     if n < 1:
         raise ValueError(f'parse_actions needs n >= 1, got {n}')
