@@ -1,18 +1,28 @@
-"""One frame in, one plan out: prompt -> N sampled replies -> parse -> integrate -> fuse.
+"""One frame in, one plan out: prompts -> N sampled chains -> parse -> integrate -> fuse.
 
-The planner is plain Python (no ROS): the node, the replay tool and the tests share it. It
-never raises for what the model or the backend does: a frame whose chains all fail, or whose
-backend fails, gets a PlanResult with trajectory None and a failure that says why, so that
-every frame is counted (an unparseable frame is a failure, not a skipped frame).
+A chain is the method's calls in order (one call for zero-shot, cot and cot-sc; four for
+openemma, three for lightemma), each call's prompt holding the earlier answers it uses; the
+reply of the method's actions call is parsed. The planner is plain Python (no ROS): the
+node, the replay tool and the tests share it. It never raises for what the model or the
+backend does: a frame whose chains all fail, or whose backend fails in any call, gets a
+PlanResult with trajectory None and a failure that says why (and which call), so that every
+frame is counted (an unparseable frame is a failure, not a skipped frame).
+
+Cross-frame state (openemma's previous intent) is kept per Planner, that is per run: it is
+dropped by reset(), when a frame's stamp is not after the previous one (time jumped back),
+and when it is older than the method's max_age_s.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import threading
 import time
 from collections import Counter
 from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,7 +36,7 @@ from .history import EgoHistory
 from .kinematics import integrate_actions
 from .parsing import MAX_CHARS, ActionLimits, ParseFailure, parse_actions
 from .planner_config import PlannerConfig
-from .prompts import Prompt, PromptTemplates, build_prompt, load_templates
+from .prompts import Prompt, PromptBuilder, PromptTemplates, load_templates
 
 _log = logging.getLogger(__name__)
 
@@ -34,13 +44,28 @@ TIMING_KEYS = ('prompt', 'generate', 'parse', 'integrate', 'fuse', 'total')
 #: A chain's text in the reasoning record is cut to its last this many characters (the
 #: parser reads no more either); a RecordingBackend keeps the full replies.
 RECORD_TEXT_CHARS = MAX_CHARS
+#: At most this many chains ask a later call of a chained method at once.
+MAX_CONCURRENT_CHAINS = 8
+
+_Parsed = tuple[str, tuple[tuple[float, float], ...] | None, str | None]
+
+
+def _cut(text: str) -> str:
+    if len(text) <= RECORD_TEXT_CHARS:
+        return text
+    return f'[{len(text) - RECORD_TEXT_CHARS} characters cut] ' + text[-RECORD_TEXT_CHARS:]
+
+
+class _CallFailed(Exception):
+    """A backend failure in one call of a chain; message names the call."""
 
 
 @dataclass(frozen=True)
 class ChainResult:
     """One sampled chain: its reply, what was parsed from it, and whether fusion kept it
     (kept: all its values were averaged; kept_fraction: the share of its step/axis values
-    that were, which the sigma rule decides per value)."""
+    that were, which the sigma rule decides per value). text is the reply that was parsed;
+    calls, for a chained method, holds every call's (name, reply) in order."""
 
     index: int
     text: str
@@ -49,16 +74,17 @@ class ChainResult:
     failure: str | None
     kept: bool = False
     kept_fraction: float = 0.0
+    calls: tuple[tuple[str, str], ...] = ()
 
     def to_record(self) -> dict[str, Any]:
-        text = self.text
-        if len(text) > RECORD_TEXT_CHARS:
-            text = (f'[{len(text) - RECORD_TEXT_CHARS} characters cut] '
-                    + text[-RECORD_TEXT_CHARS:])
-        return {'index': self.index, 'text': text,
-                'actions': [list(a) for a in self.actions] if self.actions is not None else None,
-                'trajectory': _xy_list(self.trajectory), 'failure': self.failure,
-                'kept': self.kept, 'kept_fraction': self.kept_fraction}
+        record = {'index': self.index, 'text': _cut(self.text),
+                  'actions': [list(a) for a in self.actions] if self.actions is not None
+                  else None,
+                  'trajectory': _xy_list(self.trajectory), 'failure': self.failure,
+                  'kept': self.kept, 'kept_fraction': self.kept_fraction}
+        if self.calls:
+            record['calls'] = [{'name': name, 'text': _cut(text)} for name, text in self.calls]
+        return record
 
 
 @dataclass(frozen=True)
@@ -123,9 +149,9 @@ class Planner:
         self.backend = backend
         self.templates = templates if templates is not None else load_templates(
             config.prompts_file)
-        if config.method not in self.templates.methods:
+        if config.method not in self.templates.chains:
             raise ValueError(f'parameter method = {config.method!r} has no template in '
-                             f'{config.prompts_file} (have: {", ".join(self.templates.methods)})')
+                             f'{config.prompts_file} (have: {", ".join(self.templates.chains)})')
         if config.uses_legend:
             self.legend: Legend | None = legend if legend is not None else load_legend(
                 config.legend_file)
@@ -134,10 +160,14 @@ class Planner:
         self.limits = ActionLimits(min_speed=config.limits_min_speed_mps,
                                    max_speed=config.limits_max_speed_mps,
                                    max_abs_curvature=config.limits_max_abs_curvature)
-        # Fill the templates once now, so that a broken template fails at start-up.
-        build_prompt(config.method, EgoHistory((), (), (), False), config.horizon_steps,
-                     config.horizon_dt_s, self.legend, self.templates,
-                     image_mode=config.visual_prompt)
+        # Fills every call's template once, so that a broken template fails at start-up.
+        self.prompts = PromptBuilder(config.method, config.horizon_steps, config.horizon_dt_s,
+                                     self.legend, self.templates,
+                                     image_mode=config.visual_prompt)
+        self.method = self.prompts.spec
+        self._state_lock = threading.Lock()
+        self._remembered: tuple[float, str] | None = None  # (stamp, answer) of the last frame
+        self._last_stamp: float | None = None
 
     @property
     def samples(self) -> int:
@@ -145,6 +175,39 @@ class Planner:
 
     def close(self) -> None:
         self.backend.close()
+
+    def reset(self) -> None:
+        """Forget what was carried from earlier frames (a new run, or time jumped back)."""
+        with self._state_lock:
+            self._remembered = None
+            self._last_stamp = None
+
+    def _previous(self, stamp: float) -> str:
+        """$previous for this frame: the remembered answer if it is from an earlier frame of
+        this run and at most max_age_s old; the method's `none` text otherwise."""
+        remember = self.method.remember
+        if remember is None:
+            return ''
+        with self._state_lock:
+            if self._last_stamp is not None and not stamp > self._last_stamp:
+                self._remembered = None  # time went back: another run, or a seek
+            self._last_stamp = stamp
+            kept = self._remembered
+        if kept is None or not 0 < stamp - kept[0] <= remember.max_age_s:
+            return self.prompts.previous_text(None, 0.0)
+        return self.prompts.previous_text(kept[1], stamp - kept[0])
+
+    def _remember(self, stamp: float, chains: Sequence[ChainResult]) -> None:
+        """Keep this frame's answer of the remembered call: a kept chain's, else the first."""
+        remember = self.method.remember
+        if remember is None:
+            return
+        answers = [(c.kept, dict(c.calls).get(remember.call)) for c in chains]
+        ordered = [a for kept, a in answers if kept] + [a for _, a in answers]
+        answer = next((a for a in ordered if a is not None), None)
+        with self._state_lock:
+            if self._last_stamp == stamp:  # no reset or later frame came in between
+                self._remembered = None if answer is None else (stamp, answer)
 
     def _result(self, stamp: float, trajectory: np.ndarray | None, chains: list[ChainResult],
                 failure: str | None, *, timings_ms: dict[str, float],
@@ -179,39 +242,37 @@ class Planner:
                                 prompt=prompt)
 
         t0 = time.perf_counter()
-        prompt = build_prompt(cfg.method, history, n, dt, self.legend, self.templates,
-                              image_mode=cfg.visual_prompt)
+        finite = math.isfinite(stamp)
+        previous = self._previous(stamp) if finite else self.prompts.previous_text(None, 0.0)
+        history_block = self.prompts.history_block(history)
+        first_user = self.prompts.user(0, history_block, {}, previous)
+        prompt = Prompt(system=self.prompts.system, user=first_user, hash=self.prompts.hash)
         timings['prompt'] = (time.perf_counter() - t0) * 1e3
-        if not math.isfinite(stamp):
+        if not finite:
             return result(None, [], f'bad_input: stamp {stamp!r} is not finite', prompt)
-        request = GenerationRequest(
+        base = GenerationRequest(
             system_prompt=prompt.system, user_prompt=prompt.user,
             images=() if cfg.visual_prompt == 'none' else tuple(images),
             samples=self.samples, history=history, stamp=stamp, prompt_hash=prompt.hash,
             max_new_tokens=cfg.generation_max_new_tokens,
             temperature=cfg.generation_temperature, top_p=cfg.generation_top_p,
             seed=cfg.generation_seed,
-            extra={'horizon_steps': n, 'dt_s': dt, 'method': cfg.method})
+            extra={'horizon_steps': n, 'dt_s': dt, 'method': cfg.method, 'limits': self.limits})
 
         t0 = time.perf_counter()
         try:
-            replies = list(self.backend.generate(request))
-        except BackendError as exc:
+            replies, calls, missing = self._run_chains(base, history_block, previous, timings)
+        except _CallFailed as exc:
             timings['generate'] = (time.perf_counter() - t0) * 1e3
+            self._remember(stamp, [])
             return result(None, [], f'backend_error: {exc}', prompt)
-        except Exception as exc:  # noqa: BLE001 - a backend bug must not stop the node
-            _log.exception('backend %s raised an unexpected error', self.backend)
-            timings['generate'] = (time.perf_counter() - t0) * 1e3
-            return result(None, [], f'backend_error: unexpected {type(exc).__name__}: {exc}',
-                          prompt)
         timings['generate'] = (time.perf_counter() - t0) * 1e3
 
         t0 = time.perf_counter()
-        parsed: list[tuple[str, tuple[tuple[float, float], ...] | None, str | None]] = []
+        parsed: list[_Parsed] = []
         for i in range(self.samples):
-            if i >= len(replies):
-                parsed.append(('', None, 'missing_reply: the backend returned '
-                               f'{len(replies)} of {self.samples} replies'))
+            if missing[i] is not None:
+                parsed.append(('', None, missing[i]))
                 continue
             reply = replies[i]
             outcome = parse_actions(reply, n, self.limits)
@@ -250,14 +311,91 @@ class Planner:
         timings['fuse'] = (time.perf_counter() - t0) * 1e3
 
         chains = [ChainResult(index=i, text=text, actions=actions, trajectory=trajectories[i],
-                              failure=failure, kept=kept[i], kept_fraction=kept_fraction[i])
+                              failure=failure, kept=kept[i], kept_fraction=kept_fraction[i],
+                              calls=tuple(calls[i]) if self.method.chained else ())
                   for i, (text, actions, failure) in enumerate(parsed)]
+        self._remember(stamp, chains)
         failure = None
         if fused is None:
             summary = ', '.join(f'{reason} x{count}'
                                 for reason, count in sorted(_failure_counts(chains).items()))
             failure = f'no_valid_chain: {summary}'
         return result(fused, chains, failure, prompt)
+
+    def _run_chains(self, base: GenerationRequest, history_block: str, previous: str,
+                    timings: dict[str, float]
+                    ) -> tuple[list[Any], list[list[tuple[str, str]]], list[str | None]]:
+        """Ask every call of the method for all N chains, in order.
+
+        A call whose prompt is the same for every chain (the first, or one that uses no
+        earlier answer) is one request for N samples; any other is one request per chain, in
+        flight together. Returns each chain's actions reply, its (call, reply) pairs, and why
+        a chain has no reply (a backend that returned too few), or raises _CallFailed.
+        """
+        spec, total = self.method, self.samples
+        calls: list[list[tuple[str, str]]] = [[] for _ in range(total)]
+        missing: list[str | None] = [None] * total
+        replies: list[Any] = [''] * total  # as the backend gave them: the parser checks them
+        for k, call in enumerate(spec.calls):
+            t0 = time.perf_counter()
+            alive = [i for i in range(total) if missing[i] is None]
+            users = {i: self.prompts.user(k, history_block, dict(calls[i]), previous)
+                     for i in alive}
+            timings['prompt'] += (time.perf_counter() - t0) * 1e3
+            t0 = time.perf_counter()
+            request = _replace(base, user_prompt=users[alive[0]] if alive else '',
+                               images=base.images if call.image else (),
+                               call=call.name if spec.chained else '')
+            where = (f'call {k + 1} ({call.name}) of {spec.name}: ' if spec.chained else '')
+            if len(set(users.values())) <= 1 and alive == list(range(total)):
+                answers: dict[int, Any] = dict(enumerate(self._ask(request, where)))
+            else:
+                answers = self._ask_each(request, users, where)
+            if spec.chained:
+                timings[f'generate.{call.name}'] = (time.perf_counter() - t0) * 1e3
+            for i in alive:
+                if i in answers:
+                    reply = answers[i]
+                    calls[i].append((call.name, reply if isinstance(reply, str) else
+                                     repr(reply)))
+                    if k == spec.actions_index:
+                        replies[i] = reply
+                else:
+                    got = sum(1 for j in alive if j in answers)
+                    missing[i] = (f'missing_reply: {where}the backend returned {got} of '
+                                  f'{len(alive)} replies')
+        return replies, calls, missing
+
+    def _ask(self, request: GenerationRequest, where: str) -> list[str]:
+        """The backend's replies to one request; _CallFailed names the call on failure."""
+        try:
+            return list(self.backend.generate(request))
+        except BackendError as exc:
+            raise _CallFailed(f'{where}{exc}') from exc
+        except Exception as exc:  # noqa: BLE001 - a backend bug must not stop the node
+            _log.exception('backend %s raised an unexpected error', self.backend)
+            raise _CallFailed(f'{where}unexpected {type(exc).__name__}: {exc}') from exc
+
+    def _ask_each(self, request: GenerationRequest, users: dict[int, str], where: str
+                  ) -> dict[int, Any]:
+        """One single-sample request per chain (its own prompt and seed), all at once."""
+        def one(i: int) -> list[str]:
+            return self._ask(_replace(request, user_prompt=users[i], samples=1, first_chain=i,
+                                      seed=request.seed + i), where)
+
+        order = sorted(users)
+        if len(order) == 1:
+            results = [one(order[0])]
+        else:
+            workers = min(len(order), MAX_CONCURRENT_CHAINS)
+            with ThreadPoolExecutor(max_workers=workers, thread_name_prefix='chain') as pool:
+                futures = [pool.submit(one, i) for i in order]
+                results = [f.result() for f in futures]  # the first failure is raised
+        return {i: texts[0] for i, texts in zip(order, results, strict=True) if texts}
+
+
+def _replace(request: GenerationRequest, **changes: Any) -> GenerationRequest:
+    return dataclasses.replace(request, **changes)
 
 
 __all__ = ['TIMING_KEYS', 'ChainResult', 'ParseFailure', 'PlanResult', 'Planner']
