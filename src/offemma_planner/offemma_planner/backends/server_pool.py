@@ -1,0 +1,116 @@
+"""Several servers of one model used as one: each request goes to the least busy server.
+
+vLLM replicas (one per GPU, or one per node) serve the same model behind separate URLs. With
+K frames in flight the replay has K * N chains outstanding; sending each request to the
+server with the fewest outstanding ones keeps every replica's batch full without a load
+balancer in front. A server whose request failed is passed over while it cools down (unless
+every server is), the caller retries on another one, and each server's failures are counted
+so that /diagnostics can say which one is in trouble. No ROS, no HTTP here: the pool only
+chooses and counts; the backend does the requests.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Collection, Sequence
+from dataclasses import dataclass
+
+DEFAULT_COOLDOWN_S = 5.0
+ERROR_CHARS = 160
+
+
+@dataclass(frozen=True)
+class ServerStats:
+    """One server's counters at one moment (what /diagnostics shows)."""
+
+    url: str
+    outstanding: int
+    requests: int
+    failures: int
+    last_error: str
+
+
+class ServerPool:
+    """Chooses a server per request (fewest outstanding, then in turn) and counts outcomes.
+
+    Thread-safe: the backend's request threads acquire and release concurrently.
+    """
+
+    def __init__(self, urls: Sequence[str], *, cooldown_s: float = DEFAULT_COOLDOWN_S,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        urls = tuple(urls)
+        if not urls:
+            raise ValueError('a server pool needs at least one URL')
+        repeated = sorted({url for url in urls if urls.count(url) > 1})
+        if repeated:
+            raise ValueError(f'server URLs must differ; repeated: {", ".join(repeated)}')
+        if cooldown_s < 0:
+            raise ValueError(f'cooldown_s must be >= 0, got {cooldown_s}')
+        self.urls = urls
+        self.cooldown_s = float(cooldown_s)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._outstanding = [0] * len(urls)
+        self._requests = [0] * len(urls)
+        self._failures = [0] * len(urls)
+        self._last_error = [''] * len(urls)
+        self._failed_at: list[float | None] = [None] * len(urls)
+        self._turn = 0  # where the next tie-break starts, so that equal servers take turns
+
+    def __len__(self) -> int:
+        return len(self.urls)
+
+    def acquire(self, avoid: Collection[str] = ()) -> str:
+        """The URL to send the next request to, counted as outstanding until release().
+
+        Servers in `avoid` (those this request already failed on) and servers cooling down
+        after a failure are chosen only when no other server is left.
+        """
+        with self._lock:
+            now = self._clock()
+            count = len(self.urls)
+
+            def rank(index: int) -> tuple[bool, bool, int, int]:
+                failed_at = self._failed_at[index]
+                cooling = failed_at is not None and now - failed_at < self.cooldown_s
+                return (self.urls[index] in avoid, cooling, self._outstanding[index],
+                        (index - self._turn) % count)
+
+            best = min(range(count), key=rank)
+            self._turn = (best + 1) % count
+            self._outstanding[best] += 1
+            self._requests[best] += 1
+            return self.urls[best]
+
+    def release(self, url: str, error: str = '') -> None:
+        """A request to url has ended; a non-empty error counts it as that server's failure."""
+        index = self.urls.index(url)
+        with self._lock:
+            self._outstanding[index] = max(0, self._outstanding[index] - 1)
+            if error:
+                self._failures[index] += 1
+                self._last_error[index] = ' '.join(error.split())[:ERROR_CHARS]
+                self._failed_at[index] = self._clock()
+            else:
+                self._failed_at[index] = None
+
+    def snapshot(self) -> list[ServerStats]:
+        """Every server's counters, in the order the URLs were given."""
+        with self._lock:
+            return [ServerStats(url, self._outstanding[i], self._requests[i],
+                                self._failures[i], self._last_error[i])
+                    for i, url in enumerate(self.urls)]
+
+    def diagnostic_values(self) -> dict[str, str]:
+        """The counters as /diagnostics key-value pairs (server_<i>_...), plus the total."""
+        stats = self.snapshot()
+        values = {'servers': str(len(stats)),
+                  'server_failures': str(sum(server.failures for server in stats))}
+        for i, server in enumerate(stats):
+            values[f'server_{i}_url'] = server.url
+            values[f'server_{i}_outstanding'] = str(server.outstanding)
+            values[f'server_{i}_requests'] = str(server.requests)
+            values[f'server_{i}_failures'] = str(server.failures)
+            values[f'server_{i}_last_error'] = server.last_error
+        return values
