@@ -395,9 +395,9 @@ def test_transformers_serve(transformers_serve: str, tiny_qwen_dir: Path,
     calls: list[tuple[str, int]] = []
     post_once = untuned._post_once
 
-    def counted(payload: bytes, timeout: float) -> dict[str, Any]:
+    def counted(payload: bytes, timeout: float, endpoint: str) -> dict[str, Any]:
         calls.append((threading.current_thread().name, json.loads(payload).get('n', 1)))
-        return post_once(payload, timeout)
+        return post_once(payload, timeout, endpoint)
 
     monkeypatch.setattr(untuned, '_post_once', counted)
     caplog.set_level(logging.WARNING, logger='offemma_planner.backends.openai_backend')

@@ -8,6 +8,10 @@ seed, so that a frame costs about one round trip either way.
 
 The API key is read from the environment variable whose NAME is configured, at each request;
 it is never stored on the object, logged, or put into an exception or a repr.
+
+base_url may also be a list of servers of the same model (vLLM replicas): each request goes
+to the one with the fewest outstanding requests, and a request that fails on one is retried
+on another (see server_pool.py).
 """
 
 from __future__ import annotations
@@ -20,13 +24,14 @@ import time
 import urllib.error
 import urllib.parse
 import urllib.request
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from http.client import HTTPException
 from typing import Any
 
 from .base import BackendError, GenerationRequest
 from .images import DEFAULT_MAX_PIXELS, to_data_url
+from .server_pool import ServerPool
 
 LOGGER = logging.getLogger(__name__)
 
@@ -45,7 +50,7 @@ class OpenAIBackend:
 
     def __init__(
         self,
-        base_url: str,
+        base_url: str | Sequence[str],
         model: str,
         *,
         api_key_env: str = 'OPENAI_API_KEY',
@@ -57,24 +62,31 @@ class OpenAIBackend:
         max_concurrency: int = 8,
         extra_body: Mapping[str, Any] | None = None,
     ) -> None:
-        parsed = urllib.parse.urlsplit(base_url or '')
-        if parsed.scheme not in ('http', 'https') or not parsed.netloc:
-            raise BackendError(
-                f'openai base_url {base_url!r} is not an http(s) URL '
-                "(e.g. 'http://127.0.0.1:8000/v1')"
-            )
+        urls = [base_url] if isinstance(base_url, str) else list(base_url)
+        if not urls:
+            raise BackendError('openai base_url is an empty list (give one URL or several)')
+        for url in urls:
+            parsed = urllib.parse.urlsplit(url or '')
+            if parsed.scheme not in ('http', 'https') or not parsed.netloc:
+                raise BackendError(
+                    f'openai base_url {url!r} is not an http(s) URL '
+                    "(e.g. 'http://127.0.0.1:8000/v1')"
+                )
         if not model:
             raise BackendError('openai backend: `model` is empty (the served model name)')
         if timeout_s <= 0:
             raise BackendError(f'openai timeout_s must be positive, got {timeout_s}')
         if retries < 0:
             raise BackendError(f'openai retries must be >= 0, got {retries}')
-        self.base_url = base_url.rstrip('/')
-        self.endpoint = (
-            self.base_url
-            if self.base_url.endswith('/chat/completions')
-            else f'{self.base_url}/chat/completions'
-        )
+        self.base_urls = tuple(url.rstrip('/') for url in urls)
+        self.base_url = ', '.join(self.base_urls)
+        endpoints = [url if url.endswith('/chat/completions') else f'{url}/chat/completions'
+                     for url in self.base_urls]
+        self.endpoint = ', '.join(endpoints)
+        try:
+            self.pool = ServerPool(endpoints)
+        except ValueError as exc:
+            raise BackendError(f'openai base_url: {exc}') from None
         self.model = model
         self.api_key_env = api_key_env
         self.timeout_s = float(timeout_s)
@@ -137,13 +149,13 @@ class OpenAIBackend:
         body.update(self.extra_body)
         return body
 
-    def _post_once(self, payload: bytes, timeout: float) -> dict[str, Any]:
+    def _post_once(self, payload: bytes, timeout: float, endpoint: str) -> dict[str, Any]:
         headers = {'Content-Type': 'application/json', 'Accept': 'application/json'}
         key = self._api_key()
         if key:
             headers['Authorization'] = f'Bearer {key}'
         http_request = urllib.request.Request(
-            self.endpoint, data=payload, headers=headers, method='POST'
+            endpoint, data=payload, headers=headers, method='POST'
         )
         try:
             attempt_deadline = time.monotonic() + timeout
@@ -164,7 +176,7 @@ class OpenAIBackend:
             message = f'HTTP {exc.code} {exc.reason}: {detail.strip()}'
             if exc.code >= 500 or exc.code == 429:
                 raise _RetryableError(message) from None
-            raise BackendError(self._scrub(f'{self.endpoint}: {message}')) from None
+            raise BackendError(self._scrub(f'{endpoint}: {message}')) from None
         except (urllib.error.URLError, HTTPException, OSError) as exc:
             reason = getattr(exc, 'reason', exc)
             if isinstance(reason, (TimeoutError, socket.timeout)):
@@ -174,33 +186,50 @@ class OpenAIBackend:
             data = json.loads(raw)
         except ValueError as exc:
             raise BackendError(
-                self._scrub(f'{self.endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}')
+                self._scrub(f'{endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}')
             ) from None
         if not isinstance(data, dict):
-            raise BackendError(f'{self.endpoint}: the answer is not a JSON object')
+            raise BackendError(f'{endpoint}: the answer is not a JSON object')
         return data
 
     def _post(self, body: dict[str, Any], deadline: float) -> dict[str, Any]:
-        """One request with bounded retries; never runs past the deadline."""
+        """One request with bounded retries; never runs past the deadline.
+
+        Each attempt goes to the pool's least busy server, never back to one this request
+        already failed on while another is left; with several servers each gets a try
+        before the retries count.
+        """
         payload = json.dumps(body).encode('utf-8')
-        attempts = self.retries + 1
+        attempts = self.retries + len(self.pool)
+        failed_on: set[str] = set()
         last = 'no attempt made'
         for attempt in range(attempts):
             remaining = deadline - time.monotonic()
             if remaining <= 0.05:
                 last = f'{last}; out of time'
                 break
+            endpoint = self.pool.acquire(failed_on)
             try:
-                return self._post_once(payload, min(self.timeout_s, remaining))
+                data = self._post_once(payload, min(self.timeout_s, remaining), endpoint)
             except _RetryableError as exc:
                 last = str(exc)
+                self.pool.release(endpoint, self._scrub(last))
+                failed_on.add(endpoint)
                 LOGGER.warning(
                     '%s: attempt %d of %d failed: %s',
-                    self.endpoint,
+                    endpoint,
                     attempt + 1,
                     attempts,
                     self._scrub(last),
                 )
+            except BackendError as exc:
+                self.pool.release(endpoint, str(exc))
+                raise
+            else:
+                self.pool.release(endpoint)
+                return data
+            if len(failed_on) < len(self.pool):
+                continue  # another server is left: try it at once
             if attempt + 1 < attempts:
                 pause = BACKOFF_S[min(attempt, len(BACKOFF_S) - 1)]
                 time.sleep(max(0.0, min(pause, deadline - time.monotonic())))
