@@ -56,7 +56,7 @@ def _cut(text: str) -> str:
     return f'[{len(text) - RECORD_TEXT_CHARS} characters cut] ' + text[-RECORD_TEXT_CHARS:]
 
 
-class _CallFailed(Exception):
+class _CallError(Exception):
     """A backend failure in one call of a chain; message names the call."""
 
 
@@ -262,7 +262,7 @@ class Planner:
         t0 = time.perf_counter()
         try:
             replies, calls, missing = self._run_chains(base, history_block, previous, timings)
-        except _CallFailed as exc:
+        except _CallError as exc:
             timings['generate'] = (time.perf_counter() - t0) * 1e3
             self._remember(stamp, [])
             return result(None, [], f'backend_error: {exc}', prompt)
@@ -330,7 +330,7 @@ class Planner:
         A call whose prompt is the same for every chain (the first, or one that uses no
         earlier answer) is one request for N samples; any other is one request per chain, in
         flight together. Returns each chain's actions reply, its (call, reply) pairs, and why
-        a chain has no reply (a backend that returned too few), or raises _CallFailed.
+        a chain has no reply (a backend that returned too few), or raises _CallError.
         """
         spec, total = self.method, self.samples
         calls: list[list[tuple[str, str]]] = [[] for _ in range(total)]
@@ -367,14 +367,14 @@ class Planner:
         return replies, calls, missing
 
     def _ask(self, request: GenerationRequest, where: str) -> list[str]:
-        """The backend's replies to one request; _CallFailed names the call on failure."""
+        """The backend's replies to one request; _CallError names the call on failure."""
         try:
             return list(self.backend.generate(request))
         except BackendError as exc:
-            raise _CallFailed(f'{where}{exc}') from exc
-        except Exception as exc:  # noqa: BLE001 - a backend bug must not stop the node
+            raise _CallError(f'{where}{exc}') from exc
+        except Exception as exc:  # a backend bug must not stop the node: the frame fails
             _log.exception('backend %s raised an unexpected error', self.backend)
-            raise _CallFailed(f'{where}unexpected {type(exc).__name__}: {exc}') from exc
+            raise _CallError(f'{where}unexpected {type(exc).__name__}: {exc}') from exc
 
     def _ask_each(self, request: GenerationRequest, users: dict[int, str], where: str
                   ) -> dict[int, Any]:

@@ -1,7 +1,9 @@
 """What every model backend takes and returns.
 
-A backend turns one frame's prompt into N sampled replies. It never parses them: the planner
-parses every reply the same way, whichever backend wrote it.
+A backend turns one prompt into N sampled replies. It never parses them: the planner parses
+every reply the same way, whichever backend wrote it. A chained method (openemma, lightemma)
+is several requests per frame, one per call and chain, each naming its call; the backend
+answers each like any other request.
 """
 
 from __future__ import annotations
@@ -20,11 +22,14 @@ class BackendError(RuntimeError):
 
 @dataclass(frozen=True)
 class GenerationRequest:
-    """One frame's question to the model.
+    """One question to the model: a frame's prompt, or one call of a chained method.
 
-    images: RGB uint8 arrays (empty for a text-only run). samples: how many independent
-    chains to sample (COT-SC's N). history is given so that model-free backends (kinematic)
-    can answer; model backends only see it through the prompt text.
+    images: RGB uint8 arrays (empty for a text-only run or a call without the image).
+    samples: how many independent chains to sample (COT-SC's N). history is given so that
+    model-free backends (kinematic) can answer; model backends only see it through the prompt
+    text. call: the call's name in a chained method ('' for a single-call method);
+    first_chain: the chain index of the first reply (a later call of a chained method is
+    asked once per chain), so that recordings key each reply by its chain.
     """
 
     system_prompt: str
@@ -39,6 +44,8 @@ class GenerationRequest:
     top_p: float = 0.9
     seed: int = 0
     extra: dict[str, object] = field(default_factory=dict)
+    call: str = ''
+    first_chain: int = 0
 
 
 class Backend(Protocol):

@@ -7,9 +7,10 @@ the fusion and the scorer against a real model's answers. One JSON object per li
     {"stamp": 1581791678.4, "stamp_ns": 1581791678400000000, "prompt_hash": "…",
      "chain": 0, "text": "…", "backend": "transformers", "model": "Qwen/…"}
 
-Replies are keyed by (stamp in nanoseconds, prompt hash, chain index): a changed prompt
-template changes the hash, so a stale recording fails loudly instead of answering the wrong
-question.
+A call of a chained method (openemma, lightemma) adds "call": its name, so each of a frame's
+calls is recorded and replayed on its own. Replies are keyed by (stamp in nanoseconds, prompt
+hash, call, chain index): a changed prompt template changes the hash, so a stale recording
+fails loudly instead of answering the wrong question.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from typing import IO, Any
 
 from .base import Backend, BackendError, GenerationRequest
 
-RecordKey = tuple[int, str, int]
+RecordKey = tuple[int, str, str, int]
 
 
 def stamp_ns(stamp: float) -> int:
@@ -47,13 +48,15 @@ class RecordingBackend:
 
     def generate(self, request: GenerationRequest) -> list[str]:
         texts = self.inner.generate(request)
+        call = {'call': request.call} if request.call else {}
         lines = [
             json.dumps(
                 {
                     'stamp': request.stamp,
                     'stamp_ns': stamp_ns(request.stamp),
                     'prompt_hash': request.prompt_hash,
-                    'chain': index,
+                    **call,
+                    'chain': request.first_chain + index,
                     'text': text,
                     'backend': self.name,
                     'model': self.model,
@@ -84,7 +87,8 @@ class RecordingBackend:
 
 
 def load_records(path: str | Path) -> dict[RecordKey, str]:
-    """The replies of a record file by (stamp_ns, prompt_hash, chain); later lines win."""
+    """The replies of a record file by (stamp_ns, prompt_hash, call, chain); later lines
+    win. A line without `call` is the reply of a single-call method (call '')."""
     path = Path(path).expanduser()
     try:
         stream = path.open(encoding='utf-8')
@@ -128,7 +132,10 @@ def _key_of(record: Any) -> RecordKey:
         raise TypeError('text must be a string')
     if not isinstance(record['prompt_hash'], str):
         raise TypeError('prompt_hash must be a string')
-    return ns, record['prompt_hash'], chain
+    call = record.get('call', '')
+    if not isinstance(call, str):
+        raise TypeError('call must be a string')
+    return ns, record['prompt_hash'], call, chain
 
 
 class RecordedBackend:
@@ -147,12 +154,13 @@ class RecordedBackend:
     def generate(self, request: GenerationRequest) -> list[str]:
         ns = stamp_ns(request.stamp)
         texts = []
-        for chain in range(request.samples):
-            key = (ns, request.prompt_hash, chain)
+        call = f'call {request.call}, ' if request.call else ''
+        for chain in range(request.first_chain, request.first_chain + request.samples):
+            key = (ns, request.prompt_hash, request.call, chain)
             if key not in self._records:
                 raise BackendError(
                     f'{self.path} has no reply for stamp {request.stamp!r} '
-                    f'(prompt hash {request.prompt_hash}, chain {chain}); it holds '
+                    f'(prompt hash {request.prompt_hash}, {call}chain {chain}); it holds '
                     f'{len(self._records)} replies: was it recorded with the same prompts '
                     'and N?'
                 )
