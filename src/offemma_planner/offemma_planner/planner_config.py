@@ -19,7 +19,7 @@ from offemma_msgs_py import topics
 
 from .cot_sc import FUSION_RULES
 
-METHODS = ('zero-shot', 'cot', 'cot-sc')
+METHODS = ('zero-shot', 'cot', 'cot-sc', 'openemma', 'lightemma')
 BACKENDS = ('transformers', 'openai', 'kinematic', 'recorded')
 VISUAL_PROMPTS = ('overlay', 'mask', 'raw', 'none')
 DTYPES = ('auto', 'bfloat16', 'float16', 'float32')
