@@ -96,3 +96,16 @@ class CameraModel:
                    mount_y=float(mount.get('y', base.mount_y)),
                    mount_z=float(mount.get('z', base.mount_z)),
                    pitch=float(mount.get('pitch', base.pitch)))
+
+
+def ground_under_pixels(camera: CameraModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(H, W) base_link x and y of the flat ground seen at each pixel centre, and a mask of
+    the pixels that see the ground at all (those at or above the horizon do not; their x, y
+    are 0). For painting hand-made labels and scenes in ground coordinates."""
+    rays = camera.pixel_rays()
+    down = -rays[..., 2]
+    on_ground = down > 1e-9
+    reach = np.where(on_ground, camera.mount_z / np.where(on_ground, down, 1.0), 0.0)
+    x = np.where(on_ground, camera.mount_x + reach * rays[..., 0], 0.0)
+    y = np.where(on_ground, camera.mount_y + reach * rays[..., 1], 0.0)
+    return x, y, on_ground
