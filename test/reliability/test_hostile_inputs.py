@@ -8,6 +8,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from offemma_planner import parse_actions
@@ -70,3 +71,184 @@ def test_kinematic_row_on_a_tight_skid_steer_turn_has_no_failures() -> None:
     result = planner.plan(images=[], history=history, stamp=3.0)
     assert result.failure is None
     assert result.trajectory is not None and math.isfinite(float(result.trajectory.sum()))
+
+
+# -- item 4: odometry whose stamps jump back ------------------------------------------------
+
+def _odometry_bag(path: Path, samples: list[tuple[float, float]], frames: list[float]
+                  ) -> Path:
+    """A small ROS 2 bag: odometry (stamp, x) at 2 m/s along x in the order given, and
+    32x20 frames at their stamps."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from offemma_msgs_py import make_header, numpy_to_image, typestore_types
+    from offemma_planner.camera import CameraModel
+    from offemma_planner.replay.make_bag import camera_info_msg, odometry_msg
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = typestore_types(store)
+    camera = CameraModel.rellis(32, 20)
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        cam = writer.add_connection('/pylon_camera_node/image_raw', 'sensor_msgs/msg/Image',
+                                    typestore=store)
+        info = writer.add_connection('/pylon_camera_node/camera_info',
+                                     'sensor_msgs/msg/CameraInfo', typestore=store)
+        odom = writer.add_connection('/odometry/filtered', 'nav_msgs/msg/Odometry',
+                                     typestore=store)
+        log = 1
+        for t, x in samples:
+            msg = odometry_msg(store, make_header(types, t, 'odom'), x=x, y=0.0, yaw=0.0,
+                               speed=2.0, yaw_rate=0.0)
+            writer.write(odom, log, store.serialize_cdr(msg, 'nav_msgs/msg/Odometry'))
+            log += 1
+        for t in frames:
+            header = make_header(types, t, 'camera')
+            image = numpy_to_image(types, np.zeros((20, 32, 3), np.uint8), 'rgb8', header)
+            writer.write(cam, log, store.serialize_cdr(image, 'sensor_msgs/msg/Image'))
+            writer.write(info, log, store.serialize_cdr(camera_info_msg(store, camera, header),
+                                                        'sensor_msgs/msg/CameraInfo'))
+            log += 1
+    return path
+
+
+def test_odometry_jumping_back_is_found_and_no_frame_is_scored_across_it(tmp_path: Path
+                                                                         ) -> None:
+    from offemma_planner.replay.bags import index_bags
+    from offemma_planner.replay.scoring import NO_GT_JUMP, Prediction, aggregate, score_frame
+
+    # 0..10 s at 10 Hz, then the stamps restart at 4 s and run to 14 s (a clock reset), the
+    # vehicle 50 m further on: sorted together, the two would zig-zag between the timelines
+    first = [(i / 10, 2.0 * i / 10) for i in range(101)]
+    second = [(4.0 + i / 10, 50.0 + 2.0 * i / 10) for i in range(101)]
+    frames = [1.0, 2.0, 5.0, 9.0, 10.5]
+    index = index_bags([_odometry_bag(tmp_path / 'jump', first + second, frames)])
+    assert len(index.odometry_jumps) == 1
+    jump = index.odometry_jumps[0]
+    assert (jump.to_s, jump.newest_s) == pytest.approx((4.0, 10.0))
+    assert jump.back_s == pytest.approx(6.0)
+    warning, = index.warnings()
+    assert 'jump back 6.000 s' in warning and 'from 10.000 to 4.000' in warning
+    # a plan that drives on at 2 m/s is exact on the clean stretches
+    plan = Prediction.from_steps([[2.0 * k, 0.0] for k in range(1, 6)], 1.0)
+    records = [{**score_frame(index.odometry, t, plan), 'index': i}
+               for i, t in enumerate(frames)]
+    statuses = [r['status'] for r in records]
+    # 1 s (window 1-4 s touches the sample before the span), 2, 5 and 9 s are spoilt; 10.5 s
+    # is past the span: scored, and exact
+    assert statuses == ['no_gt', 'no_gt', 'no_gt', 'no_gt', 'ok'], statuses
+    assert [r['no_gt_reason'] for r in records[:4]] == [NO_GT_JUMP] * 4
+    assert records[4]['l2_avg'] == pytest.approx(0.0, abs=1e-9)
+    summary = aggregate(records)
+    assert summary['frames_no_gt'] == 4 and summary['no_gt_reasons'] == {NO_GT_JUMP: 4}
+    assert summary['failures'] == 0
+
+
+def test_the_same_bag_given_twice_is_a_jump_and_parts_out_of_order_are_not(tmp_path: Path
+                                                                           ) -> None:
+    from offemma_planner.replay.bags import index_bags
+
+    early = _odometry_bag(tmp_path / 'a', [(i / 10, i / 5) for i in range(51)], [1.0])
+    late = _odometry_bag(tmp_path / 'b', [(5.1 + i / 10, 10.2 + i / 5) for i in range(50)],
+                         [6.0])
+    assert index_bags([late, early]).odometry_jumps == []   # split parts, any order
+    twice = index_bags([early, early])
+    assert len(twice.odometry_jumps) == 1
+    assert twice.odometry_jumps[0].back_s == pytest.approx(5.0)
+    assert twice.odometry.unreliable_in(1.0, 4.0) is not None
+
+
+# -- item 11: smaller ones --------------------------------------------------------------
+
+def test_a_corrupt_middle_line_of_frames_jsonl_keeps_the_records_after_it(tmp_path: Path
+                                                                          ) -> None:
+    from offemma_planner.replay.report import read_frames
+
+    path = tmp_path / 'frames.jsonl'
+    lines = [json.dumps({'index': i, 'status': 'ok'}).encode() + b'\n' for i in range(5)]
+    lines[1] = b'{"index": 1, "sta\xff\xfe garbage\n'
+    lines[3] = b'[1, 2, 3]\n'                      # JSON, but not a record
+    path.write_bytes(b''.join(lines) + b'{"index": 5, "st')   # and a torn last line
+    skipped: list[int] = []
+    records = read_frames(path, repair=True, skipped=skipped)
+    assert [r['index'] for r in records] == [0, 2, 4]
+    assert skipped == [2, 4]
+    assert path.read_bytes().endswith(lines[4])   # only the torn tail was cut
+
+
+def test_config_errors_name_the_file_and_say_what_is_wrong(tmp_path: Path) -> None:
+    from offemma_msgs_py.config import config_path, load_node_params, load_yaml
+
+    params = tmp_path / 'params.yaml'
+    params.write_bytes(b'planner_node:\n  ros__parameters:\n    model: "caf\xe9"\n')  # latin-1
+    with pytest.raises(ValueError, match=r'params\.yaml: not UTF-8 text \(byte \d+: 0xe9\)'):
+        load_node_params('planner_node', params)
+    with pytest.raises(FileNotFoundError, match='is a directory, not a file'):
+        config_path(tmp_path)
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('a: [1,\n', encoding='utf-8')
+    with pytest.raises(ValueError, match=r'broken\.yaml: not valid YAML') as caught:
+        load_yaml(broken)
+    assert '\n' not in str(caught.value)
+
+
+def test_a_zero_quaternion_is_no_yaw() -> None:
+    from offemma_msgs_py import odometry_to_ego_state, quaternion_to_yaw, rclpy_types
+
+    with pytest.raises(ValueError, match='not a rotation'):
+        quaternion_to_yaw(0.0, 0.0, 0.0, 0.0)
+    # a quaternion that is not unit length still means its rotation
+    assert quaternion_to_yaw(0.0, 0.0, 2 * math.sin(0.4), 2 * math.cos(0.4)) == \
+        pytest.approx(0.8)
+    from nav_msgs.msg import Odometry
+
+    msg = Odometry()
+    msg.header.stamp.sec = 7
+    msg.pose.pose.orientation.w = 0.0
+    with pytest.raises(ValueError, match=r't=7\.000: orientation quaternion'):
+        odometry_to_ego_state(msg)
+    assert rclpy_types() is not None
+
+
+def test_a_bad_frame_image_carries_its_reason_downstream() -> None:
+    from std_msgs.msg import Header
+
+    from offemma_msgs_py import ImageConversionError, image_to_rgb, rclpy_types
+    from offemma_msgs_py.image import bad_frame_image, bad_frame_reason
+
+    marker = bad_frame_image(rclpy_types(), Header(frame_id='cam'), 'segment_node: truncated')
+    assert bad_frame_reason(marker) == 'segment_node: truncated'
+    with pytest.raises(ImageConversionError, match='segment_node: truncated'):
+        image_to_rgb(marker)
+    assert marker.header.frame_id == 'cam' and (marker.width, marker.height) == (0, 0)
+
+
+# -- item 8: what a killed replay leaves behind -----------------------------------------
+
+def test_a_killed_replays_recording_dir_is_cleared_and_its_mcap_kept(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from offemma_planner.replay.recorder import McapRecorder
+
+    dead = subprocess.run([sys.executable, '-c', 'import os; print(os.getpid())'],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)   # a process that has exited
+    stale = tmp_path / f'.replay-mcap.{pid}.abc' / 'replay'
+    stale.mkdir(parents=True)
+    (stale / 'replay.mcap').write_bytes(b'\x89MCAP0\r\n partial')
+    legacy = tmp_path / '.replay-mcap.x1y2z3'   # left by a version without the pid
+    legacy.mkdir()
+    recorder = McapRecorder(tmp_path / 'replay.mcap', 'none')
+    try:
+        assert recorder.salvaged == [tmp_path / f'replay.unfinished-{pid}.mcap']
+        assert recorder.salvaged[0].read_bytes().startswith(b'\x89MCAP0')
+        left = sorted(p.name for p in tmp_path.glob('.replay-mcap.*'))
+        assert left == [recorder._workdir.name], left   # only this recorder's own
+        # a live recorder's directory is never touched by another one
+        other = McapRecorder(tmp_path / 'replay.part1.mcap', 'none')
+        assert recorder._workdir.is_dir() and other.salvaged == []
+        other.close()
+    finally:
+        recorder.close()
+    assert not list(tmp_path.glob('.replay-mcap.*'))

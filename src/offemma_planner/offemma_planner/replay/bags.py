@@ -7,12 +7,18 @@ indexed by their header stamps read from the serialised bytes, without decoding 
 Every problem (no such file, not a bag, truncated, a topic missing, empty or of the wrong
 type) is a BagError with one line that names the file and the topic, raised before the
 replay creates any output.
+
+Odometry is sorted by stamp for interpolation. Where its stamps jump back (a clock reset
+inside a bag, or parts that overlap in time, such as the same bag given twice), sorting would
+interleave two timelines into a ground truth the vehicle never drove: each jump is kept in
+the index (OdometryJump, with a warning line) and the span of stamps it mixes is marked on
+the track, so that no frame is scored across it.
 """
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,6 +62,26 @@ class FrameRef:
         return self.stamp_ns * 1e-9
 
 
+@dataclass(frozen=True)
+class OdometryJump:
+    """Odometry whose stamps went back: after a sample stamped newest_s came one stamped to_s.
+
+    Every stamp in [to_s, newest_s] may then belong to either timeline.
+    """
+
+    path: str
+    to_s: float
+    newest_s: float
+
+    @property
+    def back_s(self) -> float:
+        return self.newest_s - self.to_s
+
+    def describe(self) -> dict[str, Any]:
+        return {'path': self.path, 'to_s': self.to_s, 'newest_s': self.newest_s,
+                'back_s': self.back_s}
+
+
 @dataclass
 class BagIndex:
     """What a replay needs to know about its bags before it starts."""
@@ -70,6 +96,7 @@ class BagIndex:
     camera_info: Any
     ros1: bool
     per_file: dict[str, dict[str, int]] = field(default_factory=dict)
+    odometry_jumps: list[OdometryJump] = field(default_factory=list)
 
     @property
     def compressed(self) -> bool:
@@ -80,7 +107,16 @@ class BagIndex:
                 'camera_type': self.camera_type, 'frames': len(self.frames),
                 'odometry': len(self.odometry_msgs), 'format': 'ros1' if self.ros1 else 'ros2',
                 'per_file': self.per_file,
-                'odometry_span_s': [float(self.odometry.t[0]), float(self.odometry.t[-1])]}
+                'odometry_span_s': [float(self.odometry.t[0]), float(self.odometry.t[-1])],
+                'odometry_jumps': [j.describe() for j in self.odometry_jumps]}
+
+    def warnings(self) -> list[str]:
+        """One line per odometry jump: where, how far back, which frames are not scored."""
+        return [f'{jump.path}: topic {self.topics.odometry}: stamps jump back '
+                f'{jump.back_s:.3f} s (from {jump.newest_s:.3f} to {jump.to_s:.3f}); no frame '
+                f'is scored whose ground truth reaches into [{jump.to_s:.3f}, '
+                f'{jump.newest_s:.3f}] (counted as frames without ground truth)'
+                for jump in self.odometry_jumps]
 
 
 def camera_info_field(msg: Any, name: str) -> Any:
@@ -128,7 +164,7 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
     found: dict[str, list[tuple[Path, str, int]]] = {role: [] for role in wanted}
     available: dict[Path, list[str]] = {}
     frames: list[tuple[int, int, int, Path]] = []
-    odometry: list[tuple[int, Any]] = []
+    odometry_parts: list[tuple[Path, list[tuple[int, Any]]]] = []
     camera_info: Any = None
     ros1_flags: set[bool] = set()
     per_file: dict[str, dict[str, int]] = {}
@@ -157,6 +193,8 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
             by_id = {c.id: role for role, cs in conns.items() for c in cs}
             counts = {role: 0 for role in wanted}
             current = topics.camera
+            odometry: list[tuple[int, Any]] = []
+            odometry_parts.append((path, odometry))
             try:
                 for conn, log_ns, raw in reader.messages(
                         connections=[c for cs in conns.values() for c in cs]):
@@ -193,7 +231,7 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
         if sum(n for _, _, n in found[role]) == 0:
             raise BagError(f'{_names([p for p, _, _ in found[role]])}: topic {topic} has no '
                            'messages')
-    counted = {'camera': len(frames), 'odometry': len(odometry),
+    counted = {'camera': len(frames), 'odometry': sum(len(p) for _, p in odometry_parts),
                'camera_info': int(camera_info is not None)}
     for role, topic in wanted.items():
         if counted[role] == 0:
@@ -201,9 +239,10 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
     frames.sort(key=lambda f: (f[0], f[1]))
     refs = [FrameRef(index=i, stamp_ns=stamp, log_ns=log_ns)
             for i, (log_ns, stamp, _, _) in enumerate(frames)]
-    odometry.sort(key=lambda item: item[0])
+    jumps = odometry_jumps(odometry_parts)
     unique: list[tuple[int, Any]] = []
-    for stamp, msg in odometry:
+    for stamp, msg in sorted((item for _, part in odometry_parts for item in part),
+                             key=lambda item: item[0]):
         if not unique or stamp > unique[-1][0]:
             unique.append((stamp, msg))
     try:
@@ -215,11 +254,42 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
         t=np.array([stamp * 1e-9 for stamp, _ in unique]), x=np.array([s.x for s in states]),
         y=np.array([s.y for s in states]), yaw=np.unwrap(np.array([s.yaw for s in states])),
         speed=np.array([s.speed for s in states]),
-        yaw_rate=np.array([s.yaw_rate for s in states]))
+        yaw_rate=np.array([s.yaw_rate for s in states]),
+        unreliable=_merged((j.to_s, j.newest_s) for j in jumps))
     return BagIndex(paths=bag_paths, topics=topics, camera_type=camera_types.pop(),
                     frames=refs, odometry_msgs=[m for _, m in unique], odometry=track,
                     odometry_stamps_ns=[stamp for stamp, _ in unique],
-                    camera_info=camera_info, ros1=ros1_flags.pop(), per_file=per_file)
+                    camera_info=camera_info, ros1=ros1_flags.pop(), per_file=per_file,
+                    odometry_jumps=jumps)
+
+
+def odometry_jumps(parts: Sequence[tuple[Path, Sequence[tuple[int, Any]]]]
+                   ) -> list[OdometryJump]:
+    """Where the odometry's stamps go back, reading each bag in its own order and the bags
+    in the order their odometry starts (split parts given out of order are no jump; parts
+    that overlap in time are)."""
+    ordered = sorted((part for part in parts if part[1]), key=lambda part: part[1][0][0])
+    jumps: list[OdometryJump] = []
+    newest: int | None = None
+    previous: int | None = None
+    for path, samples in ordered:
+        for stamp, _ in samples:
+            if previous is not None and newest is not None and stamp < previous:
+                jumps.append(OdometryJump(str(path), stamp * 1e-9, newest * 1e-9))
+            previous = stamp
+            newest = stamp if newest is None else max(newest, stamp)
+    return jumps
+
+
+def _merged(windows: Iterable[tuple[float, float]]) -> tuple[tuple[float, float], ...]:
+    """Overlapping (start, end) windows joined, sorted by start."""
+    merged: list[tuple[float, float]] = []
+    for start, end in sorted(windows):
+        if merged and start <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], end))
+        else:
+            merged.append((start, end))
+    return tuple(merged)
 
 
 def iter_frames(index: BagIndex, wanted: set[int]) -> Iterator[tuple[FrameRef, Any]]:

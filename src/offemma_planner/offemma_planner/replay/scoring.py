@@ -10,7 +10,9 @@ Two L2 definitions at a horizon t (1, 2, 3 s):
 Their averages over the horizons are the tables' "Avg" columns. A frame fails when it has no
 valid plan (no reply, unparseable, timed out, too short, not finite) or its average point L2
 is above a threshold (10 m, as in the paper). Frames whose ground truth does not reach the
-last horizon are left out of the scores and counted as frames_no_gt; every other frame counts.
+last horizon, or reaches into a span where the odometry's stamps jumped back (two timelines
+interleaved there), are left out of the scores and counted as frames_no_gt with the reason;
+every other frame counts.
 """
 
 from __future__ import annotations
@@ -30,7 +32,11 @@ DEFAULT_FAILURE_L2_M = 10.0
 
 @dataclass(frozen=True)
 class OdometryTrack:
-    """Odometry samples sorted by time; yaw unwrapped (continuous) so it interpolates."""
+    """Odometry samples sorted by time; yaw unwrapped (continuous) so it interpolates.
+
+    unreliable: (start, end) stamp spans where the source's stamps jumped back, so that the
+    sorted samples there mix two timelines; no ground truth is read that touches them.
+    """
 
     t: np.ndarray
     x: np.ndarray
@@ -38,10 +44,26 @@ class OdometryTrack:
     yaw: np.ndarray
     speed: np.ndarray = field(default_factory=lambda: np.zeros(0))
     yaw_rate: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    unreliable: tuple[tuple[float, float], ...] = ()
 
     def covers(self, start: float, end: float, tolerance: float = 1e-6) -> bool:
         return bool(len(self.t)) and self.t[0] - tolerance <= start and \
             end <= self.t[-1] + tolerance
+
+    def unreliable_in(self, start: float, end: float) -> tuple[float, float] | None:
+        """The unreliable span that interpolation over [start, end] would read, if any.
+
+        A span reaches out to the samples on either side of it, since interpolating between
+        such a sample and one inside the span mixes the timelines too.
+        """
+        for low, high in self.unreliable:
+            before = self.t[self.t < low]
+            after = self.t[self.t > high]
+            reach_low = float(before[-1]) if len(before) else low
+            reach_high = float(after[0]) if len(after) else high
+            if start < reach_high and end > reach_low:
+                return low, high
+        return None
 
     def pose_at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         times = np.asarray(times, dtype=float)
@@ -53,7 +75,8 @@ def ego_ground_truth(track: OdometryTrack, stamp: float, offsets: np.ndarray | S
                      ) -> np.ndarray | None:
     """(n, 2) true positions at stamp + offsets in the ego frame at stamp; None if not covered."""
     offsets = np.asarray(offsets, dtype=float)  # type: ignore[assignment]
-    if not track.covers(stamp, stamp + float(offsets.max(initial=0.0))):
+    end = stamp + float(offsets.max(initial=0.0))
+    if not track.covers(stamp, end) or track.unreliable_in(stamp, end) is not None:
         return None
     x0, y0, yaw0 = (float(v[0]) for v in track.pose_at(np.array([stamp])))
     x, y, _ = track.pose_at(stamp + offsets)
@@ -100,18 +123,20 @@ def score_frame(track: OdometryTrack, stamp: float, prediction: Prediction | Non
     """Status (ok | failure | no_gt), failure reason and both L2s of one frame.
 
     `failure` is why there is no plan (from the planner or the runner); a prediction given
-    with a failure is still scored for information, but the frame fails.
+    with a failure is still scored for information, but the frame fails. A no_gt frame says
+    why in no_gt_reason.
     """
     config = config or ScoringConfig()
     horizons = np.asarray(config.horizons, dtype=float)
     last = float(horizons.max())
     result: dict[str, Any] = {'status': 'ok', 'failure': failure, 'l2': None, 'l2_mean': None,
-                              'l2_avg': None, 'l2_mean_avg': None, 'gt': None}
+                              'l2_avg': None, 'l2_mean_avg': None, 'gt': None,
+                              'no_gt_reason': None}
     step_offsets = prediction.offsets if prediction is not None else np.zeros(0)
     gt_offsets = np.union1d(horizons, step_offsets[step_offsets <= last + 1e-9])
     gt = ego_ground_truth(track, stamp, gt_offsets)
     if gt is None:
-        result['status'] = 'no_gt'
+        result.update(status='no_gt', no_gt_reason=no_gt_reason(track, stamp, last))
         return result
     result['gt'] = {'offsets': gt_offsets.tolist(), 'xy': gt.tolist()}
     if prediction is None or len(prediction.offsets) == 0:
@@ -145,6 +170,23 @@ def score_frame(track: OdometryTrack, stamp: float, prediction: Prediction | Non
     elif result['l2_avg'] > config.failure_l2_m:
         result.update(status='failure', failure='l2_above_threshold')
     return result
+
+
+NO_GT_SHORT = 'odometry_short'
+NO_GT_JUMP = 'odometry_jumps_back'
+
+
+def no_gt_reason(track: OdometryTrack, stamp: float, horizon: float) -> str | None:
+    """Why a frame has no ground truth up to stamp + horizon (None when it has).
+
+    odometry_short: the odometry does not cover the window (the bag's start or end);
+    odometry_jumps_back: the window reaches into a span where the stamps jumped back.
+    """
+    if not track.covers(stamp, stamp + horizon):
+        return NO_GT_SHORT
+    if track.unreliable_in(stamp, stamp + horizon) is not None:
+        return NO_GT_JUMP
+    return None
 
 
 PARSE_FAILURE_MARKERS = (*(f.value for f in ParseFailure), 'parse')
@@ -188,6 +230,8 @@ def aggregate(records: Iterable[dict[str, Any]], config: ScoringConfig | None = 
         'parse_failures': sum(is_parse_failure(r.get('failure')) for r in failures),
         'timeouts': sum(str(r.get('failure')) == 'timeout' for r in failures),
         'failure_reasons': _count(str(r.get('failure')) for r in failures),
+        'no_gt_reasons': _count(str(r.get('no_gt_reason') or NO_GT_SHORT)
+                                for r in frames if r.get('status') == 'no_gt'),
         'failure_l2_m': config.failure_l2_m,
         'horizons_s': list(config.horizons),
     }
