@@ -61,26 +61,45 @@ class FrameLog:
         self.close()
 
 
-def read_frames(path: Path, repair: bool = False) -> list[dict[str, Any]]:
-    """The complete records of a frames.jsonl; with repair, a torn last line is cut off."""
+def read_frames(path: Path, repair: bool = False,
+                skipped: list[int] | None = None) -> list[dict[str, Any]]:
+    """The complete records of a frames.jsonl; with repair, a torn last line is cut off.
+
+    A complete line that is not a record (corrupt bytes, not JSON, no integer index) is
+    skipped, never the valid records after it; its line number goes to `skipped` when given.
+    The frame it held is then not done, so --resume replays it again.
+    """
     path = Path(path)
     if not path.exists():
         return []
     data = path.read_bytes()
     records: list[dict[str, Any]] = []
     good = 0
-    for line in data.splitlines(keepends=True):
+    for number, line in enumerate(data.splitlines(keepends=True), start=1):
         if not line.endswith(b'\n'):
-            break
-        try:
-            records.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
+            break   # torn: the writer died inside append()
         good += len(line)
+        record = _record_of(line)
+        if record is None:
+            if skipped is not None:
+                skipped.append(number)
+            continue
+        records.append(record)
     if repair and good < len(data):
         with open(path, 'r+b') as stream:
             stream.truncate(good)
     return records
+
+
+def _record_of(line: bytes) -> dict[str, Any] | None:
+    """A frames.jsonl line as a record, or None when it is not one."""
+    try:
+        record = json.loads(line)
+    except ValueError:   # JSONDecodeError, or bytes that are not UTF-8
+        return None
+    if not isinstance(record, dict) or type(record.get('index')) is not int:
+        return None
+    return record
 
 
 def versions() -> dict[str, Any]:
