@@ -44,24 +44,36 @@ def config_dir() -> Path:
 
 
 def config_path(name: str | os.PathLike[str]) -> Path:
-    """A path given by the user, or else a file of that name in config_dir()."""
+    """A path given by the user, or else a file of that name in config_dir().
+
+    FileNotFoundError (what every caller handles) when there is no such file, saying so when
+    the name is a directory rather than missing.
+    """
     path = Path(name)
     if path.is_file():
         return path
     candidate = config_dir() / path
     if candidate.is_file():
         return candidate
+    if path.is_dir():
+        raise FileNotFoundError(f'config file {str(name)!r} is a directory, not a file')
     raise FileNotFoundError(f'config file {str(name)!r} not found (nor in {config_dir()})')
 
 
 def load_yaml(name: str | os.PathLike[str]) -> Any:
-    """Parse a YAML file from config_path(name); errors name the file."""
+    """Parse a YAML file from config_path(name); every error (unreadable, not UTF-8, not
+    YAML) is a ValueError whose one line names the file."""
     path = config_path(name)
     try:
         with open(path, encoding='utf-8') as stream:
             return yaml.safe_load(stream)
+    except UnicodeDecodeError as exc:
+        raise ValueError(f'{path}: not UTF-8 text (byte {exc.start}: '
+                         f'0x{exc.object[exc.start]:02x})') from exc
     except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML: {exc}') from exc
+        raise ValueError(f'{path}: not valid YAML: {" ".join(str(exc).split())}') from exc
+    except OSError as exc:
+        raise ValueError(f'{path}: cannot be read: {exc.strerror or exc}') from exc
 
 
 DEFAULT_PARAMS_FILE = 'offemma.params.yaml'
