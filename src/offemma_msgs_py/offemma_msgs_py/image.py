@@ -3,6 +3,11 @@
 Works on rclpy messages and rosbags dataclasses alike: only the field values are read.
 Every malformed input raises ImageConversionError with a message that says what is wrong,
 so a node can log it and go on with the next frame.
+
+A node that cannot use a frame passes on a bad-frame image in its place (bad_frame_image:
+0x0 pixels, the frame's header, the reason as its data), so that the next node answers that
+frame at once (as a failure, with the reason) instead of never: converting one raises
+ImageConversionError carrying the upstream reason.
 """
 
 from __future__ import annotations
@@ -42,6 +47,25 @@ _BAYER_TO_RGB = {
 
 SUPPORTED_ENCODINGS = tuple(_ENCODINGS)
 
+#: The encoding of a bad-frame image (no pixels; its data is the reason, UTF-8).
+BAD_FRAME_ENCODING = 'offemma/bad_frame'
+_MAX_REASON_BYTES = 1000
+
+
+def bad_frame_image(types: MsgTypes, header: Any, reason: str) -> Any:
+    """An Image that stands for a frame that could not be used, stamped like it."""
+    data = reason.encode('utf-8')[:_MAX_REASON_BYTES]
+    return types.Image(header=header, height=0, width=0, encoding=BAD_FRAME_ENCODING,
+                       is_bigendian=0, step=0, data=byte_field(types, data))
+
+
+def bad_frame_reason(msg: Any) -> str | None:
+    """Why the frame was bad, for a bad-frame image; None for any other image."""
+    if str(getattr(msg, 'encoding', '')) != BAD_FRAME_ENCODING:
+        return None
+    raw = bytes(memoryview(msg.data).cast('B'))
+    return raw.decode('utf-8', 'replace') or 'bad frame (no reason given)'
+
 
 def image_to_numpy(msg: Any) -> np.ndarray:
     """The pixels of an Image as stored: HxW or HxWxC, native byte order, no colour change.
@@ -50,6 +74,9 @@ def image_to_numpy(msg: Any) -> np.ndarray:
     view into the message buffer.
     """
     encoding = str(msg.encoding)
+    upstream = bad_frame_reason(msg)
+    if upstream is not None:
+        raise ImageConversionError(upstream)
     if encoding not in _ENCODINGS:
         raise ImageConversionError(
             f'unsupported image encoding {encoding!r} '
