@@ -21,7 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import CompressedImage, Image
 
 from offemma_msgs_py.config import load_node_params
-from offemma_msgs_py.image import image_to_numpy, numpy_to_image
+from offemma_msgs_py.image import bad_frame_reason, image_to_numpy, numpy_to_image
 from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.qos import IMAGE_QOS
 from offemma_msgs_py.types import rclpy_types
@@ -195,7 +195,10 @@ def test_raw_and_bayer_frames_then_bad_frames(probe: Probe) -> None:
         assert probe.spin_until(lambda: outputs_for(probe, 15), 10.0,
                                 send(raw_image(15, scene))), 'no output after bad frames'
         check_outputs(probe, 15)
-        assert not any(outputs_for(probe, sec) for sec in (12, 13, 14))
+        for sec in (12, 13, 14):   # a bad frame is passed on as a bad-frame image, no pixels
+            assert probe.spin_until(lambda sec=sec: outputs_for(probe, sec), 5.0), sec
+            assert all(bad_frame_reason(m) for name in ('mask', 'overlay', 'labels')
+                       for m in probe.received[name] if m.header.stamp.sec == sec), sec
     finally:
         code, out = stop_node(proc, signal.SIGINT)
     assert code == 0, out
