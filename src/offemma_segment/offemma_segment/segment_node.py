@@ -7,7 +7,12 @@ publishes, with the camera's header, the colour mask and the overlay (rgb8) and 
 
 Frames never queue up: the subscription callback only keeps the newest message, a worker
 thread segments it, and the frames overwritten meanwhile are counted as dropped. A frame that
-cannot be decoded is logged (throttled), reported on /diagnostics and skipped.
+cannot be decoded (or segmented) is logged (throttled), reported on /diagnostics, and passed
+on as a bad-frame image with its header and the reason (offemma_msgs_py.image), so that the
+planner answers that frame at once as `bad_image` instead of never.
+
+A parameter this node does not have (a typo in a params file or `-p`) is refused at start,
+as offemma-graph refuses the planner's.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from offemma_msgs_py import topics
 from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
 from offemma_msgs_py.image import (
     ImageConversionError,
+    bad_frame_image,
     compressed_to_rgb,
     image_to_rgb,
     numpy_to_image,
@@ -41,6 +47,8 @@ from .stage1 import Stage1Error
 
 NODE_NAME = 'segment_node'
 DIAGNOSTIC_NAME = 'segment_node: VP-Block'
+#: Parameters ROS itself gives every node (or a params file's `/**` section may carry).
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 @dataclass(frozen=True)
@@ -113,6 +121,10 @@ class SegmentNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
+        unknown = unknown_parameters(getattr(self, '_parameter_overrides', {}))
+        if unknown:
+            raise ValueError(f'{NODE_NAME} has no parameter(s) {", ".join(unknown)} '
+                             f'(it has: {", ".join(PARAMETERS)})')
         for name, param in PARAMETERS.items():
             self.declare_parameter(name, param.default, _descriptor(name, param))
         params = {name: self.get_parameter(name).value for name in PARAMETERS}
@@ -174,14 +186,14 @@ class SegmentNode(Node):
             try:
                 self._process(msg)
             except Exception as exc:  # noqa: BLE001 - a bad frame must never stop the worker
-                self._report_bad(f'segmentation failed: {type(exc).__name__}: {exc}')
+                self._report_bad(f'segmentation failed: {type(exc).__name__}: {exc}', msg)
 
     def _process(self, msg: Any) -> None:
         start = time.perf_counter()
         try:
             rgb = self._decode(msg)
         except (ImageConversionError, ValueError, TypeError) as exc:
-            self._report_bad(f'bad camera frame: {exc}')
+            self._report_bad(f'bad camera frame: {exc}', msg)
             return
         result = self.pipeline.segment(rgb)
         header = msg.header
@@ -195,7 +207,8 @@ class SegmentNode(Node):
             self.processed += 1
             self.last_latency_ms = (time.perf_counter() - start) * 1000.0
 
-    def _report_bad(self, message: str) -> None:
+    def _report_bad(self, message: str, msg: Any) -> None:
+        self._pass_on_bad_frame(msg, message)
         now = time.monotonic()
         with self._lock:
             self.bad += 1
@@ -206,8 +219,18 @@ class SegmentNode(Node):
                 self._last_warn_time = now
         if warn:
             self.get_logger().warning(f'{message} (bad frames so far: {self.bad}); '
-                                      'skipped, waiting for the next frame')
+                                      'passed on as a bad frame, waiting for the next one')
         self.publish_diagnostics()
+
+    def _pass_on_bad_frame(self, msg: Any, message: str) -> None:
+        """A bad-frame image on each output, stamped like the frame, saying why."""
+        header = getattr(msg, 'header', None)
+        if header is None:
+            return
+        marker = bad_frame_image(self.types, header, f'{NODE_NAME}: {message}')
+        for publisher in (self.pub_mask, self.pub_overlay, self.pub_labels):
+            if publisher.get_subscription_count() > 0:
+                publisher.publish(marker)
 
     def status(self) -> dict[str, Any]:
         """The diagnostics entry: WARN while a bad frame was seen in the last period."""
@@ -241,6 +264,13 @@ class SegmentNode(Node):
             self._stopping = True
             self._lock.notify_all()
         self.worker.join(timeout=10.0)
+
+
+def unknown_parameters(overrides: dict[str, Any]) -> list[str]:
+    """The names among a node's parameter overrides that it does not have."""
+    return sorted(name for name in overrides
+                  if name not in PARAMETERS and name not in ROS_OWN_PARAMETERS
+                  and not name.startswith('qos_overrides.'))
 
 
 def main(args: list[str] | None = None) -> int:
