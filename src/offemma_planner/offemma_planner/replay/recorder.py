@@ -7,19 +7,65 @@ can be kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default
 rgb8 frame is 6.9 MB), or left out; single-channel label images stay raw, their ids exact.
 Log times are the messages' own (sim) stamps, so inputs and the outputs computed from them
 line up.
+
+The rosbag2 directory is a hidden `.replay-mcap.<pid>.*` beside the destination. One left by
+a replay that was killed (its process is gone) is cleared when the next recorder starts in
+that directory: the .mcap it held (complete chunks up to the kill; `mcap recover` reads it)
+is kept as `<name>.unfinished-<pid>.mcap`, and the directory removed.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 import threading
 from pathlib import Path
 from typing import Any
 
+from offemma_msgs_py.image import BAD_FRAME_ENCODING
+
 IMAGE_MODES = ('jpeg', 'raw', 'none')
-# single-channel images (segmentation label ids) are never JPEG-compressed
+# single-channel images (segmentation label ids) are never JPEG-compressed, nor bad-frame
+# images (no pixels; their data is the reason)
 SINGLE_CHANNEL = ('mono8', '8UC1', 'mono16', '16UC1')
+KEEP_RAW = (*SINGLE_CHANNEL, BAD_FRAME_ENCODING)
+WORKDIR_PREFIX = '.replay-mcap.'
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # someone else's process: alive
+        return True
+    return True
+
+
+def clear_stale_workdirs(destination: Path) -> list[Path]:
+    """Remove the rosbag2 directories that dead replays left beside `destination`, keeping
+    each one's .mcap as `<stem>.unfinished-<pid>.mcap`; returns the files kept."""
+    kept: list[Path] = []
+    parent, stem = Path(destination).parent, Path(destination).stem
+    if not parent.is_dir():
+        return kept
+    for workdir in sorted(parent.glob(WORKDIR_PREFIX + '*')):
+        owner = workdir.name[len(WORKDIR_PREFIX):].split('.', 1)[0]
+        if not workdir.is_dir() or (owner.isdigit() and _alive(int(owner))):
+            continue
+        owner = owner if owner.isdigit() else 'unknown'
+        for produced in sorted(workdir.glob('*/*.mcap')):
+            if produced.stat().st_size == 0:
+                continue
+            target, n = parent / f'{stem}.unfinished-{owner}.mcap', 1
+            while target.exists():
+                n += 1
+                target = parent / f'{stem}.unfinished-{owner}-{n}.mcap'
+            shutil.move(str(produced), target)
+            kept.append(target)
+        shutil.rmtree(workdir, ignore_errors=True)
+    return kept
 
 
 def msgtype_of(msg: Any) -> str:
@@ -41,7 +87,9 @@ class McapRecorder:
         self.path = Path(path)
         self.image_mode = image_mode
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
-        self._workdir = Path(tempfile.mkdtemp(prefix='.replay-mcap.', dir=self.path.parent))
+        self.salvaged = clear_stale_workdirs(self.path)
+        self._workdir = Path(tempfile.mkdtemp(prefix=f'{WORKDIR_PREFIX}{os.getpid()}.',
+                                              dir=self.path.parent))
         self._bagdir = self._workdir / self.path.stem
         self._writer = Writer(self._bagdir, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -57,7 +105,7 @@ class McapRecorder:
         if msgtype == 'sensor_msgs/msg/Image' and self.image_mode != 'raw':
             if self.image_mode == 'none':
                 return
-            if str(msg.encoding) not in SINGLE_CHANNEL:   # label ids must stay exact
+            if str(msg.encoding) not in KEEP_RAW:   # label ids must stay exact
                 msg = _to_jpeg(msg)
                 topic = topic.rstrip('/') + '/compressed'
                 msgtype = 'sensor_msgs/msg/CompressedImage'
