@@ -1,0 +1,557 @@
+"""The plan guard: each chain and the fused path checked against the VP-Block's own labels.
+
+The paper shows the segmentation to the model only as a picture, so a hallucinated plan
+into a tree or a puddle would go out as it is. The guard uses the same labels a second
+time, as a map of the ground: it sweeps the vehicle's footprint along a trajectory in the
+base frame, samples it every `sampling.step_m` metres along the path and at
+`sampling.lateral_points` points across its width, projects the samples onto the image
+through the camera model under a flat-ground assumption, and reads the label under each.
+
+Every sample lands in one of these classes: a legend label (grass, dirt_mud, puddle, ...,
+non_traversable, obstacle), `outside_image` (off the image's sides or top, or behind the
+camera), `beyond_range` (farther than `max_range_m`), or `below_view` (ground nearer than
+the image's bottom edge, or under the vehicle now: this frame cannot see it; it is left out
+of the verdict, because the vehicle saw it in earlier frames as it drove up). Which labels
+are unsafe (and so whether puddles or mud count) and which count as unseen is
+configuration (config/guard.yaml), not code.
+
+A step is unsafe when at least `min_unsafe_samples` of its samples are on unsafe labels;
+else unseen when more than `max_unseen_fraction` of its judged samples are unseen. The
+trajectory is unsafe if any step is, else unseen if any step is, else ok. Without labels the
+verdict is unseen, never ok. Plain numpy, no ROS: the node and the replay share it.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from offemma_msgs_py.config import load_yaml
+from offemma_msgs_py.legend import Legend
+
+from .camera import CameraModel
+from .cot_sc import fuse_cot_sc_result
+from .planner import ChainResult, PlanResult
+from .planner_config import PlannerConfig
+
+DEFAULT_GUARD_FILE = 'guard.yaml'
+
+# Sample classes that are not legend labels; codes after the 256 label ids.
+OUTSIDE_IMAGE, BEYOND_RANGE, BELOW_VIEW = 256, 257, 258
+_CODES = 259
+_PLACE_NAMES = {OUTSIDE_IMAGE: 'outside_image', BEYOND_RANGE: 'beyond_range',
+                BELOW_VIEW: 'below_view'}
+
+
+class Verdict(str, enum.Enum):
+    """What the guard says about one trajectory."""
+
+    OK = 'ok'
+    UNSAFE = 'unsafe'
+    UNSEEN = 'unseen'
+
+
+class GuardMode(str, enum.Enum):
+    """What the planner does with the verdicts (parameter guard.mode)."""
+
+    OFF = 'off'          # no check
+    REPORT = 'report'    # verdicts in the record and diagnostics only
+    CHAINS = 'chains'    # unsafe chains are left out before fusion
+    STOP = 'stop'        # an unsafe fused path is replaced by a stop plan
+
+
+class LabelsError(ValueError):
+    """The labels image cannot be read as this camera's label ids."""
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """config/guard.yaml, checked. Distances in metres."""
+
+    unsafe_labels: tuple[str, ...] = ('non_traversable', 'obstacle')
+    unseen_labels: tuple[str, ...] = ('unknown', 'sky')
+    half_width_m: float = 0.7
+    front_m: float = 0.76
+    margin_m: float = 0.2
+    max_range_m: float = 30.0
+    step_m: float = 0.25
+    lateral_points: int = 7
+    min_unsafe_samples: int = 2
+    max_unseen_fraction: float = 0.5
+    camera_mount: Mapping[str, float] = field(
+        default_factory=lambda: {'x': 0.3, 'y': 0.0, 'z': 0.7, 'pitch': 0.0})
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = 'guard config'
+                     ) -> GuardConfig:
+        """Build from the YAML's tree; a wrong key or value is a ValueError naming it."""
+        known = {'unsafe_labels', 'unseen_labels', 'footprint', 'max_range_m', 'sampling',
+                 'min_unsafe_samples', 'max_unseen_fraction', 'camera_mount'}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'{source}: unknown key(s) {", ".join(unknown)} '
+                             f'(known: {", ".join(sorted(known))})')
+        footprint = _section(data, 'footprint', source)
+        sampling = _section(data, 'sampling', source)
+        mount = _section(data, 'camera_mount', source)
+        default = cls()
+        try:
+            config = cls(
+                unsafe_labels=_names(data.get('unsafe_labels', default.unsafe_labels)),
+                unseen_labels=_names(data.get('unseen_labels', default.unseen_labels)),
+                half_width_m=float(footprint.get('half_width_m', default.half_width_m)),
+                front_m=float(footprint.get('front_m', default.front_m)),
+                margin_m=float(footprint.get('margin_m', default.margin_m)),
+                max_range_m=float(data.get('max_range_m', default.max_range_m)),
+                step_m=float(sampling.get('step_m', default.step_m)),
+                lateral_points=int(sampling.get('lateral_points', default.lateral_points)),
+                min_unsafe_samples=int(data.get('min_unsafe_samples',
+                                                default.min_unsafe_samples)),
+                max_unseen_fraction=float(data.get('max_unseen_fraction',
+                                                   default.max_unseen_fraction)),
+                camera_mount={**default.camera_mount,
+                              **{str(k): float(v) for k, v in mount.items()}})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'{source}: {exc}') from exc
+        config.check(source)
+        return config
+
+    def check(self, source: str = 'guard config') -> None:
+        """Raise ValueError for a value the guard cannot work with."""
+        positive = {'footprint.half_width_m': self.half_width_m,
+                    'max_range_m': self.max_range_m, 'sampling.step_m': self.step_m}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{source}: {name} must be > 0, got {value!r}')
+        for name, value in {'footprint.front_m': self.front_m,
+                            'footprint.margin_m': self.margin_m}.items():
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f'{source}: {name} must be >= 0, got {value!r}')
+        if self.lateral_points < 2:
+            raise ValueError(f'{source}: sampling.lateral_points must be >= 2 (both edges), '
+                             f'got {self.lateral_points}')
+        if self.min_unsafe_samples < 1:
+            raise ValueError(f'{source}: min_unsafe_samples must be >= 1')
+        if not 0.0 <= self.max_unseen_fraction <= 1.0:
+            raise ValueError(f'{source}: max_unseen_fraction must be in [0, 1]')
+        both = sorted(set(self.unsafe_labels) & set(self.unseen_labels))
+        if both:
+            raise ValueError(f'{source}: {", ".join(both)} both unsafe and unseen')
+
+
+def _section(data: Mapping[str, Any], key: str, source: str) -> Mapping[str, Any]:
+    value = data.get(key) or {}
+    if not isinstance(value, Mapping):
+        raise ValueError(f'{source}: {key} must be a mapping, got {value!r}')
+    return value
+
+
+def _names(value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise ValueError(f'expected a list of label names, got {value!r}')
+    return tuple(str(v) for v in value)
+
+
+def load_guard_config(path: str | os.PathLike[str] = DEFAULT_GUARD_FILE) -> GuardConfig:
+    """Read config/guard.yaml (or another file); errors name the file."""
+    data = load_yaml(path) or {}
+    if not isinstance(data, Mapping):
+        raise ValueError(f'{path}: the guard config is a mapping of settings')
+    return GuardConfig.from_mapping(data, source=str(path))
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    """One horizon step: how many footprint samples fell in each class, and its verdict."""
+
+    step: int                      # 1-based, as the plan's points
+    t_s: float                     # time at the end of the step
+    verdict: Verdict
+    classes: dict[str, int]
+
+    def to_record(self) -> dict[str, Any]:
+        return {'step': self.step, 't_s': self.t_s, 'verdict': self.verdict.value,
+                'classes': dict(self.classes)}
+
+
+@dataclass(frozen=True)
+class GuardResult:
+    """The guard's answer for one trajectory. first_unsafe_t_s and _distance_m say when and
+    after how many metres of driving (base_link) the footprint's front reaches unsafe ground."""
+
+    verdict: Verdict
+    reason: str
+    steps: tuple[StepCheck, ...] = ()
+    first_unsafe_step: int | None = None
+    first_unsafe_t_s: float | None = None
+    first_unsafe_distance_m: float | None = None
+    traversable_fraction: float = 0.0
+    seen_fraction: float = 0.0
+
+    @classmethod
+    def unseen(cls, reason: str) -> GuardResult:
+        """The answer where nothing could be checked (no labels, a broken labels image)."""
+        return cls(Verdict.UNSEEN, reason)
+
+    def to_record(self) -> dict[str, Any]:
+        return {'verdict': self.verdict.value, 'reason': self.reason,
+                'first_unsafe_step': self.first_unsafe_step,
+                'first_unsafe_t_s': self.first_unsafe_t_s,
+                'first_unsafe_distance_m': self.first_unsafe_distance_m,
+                'traversable_fraction': self.traversable_fraction,
+                'seen_fraction': self.seen_fraction,
+                'steps': [s.to_record() for s in self.steps]}
+
+
+@dataclass(frozen=True)
+class FootprintSamples:
+    """The swept footprint of one trajectory: (m, k, 2) ground points in the base frame
+    (m along the path, k across it), the path distance s of each row, and the base_link
+    distance driven when the footprint's front reaches that row."""
+
+    points: np.ndarray
+    s: np.ndarray
+    base_distance: np.ndarray
+    step: np.ndarray               # 0-based step index of each row
+    t_s: np.ndarray                # time of each row
+
+
+class PlanGuard:
+    """Checks trajectories against a labels image, with one config and one legend."""
+
+    def __init__(self, config: GuardConfig, legend: Legend) -> None:
+        self.config = config
+        self.legend = legend
+        names = [f'id_{i}' for i in range(256)] + ['', '', '']
+        for label in legend.labels:
+            names[label.id] = label.name
+        for code, name in _PLACE_NAMES.items():
+            names[code] = name
+        self._names = names
+        known = {label.name for label in legend.labels}
+        for key, wanted in (('unsafe_labels', config.unsafe_labels),
+                            ('unseen_labels', config.unseen_labels)):
+            missing = sorted(set(wanted) - known)
+            if missing:
+                raise ValueError(f'guard config {key}: {", ".join(missing)} not in the legend '
+                                 f'(have: {", ".join(sorted(known))})')
+        # Lookup tables over the codes: which are unsafe, unseen, judged, traversable.
+        self._unsafe = np.zeros(_CODES, dtype=bool)
+        self._unseen = np.zeros(_CODES, dtype=bool)
+        self._traversable = np.zeros(_CODES, dtype=bool)
+        self._unseen[:256] = True            # ids the legend does not have
+        for label in legend.labels:
+            self._unseen[label.id] = label.name in config.unseen_labels
+            self._unsafe[label.id] = label.name in config.unsafe_labels
+            self._traversable[label.id] = label.group == 'traversable'
+        self._unseen[[OUTSIDE_IMAGE, BEYOND_RANGE]] = True
+        self._judged = np.ones(_CODES, dtype=bool)
+        self._judged[BELOW_VIEW] = False
+        self._seen = self._judged & ~self._unseen
+        half = config.half_width_m + config.margin_m
+        self._lateral = np.linspace(-half, half, config.lateral_points)
+
+    def camera_for(self, labels: np.ndarray) -> CameraModel:
+        """The RELLIS camera scaled to the labels' size, on the configured mount (for when
+        no camera_info is at hand)."""
+        height, width = np.asarray(labels).shape[:2]
+        return CameraModel.from_mount(self.config.camera_mount,
+                                      CameraModel.rellis(int(width), int(height)))
+
+    def footprint(self, trajectory: np.ndarray, dt_s: float) -> FootprintSamples:
+        """Sweep the footprint along the (n, 2) path from the base_link origin."""
+        cfg = self.config
+        xy = np.asarray(trajectory, dtype=float).reshape(-1, 2)
+        path = np.vstack([np.zeros((1, 2)), xy])
+        seg = np.diff(path, axis=0)
+        seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        moving = seg_len > 1e-9
+        # A segment with no length keeps the heading before it (0 at the start).
+        last = np.maximum.accumulate(np.where(moving, np.arange(len(seg)), -1))
+        raw = np.arctan2(seg[:, 1], seg[:, 0])
+        heading = np.where(last >= 0, raw[np.maximum(last, 0)], 0.0)
+        front = cfg.front_m + cfg.margin_m
+        end = cum[-1] + front
+        s = np.arange(0.0, end + 1e-9, cfg.step_m)
+        if s[-1] < end - 1e-9:
+            s = np.append(s, end)
+        j = np.clip(np.searchsorted(cum, s, side='right') - 1, 0, len(seg) - 1)
+        cos_h, sin_h = np.cos(heading[j]), np.sin(heading[j])
+        along = s - cum[j]
+        cx = path[j, 0] + along * cos_h
+        cy = path[j, 1] + along * sin_h
+        points = np.stack([cx[:, None] - self._lateral[None, :] * sin_h[:, None],
+                           cy[:, None] + self._lateral[None, :] * cos_h[:, None]], axis=-1)
+        base = np.maximum(s - front, 0.0)
+        step = np.clip(np.searchsorted(cum[1:], base - 1e-9, side='left'), 0, len(xy) - 1)
+        times = np.arange(len(path), dtype=float) * dt_s
+        t_s = np.interp(base, cum, times) if cum[-1] > 0 else np.zeros_like(base)
+        return FootprintSamples(points=points, s=s, base_distance=base, step=step, t_s=t_s)
+
+    def sample_codes(self, labels: np.ndarray, camera: CameraModel,
+                     samples: FootprintSamples) -> np.ndarray:
+        """(m, k) class code of every sample: its label id, or OUTSIDE_IMAGE, BEYOND_RANGE,
+        BELOW_VIEW."""
+        m, k = samples.points.shape[:2]
+        flat = samples.points.reshape(-1, 2)
+        uv, in_front = camera.project(np.column_stack([flat, np.zeros(len(flat))]))
+        col = np.floor(uv[:, 0])
+        row = np.floor(uv[:, 1])
+        height, width = labels.shape
+        in_cols = (col >= 0) & (col < width)
+        inside = in_front & in_cols & (row >= 0) & (row < height)
+        near_row = np.repeat(samples.s < self.config.front_m + self.config.margin_m, k)
+        below = (in_front & (row >= height)) | (~in_front & near_row)
+        in_range = np.hypot(flat[:, 0], flat[:, 1]) <= self.config.max_range_m
+        codes = np.full(len(flat), OUTSIDE_IMAGE, dtype=np.int64)
+        seen = inside & in_range
+        rows = np.where(seen, row, 0).astype(np.intp)
+        cols = np.where(seen, col, 0).astype(np.intp)
+        codes[seen] = labels[rows[seen], cols[seen]]
+        codes[inside & ~in_range] = BEYOND_RANGE
+        codes[below] = BELOW_VIEW
+        return codes.reshape(m, k)
+
+    def check(self, labels: np.ndarray | None, camera: CameraModel | None,
+              trajectory: np.ndarray | None, dt_s: float = 1.0) -> GuardResult:
+        """The guard's verdict on one (n, 2) trajectory. Raises LabelsError for a labels
+        image that is not an HxW integer array of this camera's size; no labels (None)
+        gives unseen."""
+        if trajectory is None:
+            return GuardResult.unseen('no trajectory')
+        if labels is None:
+            return GuardResult.unseen('no labels for this frame')
+        labels = check_labels(labels, camera)
+        camera = camera if camera is not None else self.camera_for(labels)
+        xy = np.asarray(trajectory, dtype=float).reshape(-1, 2)
+        if len(xy) == 0:
+            return GuardResult.unseen('empty trajectory')
+        if not np.all(np.isfinite(xy)):
+            return GuardResult.unseen('trajectory not finite')
+        samples = self.footprint(xy, dt_s)
+        codes = self.sample_codes(labels, camera, samples)
+        return self._judge(codes, samples, len(xy), dt_s)
+
+    def _judge(self, codes: np.ndarray, samples: FootprintSamples, n: int,
+               dt_s: float) -> GuardResult:
+        cfg = self.config
+        k = codes.shape[1]
+        steps_of = np.repeat(samples.step, k)
+        counts = np.bincount(steps_of * _CODES + codes.ravel(),
+                             minlength=n * _CODES).reshape(n, _CODES)
+        unsafe = counts @ self._unsafe.astype(np.int64)
+        judged = counts @ self._judged.astype(np.int64)
+        unseen = counts @ self._unseen.astype(np.int64)
+        unseen_fraction = unseen / np.maximum(judged, 1)
+        step_unsafe = unsafe >= cfg.min_unsafe_samples
+        step_unseen = ~step_unsafe & (unseen_fraction > cfg.max_unseen_fraction)
+        steps = []
+        for i in range(n):
+            present = np.flatnonzero(counts[i])
+            verdict = (Verdict.UNSAFE if step_unsafe[i] else
+                       Verdict.UNSEEN if step_unseen[i] else Verdict.OK)
+            steps.append(StepCheck(step=i + 1, t_s=round((i + 1) * dt_s, 6), verdict=verdict,
+                                   classes={self._names[c]: int(counts[i, c])
+                                            for c in present}))
+        total = counts.sum(axis=0)
+        seen = int(total @ self._seen.astype(np.int64))
+        judged_all = int(total @ self._judged.astype(np.int64))
+        traversable = float(total @ (self._traversable & self._seen).astype(np.int64))
+        traversable_fraction = round(traversable / seen, 4) if seen else 0.0
+        seen_fraction = round(seen / judged_all, 4) if judged_all else 0.0
+        if step_unsafe.any():
+            first = int(np.argmax(step_unsafe))
+            # The first row of that step whose samples touch unsafe ground.
+            row_unsafe = self._unsafe[codes].any(axis=1) & (samples.step == first)
+            row = int(np.argmax(row_unsafe)) if row_unsafe.any() else int(
+                np.argmax(samples.step == first))
+            t_s = round(float(samples.t_s[row]), 3)
+            distance = round(float(samples.base_distance[row]), 3)
+            what = self._top(counts[first], self._unsafe)
+            reason = (f'{what} under the footprint in step {first + 1} '
+                      f'(front reaches it at t {t_s:.1f} s, after {distance:.1f} m)')
+            return GuardResult(Verdict.UNSAFE, reason, tuple(steps), first + 1, t_s, distance,
+                               traversable_fraction, seen_fraction)
+        if step_unseen.any():
+            which = [int(i) + 1 for i in np.flatnonzero(step_unseen)]
+            what = self._top(total, self._unseen)
+            reason = (f'step{"s" if len(which) > 1 else ""} {_spans(which)} not seen '
+                      f'({what}); {seen_fraction:.0%} of the footprint seen')
+            return GuardResult(Verdict.UNSEEN, reason, tuple(steps), None, None, None,
+                               traversable_fraction, seen_fraction)
+        if seen == 0:
+            reason = 'clear: the whole footprint is below the view (nothing ahead to check)'
+        else:
+            what = self._top(total, self._traversable & self._seen) or 'no traversable ground'
+            reason = f'clear: {traversable_fraction:.0%} traversable ({what})'
+        return GuardResult(Verdict.OK, reason, tuple(steps), None, None, None,
+                           traversable_fraction, seen_fraction)
+
+    def _top(self, counts: np.ndarray, mask: np.ndarray, most: int = 3) -> str:
+        """'obstacle 12, non_traversable 3': the classes of mask in counts, most first."""
+        codes = [int(c) for c in np.flatnonzero(mask & (counts > 0))]
+        codes.sort(key=lambda c: -int(counts[c]))
+        return ', '.join(f'{self._names[c]} {int(counts[c])}' for c in codes[:most])
+
+
+def check_labels(labels: Any, camera: CameraModel | None = None) -> np.ndarray:
+    """labels as an HxW array of label ids; LabelsError (one line) when it is not one."""
+    array = np.asarray(labels)
+    if array.ndim == 3 and array.shape[2] == 1:
+        array = array[..., 0]
+    if array.ndim != 2 or array.size == 0:
+        raise LabelsError(f'labels must be an HxW image of label ids, got shape {array.shape}')
+    if not np.issubdtype(array.dtype, np.integer):
+        raise LabelsError(f'labels must hold integer label ids, got {array.dtype}')
+    if camera is not None and array.shape != (camera.height, camera.width):
+        raise LabelsError(f'labels are {array.shape[1]}x{array.shape[0]}, the camera is '
+                          f'{camera.width}x{camera.height}')
+    if array.dtype != np.uint8:
+        if array.min() < 0 or array.max() > 255:
+            raise LabelsError('labels must be label ids 0-255')
+        array = array.astype(np.uint8)
+    return array
+
+
+def _spans(numbers: Sequence[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5'."""
+    spans: list[str] = []
+    start = prev = numbers[0]
+    for n in [*numbers[1:], None]:
+        if n is not None and n == prev + 1:
+            prev = n
+            continue
+        spans.append(str(start) if start == prev else f'{start}-{prev}')
+        if n is not None:
+            start = prev = n
+    return ', '.join(spans)
+
+
+@dataclass(frozen=True)
+class GuardedPlan:
+    """A plan after the guard: what to publish, and the verdicts that decided it.
+
+    action: 'none', 'chains_dropped' (some chains left out before fusion) or 'stop' (the
+    published path is the stop plan). fused: the verdict on the fused path the model's
+    (safe) chains gave, None where there was none.
+    """
+
+    plan: PlanResult
+    mode: GuardMode
+    chains: tuple[GuardResult | None, ...] = ()
+    fused: GuardResult | None = None
+    action: str = 'none'
+    dropped: tuple[int, ...] = ()
+    labels_error: str | None = None
+    elapsed_ms: float = 0.0
+
+    @property
+    def verdict(self) -> Verdict | None:
+        """The frame's verdict (on the fused path); None with the guard off."""
+        if self.mode is GuardMode.OFF:
+            return None
+        return self.fused.verdict if self.fused is not None else Verdict.UNSEEN
+
+    @property
+    def stopped(self) -> bool:
+        return self.action == 'stop'
+
+    def to_record(self) -> dict[str, Any]:
+        """The `guard` field of the reasoning record."""
+        return {'mode': self.mode.value,
+                'verdict': self.verdict.value if self.verdict is not None else None,
+                'action': self.action, 'dropped_chains': list(self.dropped),
+                'labels_error': self.labels_error,
+                'fused': self.fused.to_record() if self.fused is not None else None,
+                'chains': [c.to_record() if c is not None else None for c in self.chains],
+                'elapsed_ms': round(self.elapsed_ms, 3)}
+
+
+def stop_plan(plan: PlanResult, steps: int) -> PlanResult:
+    """plan with its path replaced by standing still: every point at the origin (zero
+    speed), so that a controller that follows the path stops."""
+    return replace(plan, trajectory=np.zeros((steps, 2)), failure=None)
+
+
+def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
+               labels: np.ndarray | None, camera: CameraModel | None,
+               config: PlannerConfig) -> GuardedPlan:
+    """Apply the guard to a planned frame as `mode` says; never raises.
+
+    chains: the unsafe chains are left out and the rest fused again by the planner's rule,
+    so the consensus is taken among safe answers; none left: the stop plan. stop: an unsafe
+    fused path becomes the stop plan. A frame that had no plan stays without one.
+    """
+    mode = GuardMode(mode)
+    if mode is GuardMode.OFF:
+        return GuardedPlan(plan, mode)
+    start = time.perf_counter()
+    labels_error = None
+    if labels is not None:
+        try:
+            labels = check_labels(labels, camera)
+        except LabelsError as exc:
+            labels_error, labels = str(exc), None
+    if labels is not None and camera is None:
+        camera = guard.camera_for(labels)
+    dt = plan.dt_s
+
+    def check(trajectory: np.ndarray | None) -> GuardResult | None:
+        if trajectory is None:
+            return None
+        if labels_error is not None:
+            return GuardResult.unseen(f'bad labels image: {labels_error}')
+        return guard.check(labels, camera, trajectory, dt)
+
+    chains = tuple(check(c.trajectory) for c in plan.chains)
+    fused = check(plan.trajectory)
+    action = 'none'
+    dropped: tuple[int, ...] = ()
+    published = plan
+    if plan.trajectory is not None and mode is GuardMode.CHAINS:
+        dropped = tuple(c.index for c, r in zip(plan.chains, chains, strict=True)
+                        if r is not None and r.verdict is Verdict.UNSAFE)
+        if dropped:
+            published, fused = _refuse(plan, dropped, config), None
+            if published.trajectory is None:
+                action, published = 'stop', stop_plan(published, config.horizon_steps)
+            else:
+                action, fused = 'chains_dropped', check(published.trajectory)
+    elif mode is GuardMode.STOP and fused is not None and fused.verdict is Verdict.UNSAFE:
+        action, published = 'stop', stop_plan(plan, config.horizon_steps)
+    elapsed = (time.perf_counter() - start) * 1e3
+    published = replace(published, timings_ms={**published.timings_ms, 'guard': elapsed})
+    return GuardedPlan(published, mode, chains, fused, action, dropped, labels_error, elapsed)
+
+
+def _refuse(plan: PlanResult, dropped: Sequence[int], config: PlannerConfig) -> PlanResult:
+    """plan fused again without the dropped chains (trajectory None when none is left)."""
+    safe = [c for c in plan.chains if c.trajectory is not None and c.index not in dropped]
+    marks: dict[int, tuple[bool, float]] = {c.index: (False, 0.0) for c in plan.chains}
+    fused: np.ndarray | None = None
+    if len(safe) > 1 and config.method == 'cot-sc':
+        fusion = fuse_cot_sc_result([c.trajectory for c in safe],  # type: ignore[misc]
+                                    config.fusion_rule, config.fusion_eps, config.fusion_mad_k)
+        fused = fusion.trajectory
+        for chain, kept, fraction in zip(safe, fusion.chain_kept, fusion.kept_fraction,
+                                         strict=True):
+            marks[chain.index] = (kept, fraction)
+    elif safe:
+        fused = safe[0].trajectory
+        marks[safe[0].index] = (True, 1.0)
+    chains: list[ChainResult] = [replace(c, kept=marks[c.index][0],
+                                         kept_fraction=marks[c.index][1]) for c in plan.chains]
+    return replace(plan, trajectory=fused, chains=chains)
+
+
+__all__ = ['DEFAULT_GUARD_FILE', 'FootprintSamples', 'GuardConfig', 'GuardMode', 'GuardResult',
+           'GuardedPlan', 'LabelsError', 'PlanGuard', 'StepCheck', 'Verdict', 'check_labels',
+           'guard_plan', 'load_guard_config', 'stop_plan']
