@@ -9,7 +9,6 @@ raises a ValueError naming the parameter for anything it cannot accept.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
@@ -17,10 +16,11 @@ from typing import Any, NamedTuple
 
 from offemma_msgs_py import topics
 
+from .backends import KNOWN_BACKENDS, parse_extra_body
 from .cot_sc import FUSION_RULES
 
 METHODS = ('zero-shot', 'cot', 'cot-sc', 'openemma', 'lightemma')
-BACKENDS = ('transformers', 'openai', 'kinematic', 'recorded')
+BACKENDS = KNOWN_BACKENDS
 VISUAL_PROMPTS = ('overlay', 'mask', 'raw', 'none')
 DTYPES = ('auto', 'bfloat16', 'float16', 'float32')
 
@@ -36,85 +36,6 @@ class ParameterSpec(NamedTuple):
 
 def _choices(values: tuple[str, ...]) -> str:
     return ' | '.join(values)
-
-
-PLANNER_PARAMETERS: list[ParameterSpec] = [
-    ParameterSpec('visual_prompt', 'overlay',
-                  f'Image given to the model: {_choices(VISUAL_PROMPTS)} (overlay: camera '
-                  'image blended with the label colours; mask: the colour mask alone; raw: '
-                  'the camera image without VP; none: text only)', None),
-    ParameterSpec('odometry_topic', topics.ODOMETRY,
-                  'nav_msgs/Odometry topic of the ego history', None),
-    ParameterSpec('base_frame', topics.BASE_FRAME, 'frame_id of the published Path', None),
-    ParameterSpec('history.step_s', 1.0, 'Seconds between ego-history samples', (0.05, 10.0)),
-    ParameterSpec('history.steps', 5, 'Number of ego-history samples (the last at the stamp)',
-                  (1, 60)),
-    ParameterSpec('history.min_speed_mps', 0.3,
-                  'Below this speed (m/s) the history curvature is taken as 0', (0.0, 10.0)),
-    ParameterSpec('history.wait_s', 0.5,
-                  'How long a frame waits for odometry to cover its stamp (s)', (0.0, 10.0)),
-    ParameterSpec('history.buffer_s', 30.0, 'Seconds of odometry kept', (1.0, 3600.0)),
-    ParameterSpec('method', 'cot-sc',
-                  f'Planning method: {_choices(METHODS)} (cot and zero-shot sample 1 chain)',
-                  None),
-    ParameterSpec('samples', 5, 'N chains sampled per frame for cot-sc', (1, 64)),
-    ParameterSpec('fusion.rule', 'sigma',
-                  'COT-SC fusion: sigma (paper eq. 6-10; a plain mean for N <= 5) | robust '
-                  '(drops chains far from the median chain by MAD)', None),
-    ParameterSpec('fusion.eps', 0.01, 'epsilon of the 2 sigma + eps test (m)', (0.0, 100.0)),
-    ParameterSpec('fusion.mad_k', 3.0, 'robust rule: MADs beyond the median distance that '
-                  'drop a chain', (0.1, 100.0)),
-    ParameterSpec('horizon.steps', 5, 'Number of (v, c) actions the model outputs', (1, 60)),
-    ParameterSpec('horizon.dt_s', 1.0, 'Seconds each action holds', (0.05, 10.0)),
-    ParameterSpec('prompts_file', 'prompts/offroad.yaml',
-                  'Prompt templates (a path, or relative to the config directory)', None),
-    ParameterSpec('legend_file', 'legend.yaml',
-                  'Colour legend explained to the model (same file as the segmenter)', None),
-    ParameterSpec('limits.max_speed_mps', 15.0,
-                  'A parsed speed above this fails the chain (m/s)', (-100.0, 100.0)),
-    ParameterSpec('limits.min_speed_mps', -3.0,
-                  'A parsed speed below this fails the chain (m/s; negative = reverse)',
-                  (-100.0, 100.0)),
-    ParameterSpec('limits.max_abs_curvature', 1.0,
-                  'A parsed |curvature| above this fails the chain (1/m)', (0.001, 100.0)),
-    ParameterSpec('backend', 'kinematic', f'Model backend: {_choices(BACKENDS)}', None),
-    ParameterSpec('model', 'Qwen/Qwen2.5-VL-7B-Instruct',
-                  'Model id or local directory (transformers), or served model name (openai)',
-                  None),
-    ParameterSpec('generation.max_new_tokens', 512, 'Tokens generated per chain', (1, 32768)),
-    ParameterSpec('generation.temperature', 0.7, 'Sampling temperature (0: greedy)',
-                  (0.0, 5.0)),
-    ParameterSpec('generation.top_p', 0.9, 'Nucleus sampling top-p', (0.0, 1.0)),
-    ParameterSpec('generation.seed', 0, 'Random seed of the sampling', (0, 2**31 - 1)),
-    ParameterSpec('transformers.dtype', 'auto', f'Weights dtype: {_choices(DTYPES)}', None),
-    ParameterSpec('transformers.device_map', 'auto',
-                  'transformers device_map: auto | cpu | cuda | cuda:N', None),
-    ParameterSpec('transformers.attn_implementation', 'sdpa',
-                  'Attention implementation (sdpa | eager | flash_attention_2)', None),
-    ParameterSpec('transformers.max_image_pixels', 1003520,
-                  'Images are resized to at most this many pixels', (3136, 100_000_000)),
-    ParameterSpec('openai.base_url', 'http://127.0.0.1:8000/v1',
-                  'OpenAI-compatible server base URL', None),
-    ParameterSpec('openai.api_key_env', 'OPENAI_API_KEY',
-                  'Name of the environment variable holding the API key (never the key)', None),
-    ParameterSpec('openai.timeout_s', 60.0, 'HTTP timeout per request (s)', (0.1, 3600.0)),
-    ParameterSpec('openai.retries', 2, 'Retries of a failed request', (0, 20)),
-    ParameterSpec('openai.use_n', True,
-                  'Ask for n choices in one request; else concurrent requests', None),
-    ParameterSpec('openai.extra_body', '',
-                  'JSON object merged into every request body, e.g. {"top_k": 0} so that '
-                  "sampled chains differ on servers that apply a checkpoint's top_k=1; '' = none",
-                  None),
-    ParameterSpec('record.path', '', "JSONL file recording every reply; '' = off", None),
-    ParameterSpec('recorded.path', '', 'JSONL of replies to replay (backend: recorded)', None),
-]
-
-_SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
-#: Parameters every rclpy node has besides its own, which are not the planner's business.
-ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
-_CHOICES = {'visual_prompt': VISUAL_PROMPTS, 'method': METHODS,
-            'fusion.rule': FUSION_RULES, 'backend': BACKENDS,
-            'transformers.dtype': DTYPES}
 
 
 def _field_name(param: str) -> str:
@@ -214,8 +135,89 @@ class PlannerConfig:
         return cls(**values)
 
 
+#: The defaults, written once: PlannerConfig's field defaults.
+_DEFAULTS = {f.name: f.default for f in fields(PlannerConfig)}
+
+
+def _spec(name: str, description: str, value_range: tuple[float, float] | None = None
+          ) -> ParameterSpec:
+    """A parameter whose default is PlannerConfig's field of the same name."""
+    return ParameterSpec(name, _DEFAULTS[_field_name(name)], description, value_range)
+
+
+PLANNER_PARAMETERS: list[ParameterSpec] = [
+    _spec('visual_prompt', f'Image given to the model: {_choices(VISUAL_PROMPTS)} (overlay: camera '
+          'image blended with the label colours; mask: the colour mask alone; raw: '
+          'the camera image without VP; none: text only)'),
+    _spec('odometry_topic', 'nav_msgs/Odometry topic of the ego history'),
+    _spec('base_frame', 'frame_id of the published Path'),
+    _spec('history.step_s', 'Seconds between ego-history samples', (0.05, 10.0)),
+    _spec('history.steps', 'Number of ego-history samples (the last at the stamp)', (1, 60)),
+    _spec('history.min_speed_mps', 'Below this speed (m/s) the history curvature is taken as 0',
+          (0.0, 10.0)),
+    _spec('history.wait_s', 'How long a frame waits for odometry to cover its stamp (s)',
+          (0.0, 10.0)),
+    _spec('history.buffer_s', 'Seconds of odometry kept', (1.0, 3600.0)),
+    _spec('method', f'Planning method: {_choices(METHODS)} (cot and zero-shot sample 1 chain)'),
+    _spec('samples', 'N chains sampled per frame for cot-sc', (1, 64)),
+    _spec('fusion.rule', 'COT-SC fusion: sigma (paper eq. 6-10; a plain mean for N <= 5) | '
+          'robust (drops chains far from the median chain by MAD)'),
+    _spec('fusion.eps', 'epsilon of the 2 sigma + eps test (m)', (0.0, 100.0)),
+    _spec('fusion.mad_k', 'robust rule: MADs beyond the median distance that '
+          'drop a chain', (0.1, 100.0)),
+    _spec('horizon.steps', 'Number of (v, c) actions the model outputs', (1, 60)),
+    _spec('horizon.dt_s', 'Seconds each action holds', (0.05, 10.0)),
+    _spec('prompts_file', 'Prompt templates (a path, or relative to the config directory)'),
+    _spec('legend_file', 'Colour legend explained to the model (same file as the segmenter)'),
+    _spec('limits.max_speed_mps', 'A parsed speed above this fails the chain (m/s)',
+          (-100.0, 100.0)),
+    _spec('limits.min_speed_mps',
+          'A parsed speed below this fails the chain (m/s; negative = reverse)', (-100.0, 100.0)),
+    _spec('limits.max_abs_curvature', 'A parsed |curvature| above this fails the chain (1/m)',
+          (0.001, 100.0)),
+    _spec('backend', f'Model backend: {_choices(BACKENDS)}'),
+    _spec('model', 'Model id or local directory (transformers), or served model name (openai)'),
+    _spec('generation.max_new_tokens', 'Tokens generated per chain', (1, 32768)),
+    _spec('generation.temperature', 'Sampling temperature (0: greedy)', (0.0, 5.0)),
+    _spec('generation.top_p', 'Nucleus sampling top-p', (0.0, 1.0)),
+    _spec('generation.seed', 'Random seed of the sampling', (0, 2**31 - 1)),
+    _spec('transformers.dtype', f'Weights dtype: {_choices(DTYPES)}'),
+    _spec('transformers.device_map', 'transformers device_map: auto | cpu | cuda | cuda:N'),
+    _spec('transformers.attn_implementation',
+          'Attention implementation (sdpa | eager | flash_attention_2)'),
+    _spec('transformers.max_image_pixels', 'Images are resized to at most this many pixels',
+          (3136, 100_000_000)),
+    _spec('openai.base_url', 'OpenAI-compatible server base URL'),
+    _spec('openai.api_key_env',
+          'Name of the environment variable holding the API key (never the key)'),
+    _spec('openai.timeout_s', 'HTTP timeout per request (s)', (0.1, 3600.0)),
+    _spec('openai.retries', 'Retries of a failed request', (0, 20)),
+    _spec('openai.use_n', 'Ask for n choices in one request; else concurrent requests'),
+    _spec('openai.extra_body',
+          'JSON object merged into every request body, e.g. {"top_k": 0} so that '
+          "sampled chains differ on servers that apply a checkpoint's top_k=1; '' = none"),
+    _spec('record.path', "JSONL file recording every reply; '' = off"),
+    _spec('recorded.path', 'JSONL of replies to replay (backend: recorded)'),
+]
+
+_SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
+#: Parameters every rclpy node has besides its own, which are not the planner's business.
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+_CHOICES = {'visual_prompt': VISUAL_PROMPTS, 'method': METHODS,
+            'fusion.rule': FUSION_RULES, 'backend': BACKENDS,
+            'transformers.dtype': DTYPES}
+
+
 # Every field has a spec and the other way round (checked at import, so they never drift).
 assert [f.name for f in fields(PlannerConfig)] == [_field_name(s.name) for s in PLANNER_PARAMETERS]
+
+
+def declared_value(default: Any, value: Any) -> Any:
+    """An integer given for a float parameter, as that float (a params file's `wait_s: 1`
+    means 1.0, which ROS would refuse); any other value unchanged."""
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
 
 
 def _coerce(spec: ParameterSpec, value: Any) -> Any:
@@ -232,7 +234,7 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
     if expected is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f'parameter {spec.name} must be a number, got {value!r}')
-        return float(value)
+        return declared_value(spec.default, value)
     if not isinstance(value, str):
         raise ValueError(f'parameter {spec.name} must be a string, got {value!r}')
     return value
@@ -256,17 +258,3 @@ def _check(spec: ParameterSpec, value: Any) -> None:
     # (what ROS declares) must start at 0.
     if spec.name == 'generation.top_p' and value <= 0:
         raise ValueError(f'parameter {spec.name} must be positive, got {value!r}')
-
-
-def parse_extra_body(text: str) -> dict[str, Any] | None:
-    """The openai.extra_body parameter as a dict (None when empty); ValueError when it is not
-    a JSON object. JSON is parsed, never evaluated."""
-    if not text:
-        return None
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f'parameter openai.extra_body is not JSON: {exc}') from exc
-    if not isinstance(value, dict):
-        raise ValueError('parameter openai.extra_body must be a JSON object')
-    return value

@@ -13,9 +13,12 @@ A thin ROS adapter around offemma_planner.planner.Planner:
 - publishes the fused nav_msgs/Path (stamped with the image stamp, in base_frame), the
   chains as a MarkerArray, a reasoning record for every frame it handles (planned, failed
   or skipped: trajectory null and `failure` says why), and /diagnostics once a second;
-- resets its buffers when time jumps back (/clock with use_sim_time, or input stamps);
+- resets its buffers when time jumps back (/clock with use_sim_time, or input stamps;
+  timeline.TimelineGuard decides);
 - rebuilds the planner when a parameter is set at run time (refusing values the planner
   rejects; topic parameters are read-only).
+
+The bookkeeping is node_stats.NodeStats; the node feeds it under its lock.
 """
 
 from __future__ import annotations
@@ -23,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from collections import Counter
 from dataclasses import dataclass
 from typing import Any
 
@@ -38,7 +40,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
-from visualization_msgs.msg import Marker, MarkerArray
+from visualization_msgs.msg import MarkerArray
 
 from offemma_msgs_py import (
     encode_reasoning,
@@ -49,40 +51,33 @@ from offemma_msgs_py import (
     topics,
     trajectory_to_path,
 )
-from offemma_msgs_py.diagnostics import OK, STALE, WARN, make_diagnostic_array
+from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
+from .chain_markers import chain_markers
 from .history import EgoHistory, OdometryBuffer
-from .node_params import (
-    READ_ONLY_PARAMETERS,
-    needs_new_backend,
-    planner_node_parameters,
-)
+from .node_params import READ_ONLY_PARAMETERS, needs_new_backend, planner_node_parameters
+from .node_stats import NodeStats, input_status
 from .planner import Planner, PlanResult
 from .planner_config import (
     PLANNER_PARAMETERS,
     ROS_OWN_PARAMETERS,
     ParameterSpec,
     PlannerConfig,
+    declared_value,
 )
+from .timeline import Source, TimelineGuard
 
 NODE_NAME = 'planner_node'
 READY_MESSAGE = 'planner_node ready'
-
-#: After /clock jumps back, messages stamped ahead of the new clock are taken for
-#: stragglers of the previous run for this long (s, wall time).
-STRAGGLER_WINDOW_S = 2.0
 
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 _PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
-
-_CHAIN_COLOURS = ((0.9, 0.3, 0.1), (0.1, 0.6, 0.9), (0.2, 0.8, 0.2), (0.9, 0.8, 0.1),
-                  (0.7, 0.3, 0.9), (0.1, 0.9, 0.8), (0.9, 0.4, 0.7), (0.5, 0.5, 0.5))
 
 
 @dataclass
@@ -95,9 +90,17 @@ class Frame:
     epoch: int           # the time-jump epoch it belongs to
 
 
-def _newest(stamp: float, newest: float | None) -> float:
-    """The newer of a stamp and the newest one so far (None: none yet)."""
-    return stamp if newest is None else max(stamp, newest)
+#: A frame's ego history, or why it has none (a skip reason and its detail).
+_History = EgoHistory | tuple[str, str]
+
+
+@dataclass(frozen=True)
+class _StagedPlanner:
+    """What the on-set callback built for values that post-set then applies."""
+
+    planner: Planner
+    new_backend: bool
+    changed: frozenset[str]
 
 
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -117,34 +120,25 @@ class PlannerNode(Node):
         config = PlannerConfig.from_params(self._planner_params())
         self._planner = Planner(config, make_backend(config))
         self._retired: list[Planner] = []
+        self._staged: _StagedPlanner | None = None
 
+        # One lock for everything the callbacks and the worker share; the worker waits on it.
         self._cond = threading.Condition()
         self._stopping = False
         self._pending: Frame | None = None
-        self._epoch = 0
         self._odometry = OdometryBuffer(config.history_buffer_s)
-        self._newest_odom_stamp: float | None = None
-        self._newest_image_stamp: float | None = None
-        self._newest_clock: float | None = None
-        self._stragglers_until = 0.0
-        self._last_published_stamp: float | None = None
+        self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
+        self._stats = NodeStats()
         self._odom_rx: float | None = None
         self._image_rx: float | None = None
-        self._counts: Counter[str] = Counter()
-        self._skip_reasons: Counter[str] = Counter()
-        self._chains_total = 0
-        self._chains_failed = 0
-        self._last_latency_ms: float | None = None
-        self._last_failure: str | None = None
-        self._last_plan_error = False
         self._busy_since: float | None = None
 
         self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS)
         self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS)
         self._reasoning_pub = self.create_publisher(String, topics.PLANNER_REASONING, PLAN_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
-
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._check_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
         prompt = config.visual_prompt
         self._image_topic = (self.get_parameter('image_topic').value
@@ -174,31 +168,26 @@ class PlannerNode(Node):
     def _declare_parameters(self) -> None:
         overrides = getattr(self, '_parameter_overrides', {})
         specs = planner_node_parameters()
-        known = {spec.name for spec in specs}
         for spec in specs:
             override = overrides.get(spec.name)
-            if (override is not None and isinstance(spec.default, float)
-                    and override.type_ == Parameter.Type.INTEGER):
-                # A params file that says `wait_s: 1` means 1.0; ROS would refuse it.
-                overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE,
-                                                 float(override.value))
+            if override is not None:
+                value = declared_value(spec.default, override.value)
+                if value is not override.value:
+                    overrides[spec.name] = Parameter(spec.name, value=value)
             self.declare_parameter(spec.name, spec.default, _descriptor(spec))
-        unknown = sorted(set(overrides) - known - ROS_OWN_PARAMETERS)
+        unknown = sorted(set(overrides) - {spec.name for spec in specs} - ROS_OWN_PARAMETERS)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
 
-    def _planner_params(self, changes: dict[str, Any] | None = None) -> dict[str, Any]:
-        params = {spec.name: self.get_parameter(spec.name).value for spec in PLANNER_PARAMETERS}
-        params.update(changes or {})
-        return params
+    def _planner_params(self) -> dict[str, Any]:
+        return {spec.name: self.get_parameter(spec.name).value for spec in PLANNER_PARAMETERS}
 
-    def _on_set_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
-        """Rebuild the planner for the new values, or refuse them with the reason."""
+    def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
+        """On-set: build the planner the new values describe, or refuse them with the reason."""
+        self._discard_staged()
         changes = {p.name: p.value for p in parameters if p.name in _PLANNER_PARAMETER_NAMES}
-        if not changes:
-            return SetParametersResult(successful=True)
         current = self._planner_params()
-        changed = {name for name, value in changes.items() if current.get(name) != value}
+        changed = frozenset(name for name, value in changes.items() if current[name] != value)
         if not changed:
             return SetParametersResult(successful=True)
         backend = None
@@ -211,103 +200,114 @@ class PlannerNode(Node):
                 with contextlib.suppress(Exception):
                     backend.close()
             return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
-        with self._cond:
-            if backend is not None:
-                self._retired.append(self._planner)
-            self._planner = planner
-        self.get_logger().info(f'parameters {", ".join(sorted(changed))} changed: planner '
-                               f'rebuilt{" with a new backend" if backend else ""}')
+        self._staged = _StagedPlanner(planner, backend is not None, changed)
         return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, parameters: list[Parameter]) -> None:
+        """Post-set: the values are set; the worker takes the planner built for them."""
+        staged, self._staged = self._staged, None
+        with self._cond:
+            self._timeline.tolerance_s = float(self.get_parameter('time_jump.tolerance_s').value)
+            if staged is None:
+                return
+            if staged.new_backend:
+                self._retired.append(self._planner)
+            self._planner = staged.planner
+        self.get_logger().info(f'parameters {", ".join(sorted(staged.changed))} changed: planner '
+                               f'rebuilt{" with a new backend" if staged.new_backend else ""}')
+
+    def _discard_staged(self) -> None:
+        """A planner staged for values ROS did not set after all (never applied)."""
+        staged, self._staged = self._staged, None
+        if staged is not None and staged.new_backend:
+            self._close_planner(staged.planner)
 
     # -- inputs -----------------------------------------------------------------------
 
-    def _tolerance(self) -> float:
-        return float(self.get_parameter('time_jump.tolerance_s').value)
-
-    def _jumped_back(self, stamp: float, newest: float | None) -> bool:
-        """Whether a stamp lies more than the tolerance behind the newest one so far."""
-        return newest is not None and stamp < newest - self._tolerance()
-
     def _reset_locked(self, why: str) -> None:
-        """Time went back: forget odometry, the pending frame and every stamp seen."""
+        """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
         if self._pending is not None:
-            self._skip_reasons['time_jump'] += 1
-            self._counts['skipped'] += 1
+            self._stats.skipped('time_jump')
             self._pending = None
-        self._newest_odom_stamp = self._newest_image_stamp = self._newest_clock = None
-        self._last_published_stamp = None
-        self._epoch += 1
-        self._counts['time_jumps'] += 1
+        self._stats.count('time_jumps')
         self._cond.notify_all()
         self.get_logger().warning(f'time jumped back ({why}): odometry buffer and pending '
                                   'frame dropped')
 
-    def _is_straggler(self, stamp: float) -> bool:
-        """A message of the run before /clock jumped back, delivered after the jump (other
-        topics race /clock): its stamp lies ahead of the new clock. Dropped, and counted,
-        for a short while after the jump, instead of being taken for a second jump."""
-        if (self._newest_clock is None or time.monotonic() > self._stragglers_until
-                or stamp <= self._newest_clock + self._tolerance()):
+    def _admit_locked(self, source: Source, stamp: float) -> bool:
+        """Whether an input stamp belongs to the timeline (resetting it when time went back);
+        a straggler of the run before a /clock jump is dropped and counted."""
+        now = time.monotonic()
+        if source is not Source.CLOCK and self._timeline.is_straggler(stamp, now):
+            self._stats.count('stragglers_dropped')
             return False
-        self._counts['stragglers_dropped'] += 1
+        why = self._timeline.observe(source, stamp, now)
+        if why is not None:
+            self._reset_locked(why)
         return True
 
     def _on_clock(self, msg: Clock) -> None:
-        now = stamp_to_sec(msg.clock)
         with self._cond:
-            if self._jumped_back(now, self._newest_clock):
-                self._reset_locked(f'/clock {self._newest_clock:.3f} -> {now:.3f}')
-                self._stragglers_until = time.monotonic() + STRAGGLER_WINDOW_S
-            self._newest_clock = _newest(now, self._newest_clock)
+            self._admit_locked(Source.CLOCK, stamp_to_sec(msg.clock))
 
     def _on_odometry(self, msg: Odometry) -> None:
         try:
             state = odometry_to_ego_state(msg)
         except ValueError as exc:
             with self._cond:
-                self._counts['odometry_rejected'] += 1
+                self._stats.count('odometry_rejected')
             self.get_logger().warning(f'odometry rejected: {exc}', throttle_duration_sec=5.0)
             return
         with self._cond:
             self._odom_rx = time.monotonic()
-            if self._is_straggler(state.stamp):
+            if not self._admit_locked(Source.ODOMETRY, state.stamp):
                 return
-            newest = self._newest_odom_stamp
-            if self._jumped_back(state.stamp, newest):
-                self._reset_locked(f'odometry stamp {newest:.3f} -> {state.stamp:.3f}')
             if not self._odometry.add(state):
-                self._counts['odometry_rejected'] += 1
-            self._newest_odom_stamp = _newest(state.stamp, self._newest_odom_stamp)
+                self._stats.count('odometry_rejected')
             self._cond.notify_all()
 
     def _on_image(self, msg: Image) -> None:
         stamp = stamp_to_sec(msg.header.stamp)
-        superseded: Frame | None = None
         with self._cond:
             self._image_rx = time.monotonic()
-            self._counts['frames_received'] += 1
-            if self._is_straggler(stamp):
+            self._stats.count('frames_received')
+            if not self._admit_locked(Source.IMAGE, stamp):
                 return
-            newest = self._newest_image_stamp
-            if self._jumped_back(stamp, newest):
-                self._reset_locked(f'image stamp {newest:.3f} -> {stamp:.3f}')
-            self._newest_image_stamp = _newest(stamp, self._newest_image_stamp)
             superseded = self._pending
-            self._pending = Frame(msg, stamp, time.monotonic(), self._epoch)
+            self._pending = Frame(msg, stamp, time.monotonic(), self._timeline.epoch)
             self._cond.notify_all()
         if superseded is not None:
             self._skip(superseded, 'superseded', 'a newer frame arrived before it was planned')
 
-    # -- planning (worker thread) -----------------------------------------------------
+    # -- planning (worker thread): take a frame -> is its odometry there -> plan -> publish
 
     def _work(self) -> None:
-        while True:
-            with self._cond:
+        while (taken := self._take_frame()) is not None:
+            frame, history, planner, retired = taken
+            for old in retired:
+                self._close_planner(old)
+            try:
+                self._plan(frame, history, planner)
+            except Exception as exc:  # noqa: BLE001 - the worker must survive anything
+                with self._cond:
+                    self._stats.count('plan_exceptions')
+                self.get_logger().error(f'planning frame {frame.stamp:.3f} failed: '
+                                        f'{type(exc).__name__}: {exc}')
+                self._publish_record(self._empty_record(
+                    frame.stamp, planner, f'exception: {type(exc).__name__}: {exc}'))
+            finally:
+                self._busy_since = None
+
+    def _take_frame(self) -> tuple[Frame, _History, Planner, list[Planner]] | None:
+        """The newest frame, once odometry covers its stamp or history.wait_s passed, with its
+        history, the planner to plan it and the planners retired since; None: stopping."""
+        with self._cond:
+            while True:
                 while self._pending is None and not self._stopping:
                     self._cond.wait()
                 if self._stopping:
-                    return
+                    return None
                 frame = self._pending
                 assert frame is not None
                 deadline = frame.received + self._planner.config.history_wait_s
@@ -318,29 +318,17 @@ class PlannerNode(Node):
                         break
                     self._cond.wait(remaining)
                 if self._stopping:
-                    return
-                if self._pending is not frame:
-                    continue  # superseded (recorded by _on_image) or dropped by a reset
-                self._pending = None
-                planner = self._planner
-                history = self._history_locked(frame.stamp, planner.config)
-                retired, self._retired = self._retired, []
-                self._busy_since = time.monotonic()
-            for old in retired:
-                self._close_planner(old)
-            try:
-                self._handle(frame, history, planner)
-            except Exception as exc:  # noqa: BLE001 - the worker must survive anything
-                with self._cond:
-                    self._counts['plan_exceptions'] += 1
-                self.get_logger().error(f'planning frame {frame.stamp:.3f} failed: '
-                                        f'{type(exc).__name__}: {exc}')
-                self._publish_record(frame, self._empty_record(
-                    frame.stamp, planner, f'exception: {type(exc).__name__}: {exc}'))
-            finally:
-                self._busy_since = None
+                    return None
+                if self._pending is frame:
+                    break
+                # else superseded (recorded by _on_image) or dropped by a reset: next one
+            self._pending = None
+            history = self._history_locked(frame.stamp, self._planner.config)
+            retired, self._retired = self._retired, []
+            self._busy_since = time.monotonic()
+            return frame, history, self._planner, retired
 
-    def _history_locked(self, stamp: float, cfg: PlannerConfig) -> EgoHistory | tuple[str, str]:
+    def _history_locked(self, stamp: float, cfg: PlannerConfig) -> _History:
         """The ego history at a frame stamp from the buffered odometry (only the states of
         its window are read), or why there is none: a skip reason and its detail."""
         latest = self._odometry.latest_stamp
@@ -355,12 +343,10 @@ class PlannerNode(Node):
         except ValueError as exc:
             return 'no_history', str(exc)
 
-    def _handle(self, frame: Frame, history: EgoHistory | tuple[str, str],
-                planner: Planner) -> None:
+    def _plan(self, frame: Frame, history: _History, planner: Planner) -> None:
         cfg = planner.config
         if isinstance(history, tuple):
-            reason, detail = history
-            self._skip(frame, reason, detail, planner)
+            self._skip(frame, *history, planner=planner)
             return
         images = []
         if cfg.visual_prompt != 'none':
@@ -372,50 +358,35 @@ class PlannerNode(Node):
         started = time.perf_counter()
         result = planner.plan(images=images, history=history, stamp=frame.stamp)
         latency_ms = (time.perf_counter() - started) * 1e3
-        extra = {'history': {'times': list(history.times), 'speeds': list(history.speeds),
+        record = result.to_record(cfg.base_frame)
+        record['history'] = {'times': list(history.times), 'speeds': list(history.speeds),
                              'curvatures': list(history.curvatures),
-                             'complete': history.complete},
-                 'node': {'latency_ms': latency_ms,
+                             'complete': history.complete}
+        record['node'] = {'latency_ms': latency_ms,
                           'wait_ms': (time.monotonic() - frame.received) * 1e3 - latency_ms,
-                          'visual_prompt': cfg.visual_prompt}}
+                          'visual_prompt': cfg.visual_prompt}
         with self._cond:
-            if frame.epoch != self._epoch:
+            if not self._timeline.is_current(frame.epoch):
                 # Planned on a timeline that has since restarted: its stamp may be reused by
                 # the new one, so nothing about it is published.
-                self._counts['discarded_after_time_jump'] += 1
+                self._stats.count('discarded_after_time_jump')
                 return
-            stale = (self._last_published_stamp is not None
-                     and frame.stamp <= self._last_published_stamp)
+            stale = self._timeline.is_stale(frame.stamp)
             if stale:
-                self._counts['stale'] += 1
+                self._stats.count('stale')
             else:
-                if result.trajectory is not None:
-                    self._last_published_stamp = frame.stamp
-                self._account(result, latency_ms)
-        record = result.to_record(cfg.base_frame)
-        record.update(extra)
+                if result.ok:
+                    self._timeline.published(frame.stamp)
+                self._stats.planned(result, latency_ms)
         if stale:
             record['trajectory'] = None
             record['failure'] = 'stale: a plan for a newer frame was already published'
         else:
+            if not result.ok:
+                self.get_logger().warning(f'frame {result.stamp:.3f}: {result.failure}',
+                                          throttle_duration_sec=2.0)
             self._publish_plan(result, frame, cfg.base_frame, cfg.horizon_dt_s)
-        self._publish_record(frame, record)
-
-    def _account(self, result: PlanResult, latency_ms: float) -> None:
-        self._last_latency_ms = latency_ms
-        self._chains_total += len(result.chains)
-        self._chains_failed += sum(1 for c in result.chains if c.failure)
-        self._last_failure = result.failure
-        if result.trajectory is not None:
-            self._counts['planned'] += 1
-            self._last_plan_error = False
-        else:
-            self._counts['failed'] += 1
-            self._last_plan_error = True
-            if str(result.failure).startswith('backend_error'):
-                self._counts['backend_errors'] += 1
-            self.get_logger().warning(f'frame {result.stamp:.3f}: {result.failure}',
-                                      throttle_duration_sec=2.0)
+        self._publish_record(record)
 
     def _empty_record(self, stamp: float, planner: Planner | None,
                       failure: str) -> dict[str, Any]:
@@ -424,28 +395,25 @@ class PlannerNode(Node):
         record['node'] = {'visual_prompt': planner.config.visual_prompt}
         return record
 
-    def _skip(self, frame: Frame, reason: str, detail: str,
+    def _skip(self, frame: Frame, reason: str, detail: str, *,
               planner: Planner | None = None) -> None:
         with self._cond:
-            if frame.epoch != self._epoch:
+            if not self._timeline.is_current(frame.epoch):
                 return
-            self._counts['skipped'] += 1
-            self._skip_reasons[reason] += 1
-        self._publish_record(frame, self._empty_record(frame.stamp, planner,
-                                                       f'skipped_{reason}: {detail}'))
+            self._stats.skipped(reason)
+        self._publish_record(self._empty_record(frame.stamp, planner,
+                                                f'skipped_{reason}: {detail}'))
 
     def _fail(self, frame: Frame, planner: Planner, failure: str) -> None:
         with self._cond:
-            self._counts['failed'] += 1
-            self._last_failure = failure
-            self._last_plan_error = True
+            self._stats.failed(failure)
         self.get_logger().warning(f'frame {frame.stamp:.3f}: {failure}',
                                   throttle_duration_sec=2.0)
-        self._publish_record(frame, self._empty_record(frame.stamp, planner, failure))
+        self._publish_record(self._empty_record(frame.stamp, planner, failure))
 
     # -- outputs ----------------------------------------------------------------------
 
-    def _publish_record(self, frame: Frame, record: dict[str, Any]) -> None:
+    def _publish_record(self, record: dict[str, Any]) -> None:
         with contextlib.suppress(Exception):  # context shut down while stopping
             self._reasoning_pub.publish(String(data=encode_reasoning(record)))
 
@@ -458,82 +426,35 @@ class PlannerNode(Node):
             path.header.stamp = header_stamp   # exactly the image stamp, no float round trip
             self._path_pub.publish(path)
         header = self._types.Header(stamp=header_stamp, frame_id=base_frame)
-        markers = MarkerArray()
-        markers.markers.append(Marker(header=header, action=Marker.DELETEALL, ns='chains'))
-        for chain in result.chains:
-            if chain.trajectory is None:
-                continue
-            marker = Marker(header=header, ns='chains', id=int(chain.index),
-                            type=Marker.LINE_STRIP, action=Marker.ADD)
-            marker.pose.orientation.w = 1.0
-            marker.scale.x = 0.08 if chain.kept else 0.04
-            r, g, b = _CHAIN_COLOURS[chain.index % len(_CHAIN_COLOURS)]
-            marker.color.r, marker.color.g, marker.color.b = r, g, b
-            marker.color.a = 0.9 if chain.kept else 0.4
-            marker.points = [self._types.Point(x=0.0, y=0.0, z=0.0)] + [
-                self._types.Point(x=float(x), y=float(y), z=0.0) for x, y in chain.trajectory]
-            markers.markers.append(marker)
         with contextlib.suppress(Exception):
-            self._chains_pub.publish(markers)
+            self._chains_pub.publish(chain_markers(self._types, result, header))
 
     def _input_status(self, label: str, topic: str, received: float | None,
-                      newest_stamp: float | None, ages: tuple[float, float]) -> dict[str, Any]:
-        """An input's diagnostic status; ages: the WARN and STALE ages (s)."""
-        warn_s, stale_s = ages
+                      source: Source, ages: tuple[float, float]) -> dict[str, Any]:
         age = None if received is None else time.monotonic() - received
-        if age is None:
-            level, message = STALE, 'no message received yet'
-        elif age > stale_s:
-            level, message = STALE, f'no message for {age:.1f} s'
-        elif age > warn_s:
-            level, message = WARN, f'last message {age:.1f} s ago'
-        else:
-            level, message = OK, 'receiving'
-        return {'name': f'{self.get_name()}: {label} input', 'level': level,
-                'message': message, 'hardware_id': self.resolve_topic_name(topic),
-                'values': {'age_s': 'never' if age is None else f'{age:.3f}',
-                           'newest_stamp': '' if newest_stamp is None else f'{newest_stamp:.3f}'}}
+        return input_status(f'{self.get_name()}: {label} input',
+                            self.resolve_topic_name(topic), age,
+                            self._timeline.newest(source), ages)
 
     def _publish_diagnostics(self) -> None:
         ages = (float(self.get_parameter('diagnostics.warn_age_s').value),
                 float(self.get_parameter('diagnostics.stale_age_s').value))
         with self._cond:
-            counts = dict(self._counts)
-            skips = dict(self._skip_reasons)
+            stats = self._stats.snapshot()
             planner = self._planner
-            rate = (self._chains_failed / self._chains_total) if self._chains_total else 0.0
             busy = (time.monotonic() - self._busy_since) if self._busy_since else 0.0
             odom = self._input_status('odometry', planner.config.odometry_topic, self._odom_rx,
-                                      self._newest_odom_stamp, ages)
+                                      Source.ODOMETRY, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
-                                       self._newest_image_stamp, ages)
-            last_failure, plan_error = self._last_failure, self._last_plan_error
-            latency = self._last_latency_ms
-        values = {
-            'backend': planner.backend.name, 'model': planner.backend.model,
-            'method': planner.config.method, 'samples': planner.samples,
-            'visual_prompt': planner.config.visual_prompt,
-            'last_latency_ms': '' if latency is None else f'{latency:.1f}',
-            'parse_failure_rate': f'{rate:.3f}',
-            'frames_received': counts.get('frames_received', 0),
-            'frames_planned': counts.get('planned', 0),
-            'frames_failed': counts.get('failed', 0),
-            'frames_skipped': counts.get('skipped', 0),
-            'backend_errors': counts.get('backend_errors', 0),
-            'plan_exceptions': counts.get('plan_exceptions', 0),
-            'time_jumps': counts.get('time_jumps', 0),
-            'frames_stale': counts.get('stale', 0),
-            'discarded_after_time_jump': counts.get('discarded_after_time_jump', 0),
-            'stragglers_dropped': counts.get('stragglers_dropped', 0),
-            'odometry_rejected': counts.get('odometry_rejected', 0),
-            'planning_for_s': f'{busy:.1f}',
-            'last_failure': last_failure or '',
-        }
-        values.update({f'skipped_{reason}': n for reason, n in sorted(skips.items())})
-        level = WARN if plan_error else OK
-        message = (f'last frame failed: {last_failure}' if plan_error
+                                       Source.IMAGE, ages)
+        values = {'backend': planner.backend.name, 'model': planner.backend.model,
+                  'method': planner.config.method, 'samples': planner.samples,
+                  'visual_prompt': planner.config.visual_prompt, **stats.values(),
+                  'planning_for_s': f'{busy:.1f}'}
+        message = (f'last frame failed: {stats.last_failure}' if stats.last_frame_failed
                    else 'planning' if busy else 'idle')
-        planner_status = {'name': f'{self.get_name()}: planner', 'level': level,
+        planner_status = {'name': f'{self.get_name()}: planner',
+                          'level': WARN if stats.last_frame_failed else OK,
                           'message': message[:200], 'hardware_id': planner.backend.name,
                           'values': values}
         array = make_diagnostic_array(self.get_clock().now().to_msg(),
