@@ -85,6 +85,29 @@ def test_missing_key_names_the_stamp(tmp_path: Path) -> None:
         replay.generate(make_request(7.5, samples=3))
 
 
+def test_each_call_of_a_chain_is_recorded_and_replayed_on_its_own(tmp_path: Path) -> None:
+    path = tmp_path / 'chain.jsonl'
+    recording = RecordingBackend(ScriptedBackend(), path)
+    first = make_request(2.0, samples=2)
+    asked = {call: GenerationRequest(**{**first.__dict__, 'call': call, 'samples': 1,
+                                        'first_chain': 1, 'user_prompt': call})
+             for call in ('scene', 'motion')}
+    originals = {call: recording.generate(request) for call, request in asked.items()}
+    single = recording.generate(first)  # a single-call request alongside: no `call` field
+    recording.close()
+    lines = [json.loads(line) for line in path.read_text(encoding='utf-8').splitlines()]
+    assert [(r.get('call'), r['chain']) for r in lines] == [
+        ('scene', 1), ('motion', 1), (None, 0), (None, 1)]
+    replay = RecordedBackend(path)
+    for call, request in asked.items():
+        assert replay.generate(request) == originals[call]
+    assert replay.generate(first) == single
+    with pytest.raises(BackendError, match='call intent, chain 1'):
+        replay.generate(GenerationRequest(**{**asked['scene'].__dict__, 'call': 'intent'}))
+    with pytest.raises(BackendError, match='call scene, chain 0'):
+        replay.generate(GenerationRequest(**{**asked['scene'].__dict__, 'first_chain': 0}))
+
+
 @pytest.mark.parametrize('bad_line', [
     'not json',
     '[1, 2]',
@@ -92,6 +115,7 @@ def test_missing_key_names_the_stamp(tmp_path: Path) -> None:
     '{"stamp": "one", "prompt_hash": "p", "chain": 0, "text": "t"}',
     '{"stamp": 1.0, "prompt_hash": "p", "chain": -1, "text": "t"}',
     '{"stamp": 1.0, "prompt_hash": "p", "chain": 0, "text": 5}',
+    '{"stamp": 1.0, "prompt_hash": "p", "call": 2, "chain": 0, "text": "t"}',
 ])
 def test_malformed_line_is_reported_with_its_number(tmp_path: Path, bad_line: str) -> None:
     path = tmp_path / 'replies.jsonl'

@@ -271,6 +271,27 @@ def test_planner_counts_garbage_as_parse_failures(which: str, request: pytest.Fi
     assert result.backend == 'transformers'
 
 
+@pytest.mark.parametrize(('which', 'method', 'calls'), [('qwen', 'openemma', 4),
+                                                    ('mllama', 'lightemma', 3)])
+def test_a_chained_method_is_one_generate_call_per_call(
+        which: str, method: str, calls: int, request: pytest.FixtureRequest,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    backend: TransformersBackend = request.getfixturevalue(f'{which}_backend')
+    counter = CountingGenerate(backend.hf_model)
+    monkeypatch.setattr(backend.hf_model, 'generate', counter)
+    params = load_node_params('planner_node')
+    params.update({'backend': 'transformers', 'model': backend.model, 'method': method,
+                   'generation.max_new_tokens': 8, 'visual_prompt': 'raw'})
+    planner = Planner(PlannerConfig.from_params(params), backend)
+    rgb = np.random.default_rng(2).integers(0, 256, size=(48, 64, 3), dtype=np.uint8)
+    result = planner.plan([rgb], HISTORY, 7.0)
+    assert len(counter.calls) == calls  # each call of the chain went through the model
+    (chain,) = result.chains
+    assert len(chain.calls) == calls and chain.text == chain.calls[-1][1]
+    assert result.failure is not None and result.failure.startswith('no_valid_chain')
+    assert set(result.timings_ms) >= {f'generate.{name}' for name, _ in chain.calls}
+
+
 def test_loading_falls_back_when_device_map_or_attention_cannot_apply(
         tiny_qwen_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import transformers

@@ -12,6 +12,7 @@ from offemma_msgs_py.config import load_yaml
 from offemma_planner import EgoHistory, build_history, parse_actions
 from offemma_planner.prompts import (
     DEFAULT_TEMPLATES,
+    PromptBuilder,
     answer_format,
     build_prompt,
     history_text,
@@ -139,3 +140,40 @@ def test_placeholders_are_substituted_never_evaluated() -> None:
     sneaky = templates_from_dict({**data, 'system': "{n.__class__} $$n ${n} {__import__('os')}"})
     system = build_prompt('cot', HISTORY, 5, 1.0, None, sneaky).system
     assert system == "{n.__class__} $n 5 {__import__('os')}"
+
+
+def test_the_chained_methods_follow_their_sources(templates) -> None:
+    """openemma: scene, objects, intent (given the previous one), motion from all three and
+    the history; lightemma: scene, intent from it and the history, motion from both."""
+    openemma, lightemma = templates.method('openemma'), templates.method('lightemma')
+    assert [(c.name, c.uses) for c in openemma.calls] == [
+        ('scene', ()), ('objects', ('scene',)), ('intent', ('scene', 'objects')),
+        ('motion', ('scene', 'objects', 'intent'))]
+    assert [(c.name, c.uses) for c in lightemma.calls] == [
+        ('scene', ()), ('intent', ('scene',)), ('motion', ('scene', 'intent'))]
+    assert openemma.actions == lightemma.actions == 'motion'
+    assert openemma.remember is not None and openemma.remember.call == 'intent'
+    assert lightemma.remember is None
+    for spec in (openemma, lightemma):
+        builder = PromptBuilder(spec.name, 5, 1.0, load_legend(), templates)
+        answers = {c.name: f'<{c.name}>' for c in spec.calls}
+        users = [builder.user(i, builder.history_block(HISTORY), answers, '<previous>')
+                 for i in range(len(spec.calls))]
+        # only the motion call asks for the answer format; no prompt holds a parsable list
+        assert ['(v5, c5)' in u for u in users] == [False] * (len(users) - 1) + [True]
+        for user in users:
+            assert parse_actions(builder.system + user, 1).actions is None
+            assert 'RGB' in user  # overlay: every call sends the image, and its legend
+        assert 't = -2 s: speed 1.00 m/s' in users[-1]
+        assert 't = -2 s: speed 1.00 m/s' not in users[0]  # a scene description only
+    intent = PromptBuilder('openemma', 5, 1.0, None, templates)
+    assert '2.5 s ago your intent was: go left' in intent.previous_text('go left', 2.5)
+    assert 'no earlier intent' in intent.previous_text(None, 0.0)
+
+
+def test_single_call_methods_are_one_call_of_the_same_machinery(templates) -> None:
+    for method in ('zero-shot', 'cot', 'cot-sc'):
+        spec = templates.method(method)
+        assert not spec.chained and spec.calls[0].steps == templates.methods[method]
+        builder = PromptBuilder(method, 5, 1.0, None, templates)
+        assert builder.hash == build_prompt(method, HISTORY, 5, 1.0, None, templates).hash
