@@ -2,8 +2,10 @@
 
 A backend that returns pre-made replies instantly stands in for the model, so what is timed
 is the planner core: prompt building, parsing N replies, integrating them, COT-SC fusion
-(plus, as its own row, the ego history from a buffer of 30 s of 50 Hz odometry). Prints the
-median (and 90th percentile) over many frames, in milliseconds.
+(plus, as its own row, the ego history from a buffer of 30 s of 50 Hz odometry). The chained
+methods (openemma: 4 calls, lightemma: 3) also pay for building each call's prompt from the
+earlier answers and for asking the backend once per call. Prints the median (and 90th
+percentile) over many frames, in milliseconds.
 
     .venv/bin/python bench/bench_planner_overhead.py [--frames 2000] [--samples 5]
 """
@@ -45,6 +47,14 @@ The history shows 2.0 m/s and a small left curvature, so:
 """
 
 
+#: What a chained method's description calls answer (about 400 characters each).
+DESCRIPTION = ('The vehicle is on a brown dirt track through green grass. Purple trees line both '
+               'sides; a cyan puddle lies ahead on the right, about 8 m away. The track bends '
+               'gently to the left 15 m ahead, and dry ground continues on the left of the '
+               'puddle. Nothing moves. The slope is flat and the ground looks firm, apart from '
+               'the wet patch around the puddle, which should be passed slowly or avoided.')
+
+
 def make_replies(samples: int, horizon: int, rng: np.random.Generator) -> list[str]:
     replies = []
     for _ in range(samples):
@@ -55,16 +65,21 @@ def make_replies(samples: int, horizon: int, rng: np.random.Generator) -> list[s
 
 
 class InstantBackend:
-    """Pre-made replies, no model: isolates the planner's overhead."""
+    """Pre-made replies, no model: isolates the planner's overhead. A chained method's
+    description calls get DESCRIPTION, its actions call the replies."""
 
     name = 'instant'
     model = 'pre-made'
 
-    def __init__(self, replies: list[str]) -> None:
+    def __init__(self, replies: list[str], actions_call: str = '') -> None:
         self.replies = replies
+        self.actions_call = actions_call
 
     def generate(self, request: GenerationRequest) -> list[str]:
-        return self.replies[:request.samples]
+        if request.call != self.actions_call:
+            return [DESCRIPTION] * request.samples
+        first = request.first_chain
+        return self.replies[first:first + request.samples]
 
     def close(self) -> None:
         """Nothing to release."""
@@ -83,19 +98,23 @@ def percentile(values: list[float], q: float) -> float:
 def run(frames: int, config: PlannerConfig) -> dict[str, list[float]]:
     rng = np.random.default_rng(0)
     replies = make_replies(config.effective_samples, config.horizon_steps, rng)
-    planner = Planner(config, InstantBackend(replies))
+    backend = InstantBackend(replies)
+    planner = Planner(config, backend)
+    if planner.method.chained:
+        backend.actions_call = planner.method.actions
     states = odometry()
     buffer = OdometryBuffer(duration_s=config.history_buffer_s)
     buffer.extend(states)
     image = np.zeros((240, 320, 3), dtype=np.uint8)
     stamp = states[-1].stamp
     times: dict[str, list[float]] = {}
-    for _ in range(frames):
+    for frame in range(frames):
         t0 = time.perf_counter()
         history = buffer.history(stamp, config.history_step_s, config.history_steps,
                                  config.history_min_speed_mps)
         history_ms = (time.perf_counter() - t0) * 1e3
-        result = planner.plan([image], history, stamp)
+        # later and later stamps, so that openemma carries its intent from frame to frame
+        result = planner.plan([image], history, stamp + frame * 1e-6)
         if result.failure is not None:
             raise SystemExit(f'benchmark frame failed: {result.failure}')
         times.setdefault('history (30 s buffer)', []).append(history_ms)
@@ -115,6 +134,8 @@ def main() -> None:
         (f'cot-sc N={args.samples} robust',
          PlannerConfig(method='cot-sc', samples=args.samples, fusion_rule='robust')),
         ('zero-shot N=1', PlannerConfig(method='zero-shot')),
+        ('openemma N=1 (4 calls)', PlannerConfig(method='openemma')),
+        ('lightemma N=1 (3 calls)', PlannerConfig(method='lightemma')),
     ]
     keys = ['history (30 s buffer)', *TIMING_KEYS]
     print(f'# planner overhead per frame, ms (median / p90 of {args.frames} frames); '

@@ -17,7 +17,7 @@ def test_benchmark_runs_and_prints_every_step(repo_root: Path) -> None:
                          'fuse', 'total'}
     for line in rows.values():
         cells = [c.strip() for c in line.strip('|').split('|')[1:]]
-        assert len(cells) == 3
+        assert len(cells) == 5  # cot-sc sigma, cot-sc robust, zero-shot, openemma, lightemma
         for cell in cells:
             median, p90 = (float(v) for v in cell.split('/'))
             assert 0.0 <= median <= p90
