@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import ctypes
 import os
 import re
 import signal
@@ -32,14 +33,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
+import rclpy
 import yaml
+from rclpy.signals import SignalHandlerOptions
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
 
+from .child_processes import READY_LINE, stop_ladder
+from .errors import UsageError
 from .node_params import planner_node_parameters
-from .planner_config import ROS_OWN_PARAMETERS
+from .planner_config import ROS_OWN_PARAMETERS, declared_value
 
-READY_LINE = 'offemma-graph: all nodes started'
+__all__ = ['READY_LINE', 'UsageError', 'build_node_params', 'main', 'parse_set']
 
 # Exit status when a node dies on its own: EXIT_CODES[name] when it exited (its own status is
 # printed), EXIT_CODES[name] + 1 when a signal killed it.
@@ -70,10 +75,6 @@ NODES = (
 NODE_NAMES = tuple(spec.name for spec in NODES)
 #: The declared type of each planner_node parameter.
 PLANNER_PARAMETER_TYPES = {spec.name: type(spec.default) for spec in planner_node_parameters()}
-
-
-class UsageError(ValueError):
-    """A bad command line; the message says what is wrong."""
 
 
 def parse_set(text: str) -> tuple[str, str, str]:
@@ -133,8 +134,7 @@ def _coerce(node: str, name: str, value: Any) -> Any:
     wanted = PLANNER_PARAMETER_TYPES.get(name) if node == 'planner_node' else None
     if wanted is None:
         return value
-    if wanted is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
+    value = declared_value(wanted(), value)
     if wanted is float and isinstance(value, str):
         # YAML 1.1 reads 1e-3 (no dot) as a string
         with contextlib.suppress(ValueError):
@@ -230,8 +230,6 @@ def child_environment() -> dict[str, str]:
 def _die_with_parent() -> None:
     """In the child: get SIGTERM when the launcher dies, even by SIGKILL (Linux)."""
     try:
-        import ctypes
-
         libc = ctypes.CDLL('libc.so.6', use_errno=True)
         libc.prctl(1, signal.SIGTERM)   # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
@@ -286,22 +284,11 @@ class Graph:
 
     def stop(self) -> dict[str, int]:
         """SIGINT every live child, then SIGTERM, then SIGKILL; their exit statuses."""
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            live = [p for p in self.children.values() if p.poll() is None]
-            if not live:
-                break
-            for process in live:
-                with contextlib.suppress(ProcessLookupError):
-                    process.send_signal(sig)
-            deadline = time.monotonic() + (STOP_GRACE_S if sig != signal.SIGKILL else 5.0)
-            for process in live:
-                with contextlib.suppress(subprocess.TimeoutExpired):
-                    process.wait(timeout=max(0.0, deadline - time.monotonic()))
-            if sig != signal.SIGINT and any(p.poll() is None for p in live):
-                continue
-            if sig != signal.SIGINT:
-                names = [n for n, p in self.children.items() if p in live]
-                self.say(f'offemma-graph: had to send {sig.name} to {", ".join(names)}')
+        last = stop_ladder(list(self.children.values()), (STOP_GRACE_S, STOP_GRACE_S))
+        if last is not None and last[0] != signal.SIGINT and all(
+                p.poll() is not None for p in last[1]):
+            names = [n for n, p in self.children.items() if p in last[1]]
+            self.say(f'offemma-graph: had to send {last[0].name} to {", ".join(names)}')
         for reader in self.readers:
             reader.join(timeout=2.0)
         return {name: p.returncode for name, p in self.children.items()}
@@ -324,9 +311,6 @@ READY_TOPIC_TYPES = frozenset({'sensor_msgs/msg/Image', 'sensor_msgs/msg/Compres
 def wait_until_ready(graph: Graph, names: Sequence[str], namespace: str) -> bool:
     """Block until every node is in the ROS graph and subscribes to an image; False when a
     child died or a stop was requested first."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
-
     ns = '/' + namespace.strip('/')
     context = rclpy.Context()
     # args: not the launcher's argv, whose --remap FROM:=TO rcl would take as its own.
