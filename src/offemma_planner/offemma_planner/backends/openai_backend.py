@@ -184,7 +184,7 @@ class OpenAIBackend:
             raise _RetryableError(f'{type(reason).__name__}: {reason}') from None
         try:
             data = json.loads(raw)
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:   # RecursionError: nested too deep
             raise BackendError(
                 self._scrub(f'{endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}')
             ) from None
