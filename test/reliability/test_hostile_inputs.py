@@ -252,3 +252,50 @@ def test_a_killed_replays_recording_dir_is_cleared_and_its_mcap_kept(tmp_path: P
     finally:
         recorder.close()
     assert not list(tmp_path.glob('.replay-mcap.*'))
+
+
+# -- item 10: a model server's body nested 10,000 deep ---------------------------------
+
+def test_a_deeply_nested_server_reply_is_one_line_not_a_traceback(
+        caplog: pytest.LogCaptureFixture) -> None:
+    import logging
+    import threading
+    from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+    from offemma_planner.backends.openai_backend import OpenAIBackend
+    from offemma_planner.planner import Planner
+    from offemma_planner.planner_config import PlannerConfig
+
+    body = b'{"choices": ' + b'[' * 10_000 + b']' * 10_000 + b'}'
+
+    class Deep(BaseHTTPRequestHandler):
+        def do_POST(self) -> None:
+            self.rfile.read(int(self.headers.get('Content-Length', '0')))
+            self.send_response(200)
+            self.send_header('Content-Type', 'application/json')
+            self.send_header('Content-Length', str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def log_message(self, *args: object) -> None:
+            pass
+
+    server = ThreadingHTTPServer(('127.0.0.1', 0), Deep)
+    threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True).start()
+    try:
+        backend = OpenAIBackend(f'http://127.0.0.1:{server.server_address[1]}/v1', 'm',
+                                timeout_s=5.0, retries=0)
+        planner = Planner(PlannerConfig(backend='openai', method='zero-shot',
+                                        visual_prompt='none'), backend)
+        history = EgoHistory(times=(-1.0, 0.0), speeds=(1.0, 1.0), curvatures=(0.0, 0.0),
+                             complete=True)
+        with caplog.at_level(logging.DEBUG):
+            result = planner.plan(images=[], history=history, stamp=1.0)
+    finally:
+        server.shutdown()
+        server.server_close()
+    assert str(result.failure).startswith('backend_error: '), result.failure
+    assert 'nested' in str(result.failure) or 'recursion' in str(result.failure)
+    assert '\n' not in str(result.failure)
+    assert not any(r.exc_info for r in caplog.records), [r.getMessage() for r in caplog.records]
+    assert all('Traceback' not in r.getMessage() for r in caplog.records)
