@@ -27,7 +27,8 @@ REPORT_JSON = 'report.json'
 REPORT_MD = 'report.md'
 FRAMES_CSV = 'frames.csv'
 
-METHOD_NAMES = {'zero-shot': 'Zero-shot', 'cot': 'CoT', 'cot-sc': 'COT-SC'}
+METHOD_NAMES = {'zero-shot': 'Zero-shot', 'cot': 'CoT', 'cot-sc': 'COT-SC',
+                'openemma': 'OpenEMMA', 'lightemma': 'LightEMMA'}
 VERSIONED_PACKAGES = ('offemma_planner', 'offemma_segment', 'offemma_msgs_py', 'rosbags',
                       'mcap', 'numpy', 'opencv-python-headless', 'torch', 'transformers',
                       'ros-jazzy-rclpy')
