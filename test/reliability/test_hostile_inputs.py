@@ -299,3 +299,17 @@ def test_a_deeply_nested_server_reply_is_one_line_not_a_traceback(
     assert '\n' not in str(result.failure)
     assert not any(r.exc_info for r in caplog.records), [r.getMessage() for r in caplog.records]
     assert all('Traceback' not in r.getMessage() for r in caplog.records)
+
+
+# -- item 9: scoring settings that cannot score ----------------------------------------
+
+@pytest.mark.parametrize(('horizons', 'failure_l2', 'message'), [
+    ((), 10.0, 'horizons_s is empty'), ((1.0, -2.0), 10.0, 'positive seconds'),
+    ((1.0, math.nan), 10.0, 'positive seconds'), ((1.0, 1.0), 10.0, 'twice'),
+    ((1.0,), 0.0, 'failure_l2_m'), ((1.0,), math.inf, 'failure_l2_m')])
+def test_scoring_config_refuses_what_cannot_score(horizons: tuple[float, ...],
+                                                  failure_l2: float, message: str) -> None:
+    from offemma_planner.replay.scoring import ScoringConfig
+
+    with pytest.raises(ValueError, match=message):
+        ScoringConfig(horizons=horizons, failure_l2_m=failure_l2)

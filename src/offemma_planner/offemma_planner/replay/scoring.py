@@ -113,8 +113,24 @@ def horizon_key(prefix: str, horizon: float) -> str:
 
 @dataclass(frozen=True)
 class ScoringConfig:
+    """The horizons L2 is read at (s after the stamp) and the failure threshold (m); checked
+    when made, so that a bad replay config fails before a graph starts."""
+
     horizons: tuple[float, ...] = DEFAULT_HORIZONS
     failure_l2_m: float = DEFAULT_FAILURE_L2_M
+
+    def __post_init__(self) -> None:
+        if not self.horizons:
+            raise ValueError('scoring horizons_s is empty; give at least one horizon, e.g. '
+                             '[1.0, 2.0, 3.0]')
+        if not all(math.isfinite(h) and h > 0 for h in self.horizons):
+            raise ValueError(f'scoring horizons_s must be positive seconds, got '
+                             f'{list(self.horizons)}')
+        if len(set(self.horizons)) != len(self.horizons):
+            raise ValueError(f'scoring horizons_s has a horizon twice: {list(self.horizons)}')
+        if not (math.isfinite(self.failure_l2_m) and self.failure_l2_m > 0):
+            raise ValueError(f'scoring failure_l2_m must be a positive number of metres, got '
+                             f'{self.failure_l2_m}')
 
 
 def score_frame(track: OdometryTrack, stamp: float, prediction: Prediction | None,
