@@ -3,7 +3,7 @@
 <package format="3">
   <name>offemma_msgs_py</name>
   <version>0.1.0</version>
-  <description>Shared vocabulary of the OFF-EMMA graph: topic names, QoS profiles, message<->numpy conversions, the reasoning record schema and the colour legend.</description>
+  <description>Shared vocabulary of the OFF-EMMA graph: topic names, QoS profiles, conversions between messages and numpy arrays, the reasoning record schema and the colour legend.</description>
   <maintainer email="offemma@example.org">OFF-EMMA developers</maintainer>
   <license>Apache-2.0</license>
 

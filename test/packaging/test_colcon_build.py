@@ -3,33 +3,38 @@
 from __future__ import annotations
 
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from catkin_pkg.package import parse_package
+from colcon_workspace import PACKAGES, build_workspace, without_repo_config
 
-COLCON = Path(sys.executable).with_name('colcon')
 REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config'
-PACKAGES = ('offemma_msgs_py', 'offemma_segment', 'offemma_planner')
 
 
 @pytest.fixture(scope='module')
 def colcon_install(tmp_path_factory, repo_root):
-    if not COLCON.exists():
-        pytest.fail(f'colcon is part of the set-up (requirements.txt) but {COLCON} is missing')
-    workspace = tmp_path_factory.mktemp('colcon_ws')
-    # as a user would: the repository cloned into the workspace's src/
-    checkout = workspace / 'src' / 'offemma'
-    shutil.copytree(repo_root / 'src', checkout / 'src')
-    shutil.copytree(repo_root / 'config', checkout / 'config')
-    env = {k: v for k, v in os.environ.items() if k != 'OFFEMMA_CONFIG_DIR'}
-    result = subprocess.run(
-        [str(COLCON), 'build', '--base-paths', 'src', '--event-handlers', 'console_direct-'],
-        cwd=workspace, env=env, capture_output=True, text=True, timeout=240, check=False)
-    assert result.returncode == 0, result.stdout + result.stderr
-    return workspace / 'install'
+    # one build per session, shared with test/ros2cli
+    return build_workspace(tmp_path_factory.getbasetemp() / 'colcon_ws', repo_root)
+
+
+@pytest.mark.parametrize('package', PACKAGES)
+def test_every_package_xml_is_a_valid_manifest(repo_root, package):
+    """catkin_pkg (colcon, rosdep, bloom) must read it: a manifest it refuses makes colcon
+    build the package as plain Python, without its ament hooks, and rosdep fail."""
+    manifest = parse_package(repo_root / 'src' / package)   # raises InvalidPackage
+    assert manifest.name == package
+    assert manifest.get_build_type() == 'ament_python'
+
+
+def test_every_package_is_on_the_ament_prefix_path(colcon_install):
+    """colcon adds an ament_python package to AMENT_PREFIX_PATH (so `ros2 pkg prefix`, `ros2
+    run` and launch find it) only when it read the package.xml."""
+    for package in PACKAGES:
+        hook = colcon_install / package / 'share' / package / 'hook' / 'ament_prefix_path.dsv'
+        assert hook.is_file(), f'{package}: colcon did not build it as an ament package'
 
 
 def test_every_package_is_registered_with_ament(colcon_install):
@@ -60,7 +65,7 @@ def test_launch_file_and_config_are_installed(colcon_install):
 
 def test_installed_package_finds_its_installed_config(colcon_install):
     site = next((colcon_install / 'offemma_msgs_py' / 'lib').glob('python3*/site-packages'))
-    env = {k: v for k, v in os.environ.items() if k != 'OFFEMMA_CONFIG_DIR'}
+    env = without_repo_config(os.environ)
     env['PYTHONPATH'] = str(site)
     code = ('import offemma_msgs_py.config as c, offemma_msgs_py; '
             'print(offemma_msgs_py.__file__); print(c.config_dir())')
