@@ -26,7 +26,8 @@ setup(
             'planner_node = offemma_planner.planner_node:main',
             'offemma-graph = offemma_planner.graph:main',
             'offemma-replay = offemma_planner.replay.cli:main',
-            'offemma-make-bag = offemma_planner.replay.make_bag:main'
+            'offemma-make-bag = offemma_planner.replay.make_bag:main',
+            'offemma-scenario = offemma_planner.scenario.cli:main',
         ],
     },
 )
