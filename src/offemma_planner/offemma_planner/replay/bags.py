@@ -239,7 +239,7 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
     frames.sort(key=lambda f: (f[0], f[1]))
     refs = [FrameRef(index=i, stamp_ns=stamp, log_ns=log_ns)
             for i, (log_ns, stamp, _, _) in enumerate(frames)]
-    jumps = odometry_jumps(odometry_parts)
+    jumps = find_odometry_jumps(odometry_parts)
     unique: list[tuple[int, Any]] = []
     for stamp, msg in sorted((item for _, part in odometry_parts for item in part),
                              key=lambda item: item[0]):
@@ -263,8 +263,8 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
                     odometry_jumps=jumps)
 
 
-def odometry_jumps(parts: Sequence[tuple[Path, Sequence[tuple[int, Any]]]]
-                   ) -> list[OdometryJump]:
+def find_odometry_jumps(parts: Sequence[tuple[Path, Sequence[tuple[int, Any]]]]
+                        ) -> list[OdometryJump]:
     """Where the odometry's stamps go back, reading each bag in its own order and the bags
     in the order their odometry starts (split parts given out of order are no jump; parts
     that overlap in time are)."""
