@@ -4,6 +4,8 @@ only where configured, the previous intent stays within one run, failures name t
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -19,6 +21,8 @@ from offemma_planner.backends import BackendError, GenerationRequest
 from offemma_planner.backends.openai_backend import OpenAIBackend
 from offemma_planner.backends.recorded import RecordedBackend, RecordingBackend, stamp_ns
 from offemma_planner.prompts import DEFAULT_TEMPLATES, load_templates, templates_from_dict
+from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.replay.report import read_frames
 
 HISTORY = EgoHistory(times=(-2.0, -1.0, 0.0), speeds=(1.8, 1.9, 2.0),
                      curvatures=(0.0, 0.02, 0.05), complete=True)
@@ -404,3 +408,53 @@ def test_a_server_error_in_call_two_fails_the_frame_naming_it(fake_server: Any  
     assert result.failure.startswith('backend_error: call 2 (intent) of lightemma: ')
     assert 'HTTP 500' in result.failure or 'no answer' in result.failure
     assert len(server.bodies) == 2
+
+
+#: A fragment of each call's text in config/prompts/offroad.yaml, to tell the calls apart.
+CALL_MARKS = {'openemma': {'scene': 'Describe the off-road scene', 'objects': 'Which elements',
+                           'intent': 'intent', 'motion': '(v1, c1)'},
+              'lightemma': {'scene': 'Describe what you observe',
+                            'intent': 'What was the vehicle doing', 'motion': '(v1, c1)'}}
+
+
+def which_call(method: str, text: str) -> str:
+    """The first call (checked from the last) whose mark the request text holds."""
+    for name in reversed(CALLS[method]):
+        if CALL_MARKS[method][name] in text:
+            return name
+    return '?'
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_a_replay_asks_an_openai_server_once_per_call_per_frame(
+        tmp_path: Path, fake_server: Any) -> None:  # noqa: F811
+    """One matrix replay, an openemma row then a lightemma row, against one server."""
+    server = openai_chain_server(fake_server)
+    frames = 2
+    bag = make_bag(tmp_path / 'arc.bag', BagSpec(fmt='ros1', frames=frames, rate_hz=2.0,
+                                                 drive='arc', width=240, height=150)).path
+    matrix = tmp_path / 'matrix.yaml'
+    matrix.write_text('common: {backend: openai, model: qwen-vl, vp: off, samples: 1}\n'
+                      'rows:\n  - {name: openemma, method: openemma}\n'
+                      '  - {name: lightemma, method: lightemma}\n', encoding='utf-8')
+    out = tmp_path / 'out'
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--out', str(out),
+         '--matrix', str(matrix), '--set', f'planner_node:openai.base_url={server.url}',
+         '--set', 'planner_node:openai.retries=0', '--no-progress', '--timeout', '30',
+         '--startup-timeout', '120', '--record-images', 'none'],
+        capture_output=True, text=True, timeout=280, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert 'OpenEMMA' in result.stdout and 'LightEMMA' in result.stdout  # Table 1's names
+    texts = [b['messages'][-1]['content'][-1]['text'] for b in server.bodies]
+    first = len(CALLS['openemma']) * frames  # the openemma row's requests come first
+    asked = ([('openemma', which_call('openemma', t)) for t in texts[:first]]
+             + [('lightemma', which_call('lightemma', t)) for t in texts[first:]])
+    # exactly one request per call and frame, in order: 4 for openemma, 3 for lightemma
+    assert asked == ([('openemma', c) for c in CALLS['openemma']] * frames
+                     + [('lightemma', c) for c in CALLS['lightemma']] * frames)
+    for method in CALLS:
+        report = json.loads((out / method / 'report.json').read_text())
+        assert report['frames_total'] == frames and report['failures'] == 0
+        assert {f['method'] for f in read_frames(out / method / 'frames.jsonl')} == {method}
