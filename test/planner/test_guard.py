@@ -126,10 +126,12 @@ def test_footprint_samples_land_on_the_pixels_the_pinhole_equations_give(
     guard = PlanGuard(config, legend)
     samples = guard.footprint(np.array([[4.0, 0.0], [8.0, 0.0]]), 1.0)
     # straight along x: rows every 0.5 m up to 8 m + 0.8 m, lateral -0.9 .. 0.9
-    np.testing.assert_allclose(samples.s, [*np.arange(0.0, 8.6, 0.5), 8.8])
-    np.testing.assert_allclose(samples.points[10, :, 0], 5.0)
-    np.testing.assert_allclose(samples.points[10, :, 1], [-0.9, -0.3, 0.3, 0.9])
-    assert samples.step[10] == 1           # base_link at 5.0 - 0.8 = 4.2 m: the second step
+    rows = samples.valid[0]
+    np.testing.assert_allclose(samples.s[0][rows], [*np.arange(0.0, 8.6, 0.5), 8.8])
+    np.testing.assert_allclose(samples.points[0, 10, :, 0], 5.0)
+    np.testing.assert_allclose(samples.points[0, 10, :, 1], [-0.9, -0.3, 0.3, 0.9])
+    assert samples.step[0, 10] == 1        # base_link at 5.0 - 0.8 = 4.2 m: the second step
+    assert samples.t_s[0, 10] == pytest.approx(1.05)
     row, col_index = 10, 3                 # ground point (5.0, 0.9)
     dx, dy, mz, p = 5.0 - 0.5, 0.9 - 0.1, 1.2, 0.12
     depth = dx * math.cos(p) + mz * math.sin(p)
@@ -137,11 +139,24 @@ def test_footprint_samples_land_on_the_pixels_the_pinhole_equations_give(
     v = 250.0 + 420.0 * (mz * math.cos(p) - dx * math.sin(p)) / depth
     labels = np.full((480, 640), GRASS, dtype=np.uint8)
     labels[int(v), int(u)] = OBSTACLE
-    codes = guard.sample_codes(labels, camera, samples)
+    codes = guard.sample_codes(labels, camera, samples)[0]
     assert codes[row, col_index] == OBSTACLE
     assert int((codes == OBSTACLE).sum()) == 1
     # the nearest rows are under the camera's view (below the image's bottom edge)
     assert np.all(codes[0] == BELOW_VIEW)
+    assert guard.check(labels, camera, [[4.0, 0.0], [8.0, 0.0]]).first_unsafe_step == 2
+
+
+def test_a_batch_of_paths_gets_the_verdicts_each_path_gets_alone(
+        guard: PlanGuard, camera: CameraModel, ground: tuple) -> None:
+    labels = labels_with(ground, (OBSTACLE, 8.0, 9.0, -1.0, 1.0))
+    paths = [straight(1.0), straight(3.0), integrate_actions([(3.0, 0.35)] * 5, 1.0),
+             straight(2.0, steps=3), None, straight(0.0)]
+    batch = guard.check_many(labels, camera, paths)
+    alone = [guard.check(labels, camera, p) for p in paths]
+    assert [r.to_record() for r in batch] == [r.to_record() for r in alone]
+    assert [r.verdict for r in batch] == [Verdict.OK, Verdict.UNSAFE, Verdict.UNSEEN,
+                                          Verdict.OK, Verdict.UNSEEN, Verdict.OK]
 
 
 def test_puddles_are_unsafe_only_when_the_config_says_so(legend: Legend, camera: CameraModel,

@@ -44,8 +44,9 @@ from .planner_config import PlannerConfig
 DEFAULT_GUARD_FILE = 'guard.yaml'
 
 # Sample classes that are not legend labels; codes after the 256 label ids.
-OUTSIDE_IMAGE, BEYOND_RANGE, BELOW_VIEW = 256, 257, 258
-_CODES = 259
+# PADDING fills the rows a short path has in a batch with longer ones.
+OUTSIDE_IMAGE, BEYOND_RANGE, BELOW_VIEW, PADDING = 256, 257, 258, 259
+_CODES = 260
 _PLACE_NAMES = {OUTSIDE_IMAGE: 'outside_image', BEYOND_RANGE: 'beyond_range',
                 BELOW_VIEW: 'below_view'}
 
@@ -212,15 +213,17 @@ class GuardResult:
 
 @dataclass(frozen=True)
 class FootprintSamples:
-    """The swept footprint of one trajectory: (m, k, 2) ground points in the base frame
-    (m along the path, k across it), the path distance s of each row, and the base_link
-    distance driven when the footprint's front reaches that row."""
+    """The swept footprints of T trajectories of n steps, padded to M rows each: (T, M, k, 2)
+    ground points in the base frame (M along each path, k across it); per row (T, M) the
+    path distance s, the base_link distance driven when the footprint's front reaches the
+    row, the row's 0-based step and time, and whether it is a real row or padding."""
 
     points: np.ndarray
     s: np.ndarray
     base_distance: np.ndarray
-    step: np.ndarray               # 0-based step index of each row
-    t_s: np.ndarray                # time of each row
+    step: np.ndarray
+    t_s: np.ndarray
+    valid: np.ndarray
 
 
 class PlanGuard:
@@ -229,7 +232,7 @@ class PlanGuard:
     def __init__(self, config: GuardConfig, legend: Legend) -> None:
         self.config = config
         self.legend = legend
-        names = [f'id_{i}' for i in range(256)] + ['', '', '']
+        names = [f'id_{i}' for i in range(256)] + ['', '', '', 'padding']
         for label in legend.labels:
             names[label.id] = label.name
         for code, name in _PLACE_NAMES.items():
@@ -242,19 +245,26 @@ class PlanGuard:
             if missing:
                 raise ValueError(f'guard config {key}: {", ".join(missing)} not in the legend '
                                  f'(have: {", ".join(sorted(known))})')
-        # Lookup tables over the codes: which are unsafe, unseen, judged, traversable.
-        self._unsafe = np.zeros(_CODES, dtype=bool)
-        self._unseen = np.zeros(_CODES, dtype=bool)
-        self._traversable = np.zeros(_CODES, dtype=bool)
-        self._unseen[:256] = True            # ids the legend does not have
+        # Lookup tables over the codes: which are unsafe, unseen, judged, seen, traversable.
+        unsafe = np.zeros(_CODES, dtype=bool)
+        unseen = np.zeros(_CODES, dtype=bool)
+        traversable = np.zeros(_CODES, dtype=bool)
+        unseen[:256] = True            # ids the legend does not have
         for label in legend.labels:
-            self._unseen[label.id] = label.name in config.unseen_labels
-            self._unsafe[label.id] = label.name in config.unsafe_labels
-            self._traversable[label.id] = label.group == 'traversable'
-        self._unseen[[OUTSIDE_IMAGE, BEYOND_RANGE]] = True
-        self._judged = np.ones(_CODES, dtype=bool)
-        self._judged[BELOW_VIEW] = False
-        self._seen = self._judged & ~self._unseen
+            unseen[label.id] = label.name in config.unseen_labels
+            unsafe[label.id] = label.name in config.unsafe_labels
+            traversable[label.id] = label.group == 'traversable'
+        unseen[[OUTSIDE_IMAGE, BEYOND_RANGE]] = True
+        judged = np.ones(_CODES, dtype=bool)
+        judged[[BELOW_VIEW, PADDING]] = False
+        seen = judged & ~unseen
+        self._unsafe = unsafe
+        # (codes, 5) columns: unsafe, judged, unseen, seen, seen and traversable
+        self._tables = np.stack([unsafe, judged, unseen, seen, seen & traversable],
+                                axis=1).astype(float)
+        self._unsafe_codes = frozenset(np.flatnonzero(unsafe).tolist())
+        self._unseen_codes = frozenset(np.flatnonzero(unseen).tolist())
+        self._traversable_codes = frozenset(np.flatnonzero(seen & traversable).tolist())
         half = config.half_width_m + config.margin_m
         self._lateral = np.linspace(-half, half, config.lateral_points)
 
@@ -266,141 +276,181 @@ class PlanGuard:
                                       CameraModel.rellis(int(width), int(height)))
 
     def footprint(self, trajectory: np.ndarray, dt_s: float) -> FootprintSamples:
-        """Sweep the footprint along the (n, 2) path from the base_link origin."""
+        """The swept footprint of one (n, 2) path (T = 1)."""
+        return self.footprints(np.asarray(trajectory, dtype=float).reshape(1, -1, 2), dt_s)
+
+    def footprints(self, trajectories: np.ndarray, dt_s: float) -> FootprintSamples:
+        """Sweep the footprint along each (n, 2) path of a (T, n, 2) stack, from the origin,
+        out to the front of the vehicle at the path's end."""
         cfg = self.config
-        xy = np.asarray(trajectory, dtype=float).reshape(-1, 2)
-        path = np.vstack([np.zeros((1, 2)), xy])
-        seg = np.diff(path, axis=0)
-        seg_len = np.hypot(seg[:, 0], seg[:, 1])
-        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-        moving = seg_len > 1e-9
+        xy = np.asarray(trajectories, dtype=float)
+        count, n = xy.shape[:2]
+        path = np.concatenate([np.zeros((count, 1, 2)), xy], axis=1)
+        seg = np.diff(path, axis=1)
+        seg_len = np.hypot(seg[..., 0], seg[..., 1])
+        cum = np.concatenate([np.zeros((count, 1)), np.cumsum(seg_len, axis=1)], axis=1)
         # A segment with no length keeps the heading before it (0 at the start).
-        last = np.maximum.accumulate(np.where(moving, np.arange(len(seg)), -1))
-        raw = np.arctan2(seg[:, 1], seg[:, 0])
-        heading = np.where(last >= 0, raw[np.maximum(last, 0)], 0.0)
+        moving = np.where(seg_len > 1e-9, np.arange(n), -1)
+        last = np.maximum.accumulate(moving, axis=1)
+        raw = np.arctan2(seg[..., 1], seg[..., 0])
+        heading = np.where(last >= 0, np.take_along_axis(raw, np.maximum(last, 0), axis=1),
+                           0.0)
         front = cfg.front_m + cfg.margin_m
-        end = cum[-1] + front
-        s = np.arange(0.0, end + 1e-9, cfg.step_m)
-        if s[-1] < end - 1e-9:
-            s = np.append(s, end)
-        j = np.clip(np.searchsorted(cum, s, side='right') - 1, 0, len(seg) - 1)
-        cos_h, sin_h = np.cos(heading[j]), np.sin(heading[j])
-        along = s - cum[j]
-        cx = path[j, 0] + along * cos_h
-        cy = path[j, 1] + along * sin_h
-        points = np.stack([cx[:, None] - self._lateral[None, :] * sin_h[:, None],
-                           cy[:, None] + self._lateral[None, :] * cos_h[:, None]], axis=-1)
+        end = cum[:, -1:] + front
+        grid = np.arange(int(np.floor(float(end.max()) / cfg.step_m + 1e-9)) + 2) * cfg.step_m
+        # rows every step_m up to the end, then one row at the end itself
+        valid = (grid <= end + 1e-9) | (grid - cfg.step_m < end - 1e-9)
+        s = np.minimum(grid, end)
+        seg_index = np.clip((cum[:, None, :] <= s[..., None]).sum(axis=2) - 1, 0, n - 1)
+        h = np.take_along_axis(heading, seg_index, axis=1)
+        along = s - np.take_along_axis(cum, seg_index, axis=1)
+        cos_h, sin_h = np.cos(h), np.sin(h)
+        cx = np.take_along_axis(path[..., 0], seg_index, axis=1) + along * cos_h
+        cy = np.take_along_axis(path[..., 1], seg_index, axis=1) + along * sin_h
+        lateral = self._lateral
+        points = np.stack([cx[..., None] - lateral * sin_h[..., None],
+                           cy[..., None] + lateral * cos_h[..., None]], axis=-1)
         base = np.maximum(s - front, 0.0)
-        step = np.clip(np.searchsorted(cum[1:], base - 1e-9, side='left'), 0, len(xy) - 1)
-        times = np.arange(len(path), dtype=float) * dt_s
-        t_s = np.interp(base, cum, times) if cum[-1] > 0 else np.zeros_like(base)
-        return FootprintSamples(points=points, s=s, base_distance=base, step=step, t_s=t_s)
+        step = np.clip((cum[:, None, 1:] < base[..., None] - 1e-9).sum(axis=2), 0, n - 1)
+        start = np.take_along_axis(cum, step, axis=1)
+        length = np.take_along_axis(seg_len, step, axis=1)
+        fraction = np.clip((base - start) / np.maximum(length, 1e-9), 0.0, 1.0)
+        return FootprintSamples(points=points, s=s, base_distance=base, step=step,
+                                t_s=(step + fraction) * dt_s, valid=valid)
 
     def sample_codes(self, labels: np.ndarray, camera: CameraModel,
                      samples: FootprintSamples) -> np.ndarray:
-        """(m, k) class code of every sample: its label id, or OUTSIDE_IMAGE, BEYOND_RANGE,
-        BELOW_VIEW."""
-        m, k = samples.points.shape[:2]
+        """(T, M, k) class code of every sample: its label id, or OUTSIDE_IMAGE,
+        BEYOND_RANGE, BELOW_VIEW, PADDING."""
+        shape = samples.points.shape[:-1]
+        k = shape[-1]
         flat = samples.points.reshape(-1, 2)
         uv, in_front = camera.project(np.column_stack([flat, np.zeros(len(flat))]))
         col = np.floor(uv[:, 0])
         row = np.floor(uv[:, 1])
         height, width = labels.shape
-        in_cols = (col >= 0) & (col < width)
-        inside = in_front & in_cols & (row >= 0) & (row < height)
-        near_row = np.repeat(samples.s < self.config.front_m + self.config.margin_m, k)
-        below = (in_front & (row >= height)) | (~in_front & near_row)
+        inside = in_front & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+        near = np.repeat((samples.s < self.config.front_m + self.config.margin_m).ravel(), k)
+        below = (in_front & (row >= height)) | (~in_front & near)
         in_range = np.hypot(flat[:, 0], flat[:, 1]) <= self.config.max_range_m
         codes = np.full(len(flat), OUTSIDE_IMAGE, dtype=np.int64)
         seen = inside & in_range
-        rows = np.where(seen, row, 0).astype(np.intp)
-        cols = np.where(seen, col, 0).astype(np.intp)
-        codes[seen] = labels[rows[seen], cols[seen]]
+        codes[seen] = labels[row[seen].astype(np.intp), col[seen].astype(np.intp)]
         codes[inside & ~in_range] = BEYOND_RANGE
         codes[below] = BELOW_VIEW
-        return codes.reshape(m, k)
+        codes[~np.repeat(samples.valid.ravel(), k)] = PADDING
+        return codes.reshape(shape)
 
     def check(self, labels: np.ndarray | None, camera: CameraModel | None,
               trajectory: np.ndarray | None, dt_s: float = 1.0) -> GuardResult:
-        """The guard's verdict on one (n, 2) trajectory. Raises LabelsError for a labels
-        image that is not an HxW integer array of this camera's size; no labels (None)
-        gives unseen."""
-        if trajectory is None:
-            return GuardResult.unseen('no trajectory')
-        if labels is None:
-            return GuardResult.unseen('no labels for this frame')
-        labels = check_labels(labels, camera)
-        camera = camera if camera is not None else self.camera_for(labels)
-        xy = np.asarray(trajectory, dtype=float).reshape(-1, 2)
-        if len(xy) == 0:
-            return GuardResult.unseen('empty trajectory')
-        if not np.all(np.isfinite(xy)):
-            return GuardResult.unseen('trajectory not finite')
-        samples = self.footprint(xy, dt_s)
-        codes = self.sample_codes(labels, camera, samples)
-        return self._judge(codes, samples, len(xy), dt_s)
+        """The guard's verdict on one (n, 2) trajectory (see check_many)."""
+        return self.check_many(labels, camera, [trajectory], dt_s)[0]
+
+    def check_many(self, labels: np.ndarray | None, camera: CameraModel | None,
+                   trajectories: Sequence[np.ndarray | None], dt_s: float = 1.0
+                   ) -> list[GuardResult]:
+        """Verdicts on the (n, 2) trajectories of one frame, swept, projected and looked up
+        together. No labels (None) or no trajectory gives unseen. Raises LabelsError for a
+        labels image that is not an HxW integer array of the camera's size. camera None:
+        camera_for(labels)."""
+        results: list[GuardResult | None] = [None] * len(trajectories)
+        groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for i, trajectory in enumerate(trajectories):
+            xy = None if trajectory is None else np.asarray(trajectory, dtype=float)
+            if xy is None:
+                results[i] = GuardResult.unseen('no trajectory')
+            elif xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
+                results[i] = GuardResult.unseen(f'not an (n, 2) trajectory: shape {xy.shape}')
+            elif not np.all(np.isfinite(xy)):
+                results[i] = GuardResult.unseen('trajectory not finite')
+            elif labels is None:
+                results[i] = GuardResult.unseen('no labels for this frame')
+            else:
+                groups.setdefault(len(xy), []).append((i, xy))
+        if groups:
+            labels = check_labels(labels, camera)
+            camera = camera if camera is not None else self.camera_for(labels)
+            for n, members in groups.items():
+                samples = self.footprints(np.stack([xy for _, xy in members]), dt_s)
+                codes = self.sample_codes(labels, camera, samples)
+                for (i, _), result in zip(members, self._judge(codes, samples, n, dt_s),
+                                          strict=True):
+                    results[i] = result
+        return [r if r is not None else GuardResult.unseen('not checked') for r in results]
 
     def _judge(self, codes: np.ndarray, samples: FootprintSamples, n: int,
-               dt_s: float) -> GuardResult:
+               dt_s: float) -> list[GuardResult]:
+        """The verdicts of T trajectories from their (T, M, k) sample codes. The arrays are
+        reduced first and turned into Python lists once: per-element numpy access would
+        cost more than the whole projection."""
         cfg = self.config
-        k = codes.shape[1]
-        steps_of = np.repeat(samples.step, k)
-        counts = np.bincount(steps_of * _CODES + codes.ravel(),
-                             minlength=n * _CODES).reshape(n, _CODES)
-        unsafe = counts @ self._unsafe.astype(np.int64)
-        judged = counts @ self._judged.astype(np.int64)
-        unseen = counts @ self._unseen.astype(np.int64)
-        unseen_fraction = unseen / np.maximum(judged, 1)
+        count = codes.shape[0]
+        keys = (np.arange(count)[:, None] * n + samples.step)[..., None] * _CODES + codes
+        counts = np.bincount(keys.ravel(), minlength=count * n * _CODES).reshape(
+            count, n, _CODES)
+        counts[..., PADDING] = 0
+        per_step = counts.astype(float) @ self._tables      # (T, n, 5)
+        unsafe, judged, unseen = per_step[..., 0], per_step[..., 1], per_step[..., 2]
         step_unsafe = unsafe >= cfg.min_unsafe_samples
-        step_unseen = ~step_unsafe & (unseen_fraction > cfg.max_unseen_fraction)
-        steps = []
-        for i in range(n):
-            present = np.flatnonzero(counts[i])
-            verdict = (Verdict.UNSAFE if step_unsafe[i] else
-                       Verdict.UNSEEN if step_unseen[i] else Verdict.OK)
-            steps.append(StepCheck(step=i + 1, t_s=round((i + 1) * dt_s, 6), verdict=verdict,
-                                   classes={self._names[c]: int(counts[i, c])
-                                            for c in present}))
-        total = counts.sum(axis=0)
-        seen = int(total @ self._seen.astype(np.int64))
-        judged_all = int(total @ self._judged.astype(np.int64))
-        traversable = float(total @ (self._traversable & self._seen).astype(np.int64))
-        traversable_fraction = round(traversable / seen, 4) if seen else 0.0
-        seen_fraction = round(seen / judged_all, 4) if judged_all else 0.0
-        if step_unsafe.any():
-            first = int(np.argmax(step_unsafe))
-            # The first row of that step whose samples touch unsafe ground.
-            row_unsafe = self._unsafe[codes].any(axis=1) & (samples.step == first)
-            row = int(np.argmax(row_unsafe)) if row_unsafe.any() else int(
-                np.argmax(samples.step == first))
-            t_s = round(float(samples.t_s[row]), 3)
-            distance = round(float(samples.base_distance[row]), 3)
-            what = self._top(counts[first], self._unsafe)
-            reason = (f'{what} under the footprint in step {first + 1} '
-                      f'(front reaches it at t {t_s:.1f} s, after {distance:.1f} m)')
-            return GuardResult(Verdict.UNSAFE, reason, tuple(steps), first + 1, t_s, distance,
-                               traversable_fraction, seen_fraction)
-        if step_unseen.any():
-            which = [int(i) + 1 for i in np.flatnonzero(step_unseen)]
-            what = self._top(total, self._unseen)
-            reason = (f'step{"s" if len(which) > 1 else ""} {_spans(which)} not seen '
-                      f'({what}); {seen_fraction:.0%} of the footprint seen')
-            return GuardResult(Verdict.UNSEEN, reason, tuple(steps), None, None, None,
-                               traversable_fraction, seen_fraction)
-        if seen == 0:
-            reason = 'clear: the whole footprint is below the view (nothing ahead to check)'
-        else:
-            what = self._top(total, self._traversable & self._seen) or 'no traversable ground'
-            reason = f'clear: {traversable_fraction:.0%} traversable ({what})'
-        return GuardResult(Verdict.OK, reason, tuple(steps), None, None, None,
-                           traversable_fraction, seen_fraction)
+        step_unseen = ~step_unsafe & (unseen > cfg.max_unseen_fraction * np.maximum(judged, 1))
+        sums = per_step.sum(axis=1).tolist()                 # (T, 5)
+        hits = self._unsafe[codes].any(axis=2)               # (T, M) rows touching unsafe
+        names = self._names
+        by_code: list[list[dict[int, int]]] = [[{} for _ in range(n)] for _ in range(count)]
+        totals: list[dict[int, int]] = [{} for _ in range(count)]
+        nz_t, nz_i, nz_c = np.nonzero(counts)
+        for t, i, code, value in zip(nz_t.tolist(), nz_i.tolist(), nz_c.tolist(),
+                                     counts[nz_t, nz_i, nz_c].tolist(), strict=True):
+            by_code[t][i][code] = value
+            totals[t][code] = totals[t].get(code, 0) + value
+        unsafe_steps, unseen_steps = step_unsafe.tolist(), step_unseen.tolist()
+        times = [round((i + 1) * dt_s, 6) for i in range(n)]
+        results = []
+        for t in range(count):
+            steps = tuple(StepCheck(step=i + 1, t_s=times[i],
+                                    verdict=(Verdict.UNSAFE if unsafe_steps[t][i] else
+                                             Verdict.UNSEEN if unseen_steps[t][i] else
+                                             Verdict.OK),
+                                    classes={names[c]: v for c, v in by_code[t][i].items()})
+                          for i in range(n))
+            judged_all, seen, traversable = sums[t][1], sums[t][3], sums[t][4]
+            traversable_fraction = round(traversable / seen, 4) if seen else 0.0
+            seen_fraction = round(seen / judged_all, 4) if judged_all else 0.0
+            fractions = (traversable_fraction, seen_fraction)
+            if True in unsafe_steps[t]:
+                first = unsafe_steps[t].index(True)
+                in_step = samples.step[t] == first
+                hit = hits[t] & in_step
+                row = int(np.argmax(hit if hit.any() else in_step))
+                t_s = round(float(samples.t_s[t, row]), 3)
+                distance = round(float(samples.base_distance[t, row]), 3)
+                what = self._top(by_code[t][first], self._unsafe_codes)
+                reason = (f'{what} under the footprint in step {first + 1} '
+                          f'(front reaches it at t {t_s:.1f} s, after {distance:.1f} m)')
+                results.append(GuardResult(Verdict.UNSAFE, reason, steps, first + 1, t_s,
+                                           distance, *fractions))
+            elif True in unseen_steps[t]:
+                which = [i + 1 for i, flag in enumerate(unseen_steps[t]) if flag]
+                what = self._top(totals[t], self._unseen_codes)
+                reason = (f'step{"s" if len(which) > 1 else ""} {_spans(which)} not seen '
+                          f'({what}); {seen_fraction:.0%} of the footprint seen')
+                results.append(GuardResult(Verdict.UNSEEN, reason, steps, None, None, None,
+                                           *fractions))
+            else:
+                if not seen:
+                    reason = 'clear: the whole footprint is below the view (nothing to check)'
+                else:
+                    what = self._top(totals[t], self._traversable_codes)
+                    reason = (f'clear: {traversable_fraction:.0%} traversable '
+                              f'({what or "no traversable ground"})')
+                results.append(GuardResult(Verdict.OK, reason, steps, None, None, None,
+                                           *fractions))
+        return results
 
-    def _top(self, counts: np.ndarray, mask: np.ndarray, most: int = 3) -> str:
-        """'obstacle 12, non_traversable 3': the classes of mask in counts, most first."""
-        codes = [int(c) for c in np.flatnonzero(mask & (counts > 0))]
-        codes.sort(key=lambda c: -int(counts[c]))
-        return ', '.join(f'{self._names[c]} {int(counts[c])}' for c in codes[:most])
-
+    def _top(self, counts: Mapping[int, int], codes: frozenset[int], most: int = 3) -> str:
+        """'obstacle 12, non_traversable 3': the classes among codes in counts, most first."""
+        present = sorted((c for c in counts if c in codes), key=lambda c: -counts[c])
+        return ', '.join(f'{self._names[c]} {counts[c]}' for c in present[:most])
 
 def check_labels(labels: Any, camera: CameraModel | None = None) -> np.ndarray:
     """labels as an HxW array of label ids; LabelsError (one line) when it is not one."""
@@ -504,15 +554,18 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
         camera = guard.camera_for(labels)
     dt = plan.dt_s
 
-    def check(trajectory: np.ndarray | None) -> GuardResult | None:
-        if trajectory is None:
-            return None
+    def check(trajectories: list[np.ndarray | None]) -> list[GuardResult | None]:
+        """The verdicts, all in one batch; None where a chain has no trajectory."""
+        present = [t for t in trajectories if t is not None]
         if labels_error is not None:
-            return GuardResult.unseen(f'bad labels image: {labels_error}')
-        return guard.check(labels, camera, trajectory, dt)
+            found = [GuardResult.unseen(f'bad labels image: {labels_error}')] * len(present)
+        else:
+            found = guard.check_many(labels, camera, present, dt)
+        answers = iter(found)
+        return [None if t is None else next(answers) for t in trajectories]
 
-    chains = tuple(check(c.trajectory) for c in plan.chains)
-    fused = check(plan.trajectory)
+    *chain_results, fused = check([c.trajectory for c in plan.chains] + [plan.trajectory])
+    chains = tuple(chain_results)
     action = 'none'
     dropped: tuple[int, ...] = ()
     published = plan
@@ -524,7 +577,7 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
             if published.trajectory is None:
                 action, published = 'stop', stop_plan(published, config.horizon_steps)
             else:
-                action, fused = 'chains_dropped', check(published.trajectory)
+                action, fused = 'chains_dropped', check([published.trajectory])[0]
     elif mode is GuardMode.STOP and fused is not None and fused.verdict is Verdict.UNSAFE:
         action, published = 'stop', stop_plan(plan, config.horizon_steps)
     elapsed = (time.perf_counter() - start) * 1e3
