@@ -292,6 +292,19 @@ def test_a_chain_the_backend_left_short_fails_alone() -> None:
     assert {r.first_chain for r in spy.requests if r.call == 'motion'} == {0, 1}
 
 
+def test_a_call_answered_with_no_reply_ends_the_chain_there() -> None:
+    class Silent(Scripted):
+        def generate(self, request: GenerationRequest) -> list[str]:
+            return [] if request.call == 'intent' else super().generate(request)
+
+    spy = Spy(Silent())
+    result = planner_for(spy, 'lightemma').plan([IMAGE], HISTORY, 1.0)
+    assert [r.call for r in spy.requests] == ['scene', 'intent']  # no motion call after it
+    assert result.failure == 'no_valid_chain: missing_reply x1'
+    assert result.chains[0].failure.startswith('missing_reply: call 2 (intent) of lightemma')
+    assert [name for name, _ in result.chains[0].calls] == ['scene']
+
+
 def test_record_and_replay_a_chained_run(tmp_path: Path) -> None:
     path = tmp_path / 'chained.jsonl'
     live = planner_for(RecordingBackend(Scripted(), path), 'cot-sc', cot_sc_as('openemma'),

@@ -339,13 +339,17 @@ class Planner:
         for k, call in enumerate(spec.calls):
             t0 = time.perf_counter()
             alive = [i for i in range(total) if missing[i] is None]
-            users = {i: self.prompts.user(k, history_block, dict(calls[i]), previous)
+            if not alive:
+                break
+            # the first call uses no earlier answer: its text is the one plan() built
+            users = {i: base.user_prompt if k == 0 else
+                     self.prompts.user(k, history_block, dict(calls[i]), previous)
                      for i in alive}
             timings['prompt'] += (time.perf_counter() - t0) * 1e3
             t0 = time.perf_counter()
-            request = _replace(base, user_prompt=users[alive[0]] if alive else '',
-                               images=base.images if call.image else (),
-                               call=call.name if spec.chained else '')
+            request = dataclasses.replace(base, user_prompt=users[alive[0]],
+                                          images=base.images if call.image else (),
+                                          call=call.name if spec.chained else '')
             where = (f'call {k + 1} ({call.name}) of {spec.name}: ' if spec.chained else '')
             if len(set(users.values())) <= 1 and alive == list(range(total)):
                 answers: dict[int, Any] = dict(enumerate(self._ask(request, where)))
@@ -380,8 +384,8 @@ class Planner:
                   ) -> dict[int, Any]:
         """One single-sample request per chain (its own prompt and seed), all at once."""
         def one(i: int) -> list[str]:
-            return self._ask(_replace(request, user_prompt=users[i], samples=1, first_chain=i,
-                                      seed=request.seed + i), where)
+            return self._ask(dataclasses.replace(request, user_prompt=users[i], samples=1,
+                                                 first_chain=i, seed=request.seed + i), where)
 
         order = sorted(users)
         if len(order) == 1:
@@ -392,10 +396,6 @@ class Planner:
                 futures = [pool.submit(one, i) for i in order]
                 results = [f.result() for f in futures]  # the first failure is raised
         return {i: texts[0] for i, texts in zip(order, results, strict=True) if texts}
-
-
-def _replace(request: GenerationRequest, **changes: Any) -> GenerationRequest:
-    return dataclasses.replace(request, **changes)
 
 
 __all__ = ['TIMING_KEYS', 'ChainResult', 'ParseFailure', 'PlanResult', 'Planner']
