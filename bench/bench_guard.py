@@ -62,18 +62,21 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def time_mode(mode: GuardMode, guard: PlanGuard, labels: np.ndarray, camera: CameraModel, *,
-              plans: list[PlanResult], config: PlannerConfig) -> tuple[float, float, str]:
-    """(median ms, p90 ms, verdict counts) of guard_plan over the plans."""
-    times = []
+              plans: list[PlanResult], config: PlannerConfig
+              ) -> tuple[float, float, float, str]:
+    """(median wall ms, p90 wall ms, median CPU ms of this thread, verdict counts) of
+    guard_plan over the plans."""
+    times, cpu = [], []
     verdicts: dict[str, int] = {}
     for plan in plans:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         guarded = guard_plan(plan, guard, mode, labels=labels, camera=camera, config=config)
         times.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time() - c0) * 1e3)
         key = guarded.verdict.value if guarded.verdict is not None else 'off'
         verdicts[key] = verdicts.get(key, 0) + 1
     counts = ', '.join(f'{k} {v}' for k, v in sorted(verdicts.items()))
-    return statistics.median(times), percentile(times, 0.9), counts
+    return statistics.median(times), percentile(times, 0.9), statistics.median(cpu), counts
 
 
 def main() -> None:
@@ -96,16 +99,19 @@ def main() -> None:
           f'chains + the fused path; median of {args.runs} runs of {args.frames} frames; '
           f'{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, '
           f'load avg {os.getloadavg()[0]:.1f}, Python {platform.python_version()}')
-    print('| guard.mode | median ms | p90 ms | per trajectory ms | fused verdicts (last run) |')
-    print('|---|---|---|---|---|')
+    print('| guard.mode | median ms | p90 ms | CPU ms | per trajectory ms | '
+          'fused verdicts (last run) |')
+    print('|---|---|---|---|---|---|')
     for mode in modes:
         runs = [time_mode(mode, guard, labels, camera, plans=plans, config=config)
                 for _ in range(args.runs)]
         median = statistics.median(r[0] for r in runs)
         p90 = statistics.median(r[1] for r in runs)
-        print(f'| {mode.value} | {median:.3f} | {p90:.3f} | '
-              f'{median / (args.samples + 1):.3f} | {runs[-1][2]} |')
-    print('(target: at most 5 ms per frame; chains also re-fuses when it drops a chain)')
+        cpu = statistics.median(r[2] for r in runs)
+        print(f'| {mode.value} | {median:.3f} | {p90:.3f} | {cpu:.3f} | '
+              f'{median / (args.samples + 1):.3f} | {runs[-1][3]} |')
+    print('(target: at most 5 ms per frame, wall; CPU ms is the time this thread ran, which '
+          'other jobs on the machine do not add to; chains also re-fuses when it drops a chain)')
 
 
 if __name__ == '__main__':
