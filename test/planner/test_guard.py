@@ -4,7 +4,10 @@ the camera model, judged by configured classes; and what each guard.mode does to
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -306,3 +309,17 @@ def test_a_failed_plan_stays_failed(guard: PlanGuard, camera: CameraModel,
     guarded = run(failed, guard, 'chains', block_right, camera)
     assert guarded.plan.trajectory is None and guarded.action == 'none'
     assert guarded.verdict is Verdict.UNSEEN
+
+
+def test_the_bench_runs_and_prints_a_row_per_mode(repo_root: Path) -> None:
+    script = repo_root / 'bench' / 'bench_guard.py'
+    out = subprocess.run([sys.executable, str(script), '--frames', '4', '--runs', '1',
+                          '--width', '480', '--height', '300'], check=True,
+                         capture_output=True, text=True, timeout=120).stdout
+    rows = {line.split('|')[1].strip(): line.strip('|').split('|')[1:]
+            for line in out.splitlines() if line.startswith('| ') and 'guard.mode' not in line}
+    assert set(rows) == {'report', 'chains', 'stop'}
+    for cells in rows.values():
+        median, p90 = float(cells[0]), float(cells[1])
+        assert 0.0 < median <= p90
+        assert sum(int(part.split()[1]) for part in cells[4].split(',')) == 4
