@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 
 from offemma_planner.replay import report as rep
-from offemma_planner.replay.cli import RunSpec, UsageError
 from offemma_planner.replay.matrix import load_matrix
+from offemma_planner.replay.settings import RunSpec, UsageError
 
 
 def test_frame_log_appends_and_a_torn_line_is_cut_on_resume(tmp_path: Path):
@@ -111,7 +111,8 @@ def test_stride_and_max_frames():
 
 def test_resume_refuses_other_settings(small_ros1_bag: Path, tmp_path: Path):
     from offemma_planner.replay.bags import index_bags
-    from offemma_planner.replay.cli import RUN_FILE, ReplaySettings, _check_out
+    from offemma_planner.replay.session import check_out as _check_out
+    from offemma_planner.replay.settings import RUN_FILE, ReplaySettings
 
     index = index_bags([small_ros1_bag])
     out = tmp_path / 'out'

@@ -13,15 +13,14 @@ import re
 import sys
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from offemma_msgs_py.config import load_yaml
 
 from . import report as rep
-
-if TYPE_CHECKING:
-    from .bags import BagIndex
-    from .cli import ReplaySettings, RunSpec
+from .bags import BagIndex
+from .session import replay_one
+from .settings import EXIT_OK, METHODS, ReplaySettings, RunSpec, UsageError, vp_to_visual_prompt
 
 ROW_KEYS = {'name', 'method', 'vp', 'visual_prompt', 'samples', 'backend', 'model', 'set',
             'config'}
@@ -29,8 +28,6 @@ ROW_KEYS = {'name', 'method', 'vp', 'visual_prompt', 'samples', 'backend', 'mode
 
 def load_matrix(path: Path, base: RunSpec) -> list[RunSpec]:
     """The rows of a matrix file as RunSpecs (the command line's options underneath)."""
-    from .cli import METHODS, UsageError, vp_to_visual_prompt
-
     try:
         data = load_yaml(path) or {}
     except (FileNotFoundError, ValueError) as exc:
@@ -77,8 +74,6 @@ def load_matrix(path: Path, base: RunSpec) -> list[RunSpec]:
 
 def run_matrix(settings: ReplaySettings, rows: list[RunSpec], index: BagIndex) -> int:
     """Replay every row, then print and write the combined table."""
-    from .cli import EXIT_OK, replay_one
-
     settings.out.mkdir(parents=True, exist_ok=True)
     table_rows: list[rep.TableRow] = []
     reports: dict[str, Any] = {}

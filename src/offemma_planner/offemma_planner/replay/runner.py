@@ -13,7 +13,10 @@ to the recorder. Two pacings:
   frame the graph drops (it plans the newest frame) is a failure.
 
 GraphProcess starts `offemma-graph --use-sim-time` as a child process and stops it (SIGINT,
-then SIGTERM, then SIGKILL).
+then SIGTERM, then SIGKILL: child_processes.stop_ladder, as offemma-graph stops its nodes).
+
+run_frames is the loop: FrameFeeder sends odometry, /clock and frames; run_lockstep and
+RatePlayer are the two pacings.
 """
 
 from __future__ import annotations
@@ -21,7 +24,6 @@ from __future__ import annotations
 import collections
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -32,10 +34,31 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseWithCovariance,
+    Quaternion,
+    Twist,
+    TwistWithCovariance,
+    Vector3,
+)
+from nav_msgs.msg import Odometry
+from nav_msgs.msg import Path as PathMsg
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
 
 from offemma_msgs_py import (
     compressed_to_rgb,
     decode_reasoning,
+    image_to_rgb,
     numpy_to_image,
     rclpy_types,
     sec_to_sec_nanosec,
@@ -43,12 +66,14 @@ from offemma_msgs_py import (
     stamp_to_sec,
 )
 from offemma_msgs_py import topics as topic_names
+from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
+from ..child_processes import READY_LINE, stop_ladder
+from ..graph import transport_environment
 from .bags import BagIndex, FrameRef, camera_info_field, iter_frames
 from .recorder import McapRecorder
 from .scoring import Prediction
-
-GRAPH_READY_LINE = 'offemma-graph: all nodes started'
+from .settings import Pacing
 
 
 class ReplayError(RuntimeError):
@@ -57,7 +82,7 @@ class ReplayError(RuntimeError):
 
 @dataclass(frozen=True)
 class RunnerConfig:
-    mode: str = 'lockstep'
+    mode: Pacing = Pacing.LOCKSTEP
     rate_factor: float = 1.0
     timeout_s: float = 60.0
     lookahead_s: float = 0.1
@@ -124,7 +149,7 @@ class GraphProcess:
                 self._log.write(line)
                 self._log.flush()
             self.tail.append(line.rstrip())
-            if GRAPH_READY_LINE in line:
+            if READY_LINE in line:
                 self.ready.set()
 
     def wait_ready(self, timeout_s: float) -> None:
@@ -142,18 +167,8 @@ class GraphProcess:
         proc = self.proc
         if proc is None:
             return None
-        if proc.poll() is None:
-            for sig, wait in ((signal.SIGINT, grace_s), (signal.SIGTERM, 5.0),
-                              (signal.SIGKILL, 5.0)):
-                try:
-                    os.killpg(proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    proc.wait(wait)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
+        # the whole session: offemma-graph and the nodes it started
+        stop_ladder([proc], (grace_s, 5.0), send=lambda p, sig: os.killpg(p.pid, sig))
         if self._reader is not None:
             self._reader.join(2.0)
         if self._log is not None:
@@ -188,8 +203,6 @@ def rclpy_image(msg: Any, compressed: bool, stamp_ns: int | None = None) -> Any:
 
 def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
     """A camera_info (ROS 1 or ROS 2 field names) as rclpy CameraInfo stamped like the frame."""
-    from sensor_msgs.msg import CameraInfo, RegionOfInterest
-
     def field_of(name: str) -> list[float]:
         return [float(v) for v in camera_info_field(msg, name)]
 
@@ -206,17 +219,7 @@ def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
 
 
 def rclpy_odometry(msg: Any, stamp_ns: int | None = None) -> Any:
-    from geometry_msgs.msg import (
-        Point,
-        Pose,
-        PoseWithCovariance,
-        Quaternion,
-        Twist,
-        TwistWithCovariance,
-        Vector3,
-    )
-    from nav_msgs.msg import Odometry
-
+    """A bag's odometry (rosbags) as rclpy Odometry, stamped stamp_ns or its own stamp."""
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
     return Odometry(
@@ -249,8 +252,6 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     return Prediction(offsets=np.array(offsets), xy=np.array(xy))
 
 
-
-
 def use_graph_transport() -> str | None:
     """Give this process the Fast DDS transport offemma-graph gives its nodes (see
     graph.transport_environment), unless the user chose a profile; returns the profile.
@@ -259,8 +260,6 @@ def use_graph_transport() -> str | None:
     and small odometry samples wait for a repair (seconds); the planner then skips frames.
     Must run before rclpy creates its first participant.
     """
-    from ..graph import transport_environment
-
     extra = transport_environment(os.environ)
     os.environ.update(extra)
     return extra.get('FASTRTPS_DEFAULT_PROFILES_FILE')
@@ -270,18 +269,6 @@ class ReplayNode:
     """The replay's rclpy node in its own context, spun by an executor thread."""
 
     def __init__(self, config: RunnerConfig, recorder: McapRecorder | None) -> None:
-        import rclpy
-        from nav_msgs.msg import Odometry, Path
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-        from rclpy.signals import SignalHandlerOptions
-        from rosgraph_msgs.msg import Clock
-        from sensor_msgs.msg import CameraInfo, Image
-        from std_msgs.msg import String
-        from visualization_msgs.msg import MarkerArray
-
-        from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
-
         self.config = config
         self.recorder = recorder
         self.context = rclpy.Context()
@@ -307,14 +294,12 @@ class ReplayNode:
         self.abort_check: Callable[[], str | None] = lambda: None
         self.reasoning_sub = n.create_subscription(
             String, topic_names.PLANNER_REASONING, self._on_reasoning, PLAN_QOS)
-        n.create_subscription(Path, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
+        n.create_subscription(PathMsg, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
         n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
                               self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
         for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
                       topic_names.SEGMENTATION_LABELS):
             n.create_subscription(Image, topic, self._recording(topic), IMAGE_QOS)
-        from diagnostic_msgs.msg import DiagnosticArray
-
         n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
                               10)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -323,8 +308,6 @@ class ReplayNode:
         self._spinner.start()
 
     def _spin(self) -> None:
-        from rclpy.executors import ExternalShutdownException
-
         try:
             while self.context.ok():
                 self.executor.spin_once(timeout_sec=0.1)
@@ -518,8 +501,6 @@ class ReplayNode:
         return None
 
     def close(self) -> None:
-        import rclpy
-
         try:
             self.executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
@@ -553,114 +534,164 @@ def outcome_of(ref: FrameRef, record: dict[str, Any] | None, path: Any | None,
                         chains=chains, failure=failure, latency_s=latency_s)
 
 
-def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *, done: set[int],
-               config: RunnerConfig, on_outcome: Callable[[FrameOutcome], None],
-               keep_rgb: set[int] | None = None) -> None:
-    """Publish the frames (skipping those in `done`) and hand each outcome to on_outcome."""
-    from offemma_msgs_py import image_to_rgb
+class FrameFeeder:
+    """The bag's odometry, /clock and frames as the graph's inputs; both pacings use it.
 
-    keep_rgb = keep_rgb or set()
-    todo = [f for f in frames if f.index not in done]
-    if not todo:
-        return
-    odom = index.odometry_msgs
-    odom_ns = index.odometry_stamps_ns
-    pointer = 0
-    clock_ns = 0
-    lookahead_ns = round(config.lookahead_s * 1e9)
-    info_msg = index.camera_info
+    Odometry goes out in stamp order up to a limit, /clock never goes back, and each frame
+    is sent with its camera_info stamped like it.
+    """
 
-    def publish_odometry_until(limit_ns: int) -> None:
-        nonlocal pointer
-        start = pointer
-        while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
-            pointer += 1
-        node.publish_odometry(odom[start:pointer], odom_ns[start:pointer])
+    def __init__(self, node: ReplayNode, index: BagIndex, config: RunnerConfig) -> None:
+        self.node, self.index, self.config = node, index, config
+        self.odom = index.odometry_msgs
+        self.odom_ns = index.odometry_stamps_ns
+        self.pointer = 0       # the next odometry sample to send
+        self.clock_ns = 0
+        self.lookahead_ns = round(config.lookahead_s * 1e9)
 
-    def clock_to(ns: int) -> None:
-        nonlocal clock_ns
-        if ns > clock_ns:
-            clock_ns = ns
-            node.publish_clock(ns * 1e-9)
+    def clock_to(self, ns: int) -> None:
+        if ns > self.clock_ns:
+            self.clock_ns = ns
+            self.node.publish_clock(ns * 1e-9)
 
-    if odom and odom_ns[0] <= todo[0].stamp_ns + lookahead_ns:
-        clock_to(odom_ns[0])
-        if not node.confirm_odometry(odom[0], odom_ns[0], config.odometry_confirm_s):
+    def odometry_until(self, limit_ns: int) -> None:
+        """Every sample not sent yet up to limit_ns, as one (paced) burst."""
+        start = self.pointer
+        while self.pointer < len(self.odom) and self.odom_ns[self.pointer] <= limit_ns:
+            self.pointer += 1
+        self.node.publish_odometry(self.odom[start:self.pointer],
+                                   self.odom_ns[start:self.pointer])
+
+    def next_odometry_ns(self, limit_ns: int) -> int | None:
+        """The stamp of the next sample to send if it is at most limit_ns, else None."""
+        if self.pointer < len(self.odom) and self.odom_ns[self.pointer] <= limit_ns:
+            return self.odom_ns[self.pointer]
+        return None
+
+    def one_odometry(self) -> None:
+        """The next sample alone, /clock at its stamp first."""
+        i = self.pointer
+        self.clock_to(self.odom_ns[i])
+        self.node.publish_odometry(self.odom[i:i + 1], self.odom_ns[i:i + 1], paced=False)
+        self.pointer += 1
+
+    def confirm_first_odometry(self, first: FrameRef) -> None:
+        """Send the first sample and wait until the planner reports it (see
+        ReplayNode.confirm_odometry); a warning, not an error, when it does not."""
+        if not self.odom or self.odom_ns[0] > first.stamp_ns + self.lookahead_ns:
+            return
+        self.clock_to(self.odom_ns[0])
+        if not self.node.confirm_odometry(self.odom[0], self.odom_ns[0],
+                                          self.config.odometry_confirm_s):
             print(f'offemma-replay: warning: the planner did not report the first odometry '
-                  f'sample on {node.resolved(topic_names.ODOMETRY)} within '
-                  f'{config.odometry_confirm_s:.0f} s (no planner diagnostics?); going on',
+                  f'sample on {self.node.resolved(topic_names.ODOMETRY)} within '
+                  f'{self.config.odometry_confirm_s:.0f} s (no planner diagnostics?); going on',
                   file=sys.stderr)
-        pointer = 1
+        self.pointer = 1
 
-    frames_iter: Iterator[tuple[FrameRef, Any]] = iter_frames(index, {f.index for f in todo})
-    if config.mode == 'lockstep':
-        for ref, msg in frames_iter:
-            limit = ref.stamp_ns + lookahead_ns
-            clock_to(min(odom_ns[0], ref.stamp_ns) if odom_ns else ref.stamp_ns)
-            publish_odometry_until(limit)
-            clock_to(ref.stamp_ns)
-            image = rclpy_image(msg, index.compressed, ref.stamp_ns)
-            info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
-            sent = time.monotonic()
-            node.publish_frame(image, info)
-            record, path = node.take(ref.stamp, sent + config.timeout_s)
-            latency = time.monotonic() - sent if record is not None else None
-            outcome = outcome_of(ref, record, path, latency, 'timeout')
-            if ref.index in keep_rgb:
-                outcome.rgb = image_to_rgb(image)
-            on_outcome(outcome)
-        return
+    def send_frame(self, ref: FrameRef, msg: Any) -> Any:
+        """Publish a frame (and camera_info) at its stamp; returns the rclpy Image sent."""
+        image = rclpy_image(msg, self.index.compressed, ref.stamp_ns)
+        info_msg = self.index.camera_info
+        info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
+        self.node.publish_frame(image, info)
+        return image
 
-    # rate mode: the bag's timeline at rate_factor x real time
-    factor = max(config.rate_factor, 1e-3)
-    first_ns = min(todo[0].stamp_ns, odom_ns[0] if odom_ns else todo[0].stamp_ns)
-    wall0 = time.monotonic()
-    pending: collections.deque[tuple[FrameRef, float, np.ndarray | None]] = collections.deque()
 
-    def sleep_until(ns: int) -> None:
-        target = wall0 + (ns - first_ns) * 1e-9 / factor
+def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
+                 on_outcome: Callable[[FrameOutcome], None], keep_rgb: set[int]) -> None:
+    """Each frame after its odometry and /clock, then wait for its answer or the timeout."""
+    node, config = feeder.node, feeder.config
+    for ref, msg in frames:
+        feeder.clock_to(min(feeder.odom_ns[0], ref.stamp_ns) if feeder.odom_ns
+                        else ref.stamp_ns)
+        feeder.odometry_until(ref.stamp_ns + feeder.lookahead_ns)
+        feeder.clock_to(ref.stamp_ns)
+        sent = time.monotonic()
+        image = feeder.send_frame(ref, msg)
+        record, path = node.take(ref.stamp, sent + config.timeout_s)
+        latency = time.monotonic() - sent if record is not None else None
+        outcome = outcome_of(ref, record, path, latency, 'timeout')
+        if ref.index in keep_rgb:
+            outcome.rgb = image_to_rgb(image)
+        on_outcome(outcome)
+
+
+class RatePlayer:
+    """The bag's timeline at rate_factor x real time; answers are collected as they come and
+    a frame that is never answered (the graph plans the newest) fails as no_output."""
+
+    def __init__(self, feeder: FrameFeeder, first_ns: int,
+                 on_outcome: Callable[[FrameOutcome], None]) -> None:
+        self.feeder, self.node, self.config = feeder, feeder.node, feeder.config
+        self.on_outcome = on_outcome
+        self.factor = max(self.config.rate_factor, 1e-3)
+        self.first_ns = first_ns
+        self.wall0 = time.monotonic()
+        self.pending: collections.deque[tuple[FrameRef, float, np.ndarray | None]] = \
+            collections.deque()
+
+    def sleep_until(self, ns: int) -> None:
+        """Until the wall time of a bag stamp, collecting answers meanwhile."""
+        target = self.wall0 + (ns - self.first_ns) * 1e-9 / self.factor
         while True:
-            drain(block=False)
+            self.drain(block=False)
             remaining = target - time.monotonic()
             if remaining <= 0:
                 return
             time.sleep(min(remaining, 0.02))
 
-    def drain(block: bool) -> None:
-        while pending:
-            ref, sent, rgb = pending[0]
-            deadline = sent + config.timeout_s
+    def drain(self, block: bool) -> None:
+        """Hand on the outcomes of the frames sent, oldest first, as far as they are known
+        (answered, passed over or timed out); block: wait for each until its deadline."""
+        while self.pending:
+            ref, sent, rgb = self.pending[0]
+            deadline = sent + self.config.timeout_s
             if block:
-                node.wait_answer(ref.stamp, deadline)
-            answered = node.has_reasoning(ref.stamp)
-            if not answered and not node.passed_over(ref.stamp) and \
+                self.node.wait_answer(ref.stamp, deadline)
+            answered = self.node.has_reasoning(ref.stamp)
+            if not answered and not self.node.passed_over(ref.stamp) and \
                     time.monotonic() < deadline:
                 return
-            record, path = node.take(ref.stamp, time.monotonic())
-            pending.popleft()
+            record, path = self.node.take(ref.stamp, time.monotonic())
+            self.pending.popleft()
             latency = time.monotonic() - sent if record is not None else None
             outcome = outcome_of(ref, record, path, latency, 'no_output')
             outcome.rgb = rgb
-            on_outcome(outcome)
+            self.on_outcome(outcome)
 
-    def play_odometry_until(limit_ns: int) -> None:
+    def odometry_until(self, limit_ns: int) -> None:
         """Odometry one sample at a time on the bag's timeline, /clock following it."""
-        nonlocal pointer
-        while pointer < len(odom) and odom_ns[pointer] <= limit_ns:
-            sleep_until(odom_ns[pointer])
-            clock_to(odom_ns[pointer])
-            node.publish_odometry(odom[pointer:pointer + 1], odom_ns[pointer:pointer + 1],
-                                  paced=False)
-            pointer += 1
+        while (ns := self.feeder.next_odometry_ns(limit_ns)) is not None:
+            self.sleep_until(ns)
+            self.feeder.one_odometry()
 
-    for ref, msg in frames_iter:
-        play_odometry_until(ref.stamp_ns)
-        sleep_until(ref.stamp_ns)
-        clock_to(ref.stamp_ns)
-        image = rclpy_image(msg, index.compressed, ref.stamp_ns)
-        info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
-        node.publish_frame(image, info)
-        pending.append((ref, time.monotonic(),
-                        image_to_rgb(image) if ref.index in keep_rgb else None))
-    play_odometry_until(todo[-1].stamp_ns + lookahead_ns)
-    drain(block=True)
+    def play(self, frames: Iterator[tuple[FrameRef, Any]], last_ns: int,
+             keep_rgb: set[int]) -> None:
+        for ref, msg in frames:
+            self.odometry_until(ref.stamp_ns)
+            self.sleep_until(ref.stamp_ns)
+            self.feeder.clock_to(ref.stamp_ns)
+            image = self.feeder.send_frame(ref, msg)
+            self.pending.append((ref, time.monotonic(),
+                                 image_to_rgb(image) if ref.index in keep_rgb else None))
+        self.odometry_until(last_ns + self.feeder.lookahead_ns)
+        self.drain(block=True)
+
+
+def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *, done: set[int],
+               config: RunnerConfig, on_outcome: Callable[[FrameOutcome], None],
+               keep_rgb: set[int] | None = None) -> None:
+    """Publish the frames (skipping those in `done`) and hand each outcome to on_outcome."""
+    keep_rgb = keep_rgb or set()
+    todo = [f for f in frames if f.index not in done]
+    if not todo:
+        return
+    feeder = FrameFeeder(node, index, config)
+    feeder.confirm_first_odometry(todo[0])
+    frames_iter = iter_frames(index, {f.index for f in todo})
+    if config.mode is Pacing.LOCKSTEP:
+        run_lockstep(feeder, frames_iter, on_outcome=on_outcome, keep_rgb=keep_rgb)
+        return
+    first_ns = min(todo[0].stamp_ns, feeder.odom_ns[0] if feeder.odom_ns else todo[0].stamp_ns)
+    RatePlayer(feeder, first_ns, on_outcome).play(frames_iter, todo[-1].stamp_ns, keep_rgb)

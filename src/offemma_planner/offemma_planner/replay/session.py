@@ -1,0 +1,334 @@
+"""One replay of one configuration into one output directory, in named steps.
+
+prepare (check the output directory, resolve the planner parameters, pick the frames)
+-> run (start the graph unless external, feed the frames, score each answer as it comes)
+-> write the report (report.json/md, frames.csv, plots). cli runs one; matrix runs a row
+each.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from offemma_msgs_py.config import config_path
+
+from ..camera import CameraModel
+from . import report as rep
+from .bags import BagIndex, FrameRef, camera_info_field, select_frames
+from .plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
+from .recorder import McapRecorder
+from .runner import (
+    FrameOutcome,
+    GraphProcess,
+    ReplayError,
+    ReplayNode,
+    RunnerConfig,
+    run_frames,
+    use_graph_transport,
+)
+from .scoring import ScoringConfig, aggregate, ego_ground_truth, is_parse_failure, score_frame
+from .settings import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    RUN_FILE,
+    ReplaySettings,
+    RunSpec,
+    UsageError,
+)
+
+
+@dataclass
+class Prepared:
+    """A replay ready to run: where it goes, what the planner runs, which frames are left."""
+
+    run: RunSpec
+    out: Path
+    planner: dict[str, Any]
+    identity: dict[str, Any]
+    selected: list[FrameRef]
+    previous: list[dict[str, Any]]
+    keep_rgb: set[int]
+    camera: CameraModel
+
+    @property
+    def done(self) -> set[int]:
+        return {int(r['index']) for r in self.previous}
+
+    @property
+    def todo(self) -> list[FrameRef]:
+        done = self.done
+        return [f for f in self.selected if f.index not in done]
+
+    @property
+    def run_info(self) -> dict[str, Any]:
+        """What the records say when the graph's own reasoning record does not."""
+        return {key: self.planner.get(key) for key in ('backend', 'model', 'method', 'samples')}
+
+
+@dataclass
+class RunResult:
+    """How the run step ended, and what it recorded."""
+
+    status: int = EXIT_OK
+    interrupted: bool = False
+    error: str | None = None
+    replay_s: float = 0.0
+    new_records: list[dict[str, Any]] = field(default_factory=list)
+    recording: Path | None = None
+
+
+def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
+              ) -> dict[str, Any]:
+    """Refuse to mix runs: an out dir with frames needs --resume and the same bags and run."""
+    run_fields: dict[str, Any] = {k: v for k, v in vars(run).items() if k != 'name'}
+    run_fields['sets'] = list(run.sets)
+    identity: dict[str, Any] = {'bags': [str(p.resolve()) for p in settings.bags],
+                                'run': run_fields,
+                                'stride': settings.stride, 'topics': vars(settings.topics).copy(),
+                                'frames_in_bags': len(index.frames)}
+    frames_file = out / rep.FRAMES_FILE
+    if frames_file.exists() and not settings.resume:
+        raise UsageError(f'{out} already holds a replay ({rep.FRAMES_FILE}); use --resume to '
+                         'continue it or another --out')
+    if settings.resume and (out / RUN_FILE).exists():
+        previous = json.loads((out / RUN_FILE).read_text(encoding='utf-8'))
+        if previous.get('identity') != identity:
+            raise UsageError(f'{out}: --resume with other bags or settings than the run it '
+                             f'holds ({out / RUN_FILE})')
+    return identity
+
+
+def frame_record(outcome: FrameOutcome, index: BagIndex, run_info: dict[str, Any],
+                 scoring: ScoringConfig, t_first: float) -> dict[str, Any]:
+    """A frame's line in frames.jsonl: its score, its plan, the ground truth, its timings."""
+    score = score_frame(index.odometry, outcome.stamp, outcome.prediction, outcome.failure,
+                        scoring)
+    pred = outcome.prediction
+    horizon = float(pred.offsets.max()) if pred is not None and len(pred.offsets) else 5.0
+    reach = min(max(horizon, *scoring.horizons), float(index.odometry.t[-1]) - outcome.stamp)
+    gt_path = None
+    if reach > 0.05:
+        offsets = np.arange(0.25, reach + 1e-9, 0.25)
+        gt = ego_ground_truth(index.odometry, outcome.stamp, offsets) if len(offsets) else None
+        gt_path = gt.tolist() if gt is not None else None
+    reasoning = outcome.reasoning or {}
+    return {
+        'index': outcome.ref.index, 'stamp': outcome.stamp,
+        't_rel': outcome.stamp - t_first, 'status': score['status'],
+        'failure': score['failure'], 'parse_failure': is_parse_failure(score['failure']),
+        'l2': score['l2'], 'l2_mean': score['l2_mean'], 'l2_avg': score['l2_avg'],
+        'l2_mean_avg': score['l2_mean_avg'],
+        'pred': pred.xy.tolist() if pred is not None else None,
+        'pred_offsets': pred.offsets.tolist() if pred is not None else None,
+        'chains': outcome.chains, 'gt_path': gt_path,
+        'latency_s': outcome.latency_s,
+        'backend': reasoning.get('backend', run_info.get('backend')),
+        'model': reasoning.get('model', run_info.get('model')),
+        'method': reasoning.get('method', run_info.get('method')),
+        'samples': reasoning.get('samples', run_info.get('samples')),
+        'timings_ms': reasoning.get('timings_ms'),
+    }
+
+
+def _most_common(records: list[dict[str, Any]], key: str, default: Any) -> Any:
+    values = Counter(str(r[key]) for r in records if r.get(key) is not None)
+    return values.most_common(1)[0][0] if values else default
+
+
+def row_of(name: str, records: list[dict[str, Any]], summary: dict[str, Any],
+           planner: dict[str, Any]) -> rep.TableRow:
+    return rep.TableRow(
+        name=name, method=_most_common(records, 'method', planner.get('method', '?')),
+        visual_prompt=str(planner.get('visual_prompt', '?')),
+        backend=_most_common(records, 'backend', planner.get('backend', '?')),
+        model=_most_common(records, 'model', planner.get('model', '?')), summary=summary)
+
+
+# -- the steps ----------------------------------------------------------------------------
+
+def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex
+            ) -> Prepared:
+    """Check the output directory, resolve the planner's parameters, pick the frames (and
+    those whose camera image gets the plan drawn in); writes run.json."""
+    identity = check_out(settings, out, run_spec, index)
+    planner = run_spec.planner_params(settings.namespace)
+    selected = select_frames(index.frames, settings.stride, settings.max_frames)
+    out.mkdir(parents=True, exist_ok=True)
+    previous = rep.read_frames(out / rep.FRAMES_FILE, repair=True) if settings.resume else []
+    rep.write_json(out / RUN_FILE, {'identity': identity, 'name': run_spec.name,
+                                    'started': time.strftime('%Y-%m-%dT%H:%M:%SZ',
+                                                             time.gmtime())})
+    overlay_every = max(1, len(selected) // max(settings.overlay_frames, 1))
+    keep_rgb = {f.index for i, f in enumerate(selected) if i % overlay_every == 0}
+    keep_rgb = set(sorted(keep_rgb)[:settings.overlay_frames])
+    info = index.camera_info
+    camera = CameraModel.from_mount(settings.mount)
+    if info is not None:
+        camera = camera.with_intrinsics(camera_info_field(info, 'k'), int(info.width),
+                                        int(info.height))
+    return Prepared(run=run_spec, out=out, planner=planner, identity=identity, selected=selected,
+                    previous=previous, keep_rgb=keep_rgb, camera=camera)
+
+
+class _Scorer:
+    """Scores each outcome as it comes: a line in frames.jsonl, the camera overlay, the
+    progress bar."""
+
+    def __init__(self, settings: ReplaySettings, job: Prepared, index: BagIndex, *,
+                 log: rep.FrameLog, progress: tqdm, result: RunResult) -> None:
+        self.settings, self.job, self.index = settings, job, index
+        self.log, self.progress, self.result = log, progress, result
+        self.t_first = index.frames[0].stamp
+        self.ok_l2: list[float] = [r['l2_avg'] for r in job.previous
+                                   if r.get('status') == 'ok' and r.get('l2_avg') is not None]
+        self.failed = sum(r.get('status') == 'failure' for r in job.previous)
+
+    def __call__(self, outcome: FrameOutcome) -> None:
+        record = frame_record(outcome, self.index, self.job.run_info, self.settings.scoring,
+                              self.t_first)
+        self.log.append(record)
+        self.result.new_records.append(record)
+        if record['status'] == 'ok' and record['l2_avg'] is not None:
+            self.ok_l2.append(record['l2_avg'])
+        self.failed += record['status'] == 'failure'
+        if outcome.rgb is not None:
+            save_camera_overlay(outcome.rgb, self.job.camera, record,
+                                self.job.out / f'camera_{record["index"]:05d}.png')
+        self.progress.set_postfix(L2avg=f'{np.mean(self.ok_l2):.2f}m' if self.ok_l2 else '-',
+                                  fail=self.failed, refresh=False)
+        self.progress.update(1)
+
+
+def _mcap_path(out: Path) -> Path:
+    """replay.mcap, or replay.partN.mcap beside the ones a resumed replay already wrote."""
+    if not (out / 'replay.mcap').exists():
+        return out / 'replay.mcap'
+    return out / f'replay.part{1 + len(list(out.glob("replay.part*")))}.mcap'
+
+
+def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
+    """Start the graph (unless external) and the replay node, feed the frames left, stop
+    everything; Ctrl-C and a dead graph end it with the frames done kept."""
+    result = RunResult()
+    todo = job.todo
+    graph: GraphProcess | None = None
+    node: ReplayNode | None = None
+    recorder = None
+    progress = None
+    try:
+        if todo:
+            use_graph_transport()
+            recorder = McapRecorder(_mcap_path(job.out), settings.record_images) \
+                if settings.record_images != 'off' else None
+            if not settings.external_graph:
+                graph = GraphProcess(job.run.graph_args(settings.namespace),
+                                     job.out / 'graph.log')
+                graph.start()
+                graph.wait_ready(settings.startup_timeout_s)
+            config = RunnerConfig(mode=settings.mode, rate_factor=settings.rate_factor,
+                                  timeout_s=settings.timeout_s,
+                                  lookahead_s=settings.lookahead_s,
+                                  discovery_timeout_s=settings.startup_timeout_s,
+                                  namespace=settings.namespace)
+            node = ReplayNode(config, recorder)
+            if graph is not None:
+                node.abort_check = graph.death
+            node.wait_for_graph(settings.startup_timeout_s)
+            progress = tqdm(total=len(job.selected), initial=len(job.selected) - len(todo),
+                            unit='frame', desc=job.run.name, disable=not settings.progress,
+                            file=sys.stderr, dynamic_ncols=True)
+            log = rep.FrameLog(job.out / rep.FRAMES_FILE)
+            loop_started = time.monotonic()
+            try:
+                run_frames(node, index, job.selected, done=job.done, config=config,
+                           on_outcome=_Scorer(settings, job, index, log=log, progress=progress,
+                                              result=result),
+                           keep_rgb=job.keep_rgb)
+            finally:
+                result.replay_s = time.monotonic() - loop_started
+                log.close()
+    except KeyboardInterrupt:
+        result.interrupted = True
+        result.status = EXIT_INTERRUPTED
+    except ReplayError as exc:
+        result.error = str(exc)
+        result.status = EXIT_FAILED
+        print(f'offemma-replay: error: {exc}', file=sys.stderr)
+    finally:
+        if progress is not None:
+            progress.close()
+        if node is not None:
+            node.close()
+        if graph is not None:
+            graph.stop()
+        result.recording = recorder.close() if recorder is not None else None
+    return result
+
+
+def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, result: RunResult,
+                 wall_s: float) -> tuple[rep.TableRow, dict[str, Any]]:
+    """Score every frame in frames.jsonl (this run's and a resumed one's) into report.json,
+    report.md, frames.csv and the plots; returns the table row and the report."""
+    out, run_spec = job.out, job.run
+    records = sorted({int(r['index']): r for r in
+                      rep.read_frames(out / rep.FRAMES_FILE)}.values(), key=lambda r: r['index'])
+    summary = aggregate(records, settings.scoring)
+    row = row_of(run_spec.name, records, summary, job.planner)
+    new = result.new_records
+    report = {
+        **summary,
+        'frames_selected': len(job.selected),
+        'frames_this_run': len(new),
+        'wall_s': wall_s,
+        'replay_s': result.replay_s,
+        'throughput_fps': len(new) / result.replay_s if new and result.replay_s > 0 else None,
+        'interrupted': result.interrupted,
+        'error': result.error,
+        'backend': row.backend, 'model': row.model, 'method': row.method,
+        'visual_prompt': row.visual_prompt,
+        'l2_definition': 'point error at t (main); l2_mean_*: mean of the plan-step errors '
+                         'in (0, t] (ST-P3 / OpenEMMA style)',
+        'configuration': {
+            'name': run_spec.name, 'params_file': str(config_path(run_spec.params_file)),
+            'overrides': {k: v for k, v in vars(run_spec).items()
+                          if k not in ('name', 'params_file') and v not in (None, ())},
+            'planner': job.planner, 'mode': settings.mode.value,
+            'rate_factor': settings.rate_factor,
+            'stride': settings.stride, 'max_frames': settings.max_frames,
+            'timeout_s': settings.timeout_s, 'external_graph': settings.external_graph,
+            'namespace': settings.namespace, 'resumed': bool(job.previous),
+        },
+        'bags': index.describe(),
+        'versions': rep.versions(),
+        'recording': str(result.recording) if result.recording else None,
+    }
+    rep.write_json(out / rep.REPORT_JSON, report)
+    rep.write_atomic(out / rep.REPORT_MD, rep.render_markdown(
+        [row], settings.scoring.horizons, f'offemma-replay: {run_spec.name}',
+        notes=[f'Bags: {", ".join(str(p) for p in settings.bags)}',
+               f'Mode: {settings.mode.value}; frames: {summary["frames_total"]} of '
+               f'{len(index.frames)} in the bags (stride {settings.stride}).']))
+    rep.write_atomic(out / rep.FRAMES_CSV, rep.frames_csv(records, settings.scoring.horizons))
+    plot_birdseye(records, out / 'birdseye.png', settings.birdseye_frames)
+    plot_l2_over_time(records, out / 'l2_over_time.png', settings.scoring.horizons)
+    return row, report
+
+
+def replay_one(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex
+               ) -> tuple[int, rep.TableRow, dict[str, Any]]:
+    """Replay one configuration into `out`; returns (exit status, table row, report)."""
+    job = prepare(settings, run_spec, out, index)
+    started = time.monotonic()
+    result = run(settings, job, index)
+    row, report = write_report(settings, job, index, result, time.monotonic() - started)
+    return result.status, row, report

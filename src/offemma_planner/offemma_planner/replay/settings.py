@@ -1,0 +1,114 @@
+"""What offemma-replay's command line and its matrix share, ROS-free: the run specs, the
+settings, the pacing, the exit codes and the --vp mapping.
+
+cli and matrix import this module; the replay itself (session) reads the settings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any
+
+from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params
+
+from .. import graph as launcher
+from ..errors import UsageError
+from ..planner_config import METHODS
+from .bags import TopicSelection
+from .scoring import ScoringConfig
+
+__all__ = ['EXIT_FAILED', 'EXIT_INTERRUPTED', 'EXIT_OK', 'EXIT_USAGE', 'METHODS', 'RUN_FILE',
+           'Pacing', 'ReplaySettings', 'RunSpec', 'UsageError', 'vp_to_visual_prompt']
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+#: The file in an output directory that says which bags and run it holds (for --resume).
+RUN_FILE = 'run.json'
+
+
+class Pacing(str, Enum):
+    """How frames are fed: lockstep waits for each answer; rate follows the bag's clock."""
+
+    LOCKSTEP = 'lockstep'
+    RATE = 'rate'
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One configuration to replay: what the graph is asked to run."""
+
+    name: str = 'run'
+    params_file: str = DEFAULT_PARAMS_FILE
+    method: str | None = None
+    samples: int | None = None
+    visual_prompt: str | None = None
+    backend: str | None = None
+    model: str | None = None
+    sets: tuple[str, ...] = ()
+
+    def planner_sets(self) -> list[str]:
+        """This run's options as offemma-graph `--set NODE:NAME=VALUE` items."""
+        own = [f'planner_node:{key}={value}' for key, value in (
+            ('method', self.method), ('samples', self.samples),
+            ('visual_prompt', self.visual_prompt), ('model', self.model)) if value is not None]
+        return [*own, *self.sets]
+
+    def planner_params(self, namespace: str = '') -> dict[str, Any]:
+        """The planner parameters the graph starts with, resolved by offemma-graph's own
+        code (params file, --backend, then the sets); a bad name or value is a UsageError."""
+        try:
+            sets = [launcher.parse_set(item) for item in self.planner_sets()]
+            return launcher.build_node_params('planner_node', config_path(self.params_file),
+                                              namespace, sets=sets, backend=self.backend)
+        except (UsageError, FileNotFoundError) as exc:
+            raise UsageError(f'{self.name}: {exc}') from exc
+
+    def graph_args(self, namespace: str) -> list[str]:
+        args = ['--params', str(config_path(self.params_file)), '--use-sim-time']
+        if namespace:
+            args += ['--namespace', namespace]
+        if self.backend:
+            args += ['--backend', self.backend]
+        for item in self.planner_sets():
+            args += ['--set', item]
+        if self.planner_params(namespace).get('visual_prompt') in ('raw', 'none'):
+            args.append('--no-segment')
+        return args
+
+
+@dataclass
+class ReplaySettings:
+    """How to replay (shared by every row of a matrix)."""
+
+    bags: list[Path]
+    out: Path
+    topics: TopicSelection = field(default_factory=TopicSelection)
+    scoring: ScoringConfig = field(default_factory=ScoringConfig)
+    mode: Pacing = Pacing.LOCKSTEP
+    rate_factor: float = 1.0
+    timeout_s: float = 60.0
+    lookahead_s: float = 0.1
+    startup_timeout_s: float = 180.0
+    stride: int = 1
+    max_frames: int | None = None
+    resume: bool = False
+    external_graph: bool = False
+    namespace: str = ''
+    record_images: str = 'jpeg'
+    mount: dict[str, float] = field(default_factory=dict)
+    birdseye_frames: int = 6
+    overlay_frames: int = 4
+    progress: bool = True
+
+
+def vp_to_visual_prompt(vp: str | None, params_file: str) -> str | None:
+    """--vp on: the params file's overlay/mask (overlay if it says raw/none); off: raw."""
+    if vp is None:
+        return None
+    if vp == 'off':
+        return 'raw'
+    if vp != 'on':
+        raise UsageError(f'--vp takes on or off, not {vp!r}')
+    configured = load_node_params('planner_node', params_file).get('visual_prompt', 'overlay')
+    return configured if configured in ('overlay', 'mask') else 'overlay'
