@@ -15,8 +15,8 @@ A thin ROS adapter around offemma_planner.planner.Planner:
   or skipped: trajectory null and `failure` says why), and /diagnostics once a second;
 - resets its buffers when time jumps back (/clock with use_sim_time, or input stamps;
   timeline.TimelineGuard decides);
-- rebuilds the planner when a parameter is set at run time (refusing values the planner
-  rejects; topic parameters are read-only).
+- rebuilds the planner when a parameter is set at run time (planner_switch.PlannerSwitch:
+  values the planner rejects are refused; topic parameters are read-only).
 
 The bookkeeping is node_stats.NodeStats; the node feeds it under its lock.
 """
@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -58,8 +57,9 @@ from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
 from .chain_markers import chain_markers
+from .frame_slot import Frame, FrameSlot
 from .history import EgoHistory, OdometryBuffer
-from .node_params import READ_ONLY_PARAMETERS, needs_new_backend, planner_node_parameters
+from .node_params import READ_ONLY_PARAMETERS, planner_node_parameters
 from .node_stats import NodeStats, input_status
 from .planner import Planner, PlanResult
 from .planner_config import (
@@ -69,6 +69,7 @@ from .planner_config import (
     PlannerConfig,
     declared_value,
 )
+from .planner_switch import PlannerSwitch
 from .timeline import Source, TimelineGuard
 
 NODE_NAME = 'planner_node'
@@ -80,27 +81,8 @@ CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 _PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
 
 
-@dataclass
-class Frame:
-    """A received image waiting to be planned."""
-
-    msg: Any
-    stamp: float
-    received: float      # time.monotonic() at receipt
-    epoch: int           # the time-jump epoch it belongs to
-
-
 #: A frame's ego history, or why it has none (a skip reason and its detail).
 _History = EgoHistory | tuple[str, str]
-
-
-@dataclass(frozen=True)
-class _StagedPlanner:
-    """What the on-set callback built for values that post-set then applies."""
-
-    planner: Planner
-    new_backend: bool
-    changed: frozenset[str]
 
 
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -120,13 +102,12 @@ class PlannerNode(Node):
         config = PlannerConfig.from_params(self._planner_params())
         self._planner = Planner(config, make_backend(config))
         self._retired: list[Planner] = []
-        self._staged: _StagedPlanner | None = None
+        self._switch = PlannerSwitch()
 
-        # One lock for everything the callbacks and the worker share; the worker waits on it.
-        self._cond = threading.Condition()
-        self._stopping = False
-        self._pending: Frame | None = None
         self._odometry = OdometryBuffer(config.history_buffer_s)
+        self._slot = FrameSlot(self._odometry)
+        # One lock, the slot's, for everything the callbacks and the worker share.
+        self._cond = self._slot.cond
         self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
         self._stats = NodeStats()
         self._odom_rx: float | None = None
@@ -184,28 +165,13 @@ class PlannerNode(Node):
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """On-set: build the planner the new values describe, or refuse them with the reason."""
-        self._discard_staged()
         changes = {p.name: p.value for p in parameters if p.name in _PLANNER_PARAMETER_NAMES}
-        current = self._planner_params()
-        changed = frozenset(name for name, value in changes.items() if current[name] != value)
-        if not changed:
-            return SetParametersResult(successful=True)
-        backend = None
-        try:
-            config = PlannerConfig.from_params({**current, **changes})
-            backend = make_backend(config) if needs_new_backend(changed) else None
-            planner = Planner(config, backend if backend is not None else self._planner.backend)
-        except Exception as exc:  # noqa: BLE001 - any failure refuses the change
-            if backend is not None:
-                with contextlib.suppress(Exception):
-                    backend.close()
-            return SetParametersResult(successful=False, reason=f'{type(exc).__name__}: {exc}')
-        self._staged = _StagedPlanner(planner, backend is not None, changed)
-        return SetParametersResult(successful=True)
+        reason = self._switch.stage(self._planner, self._planner_params(), changes)
+        return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         """Post-set: the values are set; the worker takes the planner built for them."""
-        staged, self._staged = self._staged, None
+        staged = self._switch.take()
         with self._cond:
             self._timeline.tolerance_s = float(self.get_parameter('time_jump.tolerance_s').value)
             if staged is None:
@@ -216,22 +182,14 @@ class PlannerNode(Node):
         self.get_logger().info(f'parameters {", ".join(sorted(staged.changed))} changed: planner '
                                f'rebuilt{" with a new backend" if staged.new_backend else ""}')
 
-    def _discard_staged(self) -> None:
-        """A planner staged for values ROS did not set after all (never applied)."""
-        staged, self._staged = self._staged, None
-        if staged is not None and staged.new_backend:
-            self._close_planner(staged.planner)
-
     # -- inputs -----------------------------------------------------------------------
 
     def _reset_locked(self, why: str) -> None:
         """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
-        if self._pending is not None:
+        if self._slot.drop():
             self._stats.skipped('time_jump')
-            self._pending = None
         self._stats.count('time_jumps')
-        self._cond.notify_all()
         self.get_logger().warning(f'time jumped back ({why}): odometry buffer and pending '
                                   'frame dropped')
 
@@ -274,9 +232,8 @@ class PlannerNode(Node):
             self._stats.count('frames_received')
             if not self._admit_locked(Source.IMAGE, stamp):
                 return
-            superseded = self._pending
-            self._pending = Frame(msg, stamp, time.monotonic(), self._timeline.epoch)
-            self._cond.notify_all()
+            superseded = self._slot.put(Frame(msg, stamp, time.monotonic(),
+                                              self._timeline.epoch))
         if superseded is not None:
             self._skip(superseded, 'superseded', 'a newer frame arrived before it was planned')
 
@@ -303,26 +260,9 @@ class PlannerNode(Node):
         """The newest frame, once odometry covers its stamp or history.wait_s passed, with its
         history, the planner to plan it and the planners retired since; None: stopping."""
         with self._cond:
-            while True:
-                while self._pending is None and not self._stopping:
-                    self._cond.wait()
-                if self._stopping:
-                    return None
-                frame = self._pending
-                assert frame is not None
-                deadline = frame.received + self._planner.config.history_wait_s
-                while (not self._stopping and self._pending is frame
-                       and not self._odometry.covers(frame.stamp)):
-                    remaining = deadline - time.monotonic()
-                    if remaining <= 0:
-                        break
-                    self._cond.wait(remaining)
-                if self._stopping:
-                    return None
-                if self._pending is frame:
-                    break
-                # else superseded (recorded by _on_image) or dropped by a reset: next one
-            self._pending = None
+            frame = self._slot.take(lambda: self._planner.config.history_wait_s)
+            if frame is None:
+                return None
             history = self._history_locked(frame.stamp, self._planner.config)
             retired, self._retired = self._retired, []
             self._busy_since = time.monotonic()
@@ -473,8 +413,7 @@ class PlannerNode(Node):
     def close(self, timeout_s: float = 5.0) -> None:
         """Stop the worker (waiting up to timeout_s for a plan in flight) and the backends."""
         with self._cond:
-            self._stopping = True
-            self._cond.notify_all()
+            self._slot.stop()
         self._worker.join(timeout=timeout_s)
         if not self._worker.is_alive():
             for planner in [*self._retired, self._planner]:

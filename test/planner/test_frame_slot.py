@@ -1,0 +1,56 @@
+"""FrameSlot: the newest frame supersedes, take() waits for odometry or the wait time."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from offemma_msgs_py.ego import EgoState
+from offemma_planner.frame_slot import Frame, FrameSlot
+from offemma_planner.history import OdometryBuffer
+
+
+def frame(stamp: float) -> Frame:
+    return Frame(msg=None, stamp=stamp, received=time.monotonic(), epoch=0)
+
+
+def test_a_newer_frame_supersedes_and_drop_empties_the_slot() -> None:
+    slot = FrameSlot(OdometryBuffer(10.0))
+    with slot.cond:
+        first = frame(1.0)
+        assert slot.put(first) is None
+        assert slot.put(frame(2.0)) is first
+        assert slot.drop() and not slot.drop()
+
+
+def test_take_waits_for_the_wait_time_when_odometry_never_covers_the_frame() -> None:
+    slot = FrameSlot(OdometryBuffer(10.0))
+    with slot.cond:
+        slot.put(frame(5.0))
+        started = time.monotonic()
+        taken = slot.take(lambda: 0.2)
+    assert taken is not None and taken.stamp == 5.0
+    assert time.monotonic() - started >= 0.15
+    assert slot.pending is None
+
+
+def test_take_returns_as_soon_as_odometry_covers_the_stamp_and_none_once_stopped() -> None:
+    odometry = OdometryBuffer(10.0)
+    slot = FrameSlot(odometry)
+    with slot.cond:
+        slot.put(frame(1.0))
+
+    def odometry_arrives() -> None:
+        time.sleep(0.1)
+        with slot.cond:
+            odometry.add(EgoState(stamp=1.05, x=0.0, y=0.0, yaw=0.0, speed=1.0, yaw_rate=0.0))
+            slot.cond.notify_all()
+
+    threading.Thread(target=odometry_arrives).start()
+    with slot.cond:
+        started = time.monotonic()
+        taken = slot.take(lambda: 5.0)
+    assert taken is not None and time.monotonic() - started < 2.0
+    with slot.cond:
+        slot.stop()
+        assert slot.take(lambda: 5.0) is None
