@@ -102,14 +102,19 @@ def main() -> None:
     print('| guard.mode | median ms | p90 ms | CPU ms | per trajectory ms | '
           'fused verdicts (last run) |')
     print('|---|---|---|---|---|---|')
+    # The modes take turns within each run, so that a change in the machine's load falls on
+    # all of them alike.
+    runs: dict[GuardMode, list[tuple[float, float, float, str]]] = {m: [] for m in modes}
+    for _ in range(args.runs):
+        for mode in modes:
+            runs[mode].append(time_mode(mode, guard, labels, camera, plans=plans,
+                                        config=config))
     for mode in modes:
-        runs = [time_mode(mode, guard, labels, camera, plans=plans, config=config)
-                for _ in range(args.runs)]
-        median = statistics.median(r[0] for r in runs)
-        p90 = statistics.median(r[1] for r in runs)
-        cpu = statistics.median(r[2] for r in runs)
+        median = statistics.median(r[0] for r in runs[mode])
+        p90 = statistics.median(r[1] for r in runs[mode])
+        cpu = statistics.median(r[2] for r in runs[mode])
         print(f'| {mode.value} | {median:.3f} | {p90:.3f} | {cpu:.3f} | '
-              f'{median / (args.samples + 1):.3f} | {runs[-1][3]} |')
+              f'{median / (args.samples + 1):.3f} | {runs[mode][-1][3]} |')
     print('(target: at most 5 ms per frame, wall; CPU ms is the time this thread ran, which '
           'other jobs on the machine do not add to; chains also re-fuses when it drops a chain)')
 

@@ -285,36 +285,36 @@ class PlanGuard:
         cfg = self.config
         xy = np.asarray(trajectories, dtype=float)
         count, n = xy.shape[:2]
-        path = np.concatenate([np.zeros((count, 1, 2)), xy], axis=1)
-        seg = np.diff(path, axis=1)
+        path = np.zeros((count, n + 1, 2))
+        path[:, 1:] = xy
+        seg = path[:, 1:] - path[:, :-1]
         seg_len = np.hypot(seg[..., 0], seg[..., 1])
-        cum = np.concatenate([np.zeros((count, 1)), np.cumsum(seg_len, axis=1)], axis=1)
+        cum = np.zeros((count, n + 1))
+        np.cumsum(seg_len, axis=1, out=cum[:, 1:])
+        rows = np.arange(count)[:, None]
         # A segment with no length keeps the heading before it (0 at the start).
-        moving = np.where(seg_len > 1e-9, np.arange(n), -1)
-        last = np.maximum.accumulate(moving, axis=1)
-        raw = np.arctan2(seg[..., 1], seg[..., 0])
-        heading = np.where(last >= 0, np.take_along_axis(raw, np.maximum(last, 0), axis=1),
-                           0.0)
+        last = np.maximum.accumulate(np.where(seg_len > 1e-9, np.arange(n), -1), axis=1)
+        heading = np.arctan2(seg[..., 1], seg[..., 0])[rows, np.maximum(last, 0)]
+        heading[last < 0] = 0.0
         front = cfg.front_m + cfg.margin_m
         end = cum[:, -1:] + front
-        grid = np.arange(int(np.floor(float(end.max()) / cfg.step_m + 1e-9)) + 2) * cfg.step_m
+        grid = np.arange(int(float(end.max()) / cfg.step_m + 1e-9) + 2) * cfg.step_m
         # rows every step_m up to the end, then one row at the end itself
         valid = (grid <= end + 1e-9) | (grid - cfg.step_m < end - 1e-9)
         s = np.minimum(grid, end)
-        seg_index = np.clip((cum[:, None, :] <= s[..., None]).sum(axis=2) - 1, 0, n - 1)
-        h = np.take_along_axis(heading, seg_index, axis=1)
-        along = s - np.take_along_axis(cum, seg_index, axis=1)
+        seg_index = (cum[:, None, 1:-1] <= s[..., None]).sum(axis=2)
+        h = heading[rows, seg_index]
+        along = s - cum[rows, seg_index]
         cos_h, sin_h = np.cos(h), np.sin(h)
-        cx = np.take_along_axis(path[..., 0], seg_index, axis=1) + along * cos_h
-        cy = np.take_along_axis(path[..., 1], seg_index, axis=1) + along * sin_h
-        lateral = self._lateral
-        points = np.stack([cx[..., None] - lateral * sin_h[..., None],
-                           cy[..., None] + lateral * cos_h[..., None]], axis=-1)
+        points = np.empty((*s.shape, len(self._lateral), 2))
+        points[..., 0] = (path[rows, seg_index, 0] + along * cos_h)[..., None]
+        points[..., 0] -= self._lateral * sin_h[..., None]
+        points[..., 1] = (path[rows, seg_index, 1] + along * sin_h)[..., None]
+        points[..., 1] += self._lateral * cos_h[..., None]
         base = np.maximum(s - front, 0.0)
-        step = np.clip((cum[:, None, 1:] < base[..., None] - 1e-9).sum(axis=2), 0, n - 1)
-        start = np.take_along_axis(cum, step, axis=1)
-        length = np.take_along_axis(seg_len, step, axis=1)
-        fraction = np.clip((base - start) / np.maximum(length, 1e-9), 0.0, 1.0)
+        step = (cum[:, None, 1:-1] < base[..., None] - 1e-9).sum(axis=2)
+        fraction = np.clip((base - cum[rows, step]) / np.maximum(seg_len[rows, step], 1e-9),
+                           0.0, 1.0)
         return FootprintSamples(points=points, s=s, base_distance=base, step=step,
                                 t_s=(step + fraction) * dt_s, valid=valid)
 
@@ -396,12 +396,12 @@ class PlanGuard:
         sums = per_step.sum(axis=1).tolist()                 # (T, 5)
         hits = self._unsafe[codes].any(axis=2)               # (T, M) rows touching unsafe
         names = self._names
-        by_code: list[list[dict[int, int]]] = [[{} for _ in range(n)] for _ in range(count)]
+        classes: list[list[dict[str, int]]] = [[{} for _ in range(n)] for _ in range(count)]
         totals: list[dict[int, int]] = [{} for _ in range(count)]
         nz_t, nz_i, nz_c = np.nonzero(counts)
         for t, i, code, value in zip(nz_t.tolist(), nz_i.tolist(), nz_c.tolist(),
                                      counts[nz_t, nz_i, nz_c].tolist(), strict=True):
-            by_code[t][i][code] = value
+            classes[t][i][names[code]] = value
             totals[t][code] = totals[t].get(code, 0) + value
         unsafe_steps, unseen_steps = step_unsafe.tolist(), step_unseen.tolist()
         times = [round((i + 1) * dt_s, 6) for i in range(n)]
@@ -411,8 +411,7 @@ class PlanGuard:
                                     verdict=(Verdict.UNSAFE if unsafe_steps[t][i] else
                                              Verdict.UNSEEN if unseen_steps[t][i] else
                                              Verdict.OK),
-                                    classes={names[c]: v for c, v in by_code[t][i].items()})
-                          for i in range(n))
+                                    classes=classes[t][i]) for i in range(n))
             judged_all, seen, traversable = sums[t][1], sums[t][3], sums[t][4]
             traversable_fraction = round(traversable / seen, 4) if seen else 0.0
             seen_fraction = round(seen / judged_all, 4) if judged_all else 0.0
@@ -424,7 +423,9 @@ class PlanGuard:
                 row = int(np.argmax(hit if hit.any() else in_step))
                 t_s = round(float(samples.t_s[t, row]), 3)
                 distance = round(float(samples.base_distance[t, row]), 3)
-                what = self._top(by_code[t][first], self._unsafe_codes)
+                in_first = counts[t, first]
+                what = self._top({c: int(in_first[c]) for c in self._unsafe_codes},
+                                 self._unsafe_codes)
                 reason = (f'{what} under the footprint in step {first + 1} '
                           f'(front reaches it at t {t_s:.1f} s, after {distance:.1f} m)')
                 results.append(GuardResult(Verdict.UNSAFE, reason, steps, first + 1, t_s,
@@ -449,7 +450,8 @@ class PlanGuard:
 
     def _top(self, counts: Mapping[int, int], codes: frozenset[int], most: int = 3) -> str:
         """'obstacle 12, non_traversable 3': the classes among codes in counts, most first."""
-        present = sorted((c for c in counts if c in codes), key=lambda c: -counts[c])
+        present = sorted((c for c in counts if c in codes and counts[c] > 0),
+                         key=lambda c: -counts[c])
         return ', '.join(f'{self._names[c]} {counts[c]}' for c in present[:most])
 
 def check_labels(labels: Any, camera: CameraModel | None = None) -> np.ndarray:
