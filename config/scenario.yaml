@@ -26,7 +26,6 @@ sprites:                       # sizes in metres; radius: footprint disc; barrie
   barrier: {length_m: [1.6, 2.4], depth_m: [0.3, 0.4], height_m: [0.9, 1.1]}
   person: {radius_m: [0.3, 0.3], height_m: [1.7, 1.8]}
   person_label_ids: [17]       # RELLIS-3D label id of the person cut from the real frame
-  standing_label_ids: [4, 5, 8, 9, 12, 15, 17, 18, 19, 27, 34]  # RELLIS ids that can hide an obstacle
 output:
   image_scale: 1.0             # scale the camera images (and intrinsics) by this factor
   obstacles_topic: /offemma/scenario/obstacles   # visualization_msgs/MarkerArray, frame odom

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -121,15 +121,9 @@ class Case:
 
     @classmethod
     def from_line(cls, data: Mapping[str, Any]) -> Case:
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f'unknown keys {", ".join(unknown)}')
+        _check_keys(cls, data, 'keys')
         obstacle_data = dict(data['obstacle'])
-        obstacle_known = {f.name for f in fields(Obstacle)}
-        bad = sorted(set(obstacle_data) - obstacle_known)
-        if bad:
-            raise ValueError(f'unknown obstacle keys {", ".join(bad)}')
+        _check_keys(Obstacle, obstacle_data, 'obstacle keys')
         obstacle = Obstacle(**obstacle_data)
         case = cls(**{**data, 'sources': tuple(str(s) for s in data['sources']),
                       'decision_frames': tuple(int(i) for i in data['decision_frames']),
@@ -165,6 +159,18 @@ class Case:
             raise ValueError(f'bag {self.bag!r} must be a name inside the suite folder')
 
 
+def _check_keys(cls: type, data: Mapping[str, Any], what: str) -> None:
+    """ValueError naming the unknown and the missing keys of a dataclass's fields."""
+    names = {f.name for f in fields(cls)}
+    required = {f.name for f in fields(cls)
+                if f.default is MISSING and f.default_factory is MISSING}
+    unknown, missing = sorted(set(data) - names), sorted(required - set(data))
+    if unknown:
+        raise ValueError(f'unknown {what} {", ".join(unknown)}')
+    if missing:
+        raise ValueError(f'missing {what} {", ".join(missing)}')
+
+
 @dataclass(frozen=True)
 class ScenarioSettings:
     """config/scenario.yaml, checked; a suite keeps the settings it was built with."""
@@ -186,7 +192,6 @@ class ScenarioSettings:
         'sudden': ('rock', 'barrier', 'person')})
     sprites: Mapping[str, Mapping[str, tuple[float, float]]] = field(default_factory=dict)
     person_label_ids: tuple[int, ...] = (17,)
-    standing_label_ids: tuple[int, ...] = ()
     image_scale: float = 1.0
     obstacles_topic: str = '/offemma/scenario/obstacles'
     labels_topic: str = '/offemma/scenario/labels'
@@ -205,7 +210,6 @@ class ScenarioSettings:
             case, place = data.get('case', {}), data.get('placement', {})
             sprites, output = dict(data.get('sprites', {})), data.get('output', {})
             person_ids = tuple(int(i) for i in sprites.pop('person_label_ids', (17,)))
-            standing_ids = tuple(int(i) for i in sprites.pop('standing_label_ids', ()))
             sizes = {kind: {key: _pair(value) for key, value in dict(spec).items()}
                      for kind, spec in sprites.items()}
             kinds = {scene: tuple(str(k) for k in names)
@@ -225,7 +229,6 @@ class ScenarioSettings:
                 lateral_offset_m=float(place.get('lateral_offset_m', cls.lateral_offset_m)),
                 sudden_frames=int(place.get('sudden_frames', cls.sudden_frames)),
                 kinds=kinds or cls().kinds, sprites=sizes, person_label_ids=person_ids,
-                standing_label_ids=standing_ids,
                 image_scale=float(output.get('image_scale', cls.image_scale)),
                 obstacles_topic=str(output.get('obstacles_topic', cls.obstacles_topic)),
                 labels_topic=str(output.get('labels_topic', cls.labels_topic)))
@@ -261,7 +264,6 @@ class ScenarioSettings:
         sprites: dict[str, Any] = {kind: {k: list(v) for k, v in spec.items()}
                                    for kind, spec in self.sprites.items()}
         sprites['person_label_ids'] = list(self.person_label_ids)
-        sprites['standing_label_ids'] = list(self.standing_label_ids)
         return {
             'vehicle': {'half_width_m': self.half_width_m, 'margin_m': self.margin_m},
             'success': {'horizon_s': self.horizon_s, 'step_s': self.step_s},

@@ -10,8 +10,9 @@ largest connected region), never stored in the project.
 
 Occlusion: the obstacle hides the ground behind it (on flat ground everything above its
 contact row is farther). Where a label image of the source frame is known, upright things in
-it (trees, bushes, people ...) hide the obstacle when they stand nearer: each vertical run of
-such pixels stands where its lowest pixel meets the ground, at that row's ground distance.
+it (trees, bushes, people ...) hide the obstacle when they stand nearer: each connected body
+of such pixels stands where its lowest pixel meets the ground, at that row's ground distance
+(a simplification: bodies that merge in the image, a bush before a treeline, stand together).
 """
 
 from __future__ import annotations
@@ -209,17 +210,16 @@ def ground_depth_by_row(camera: CameraModel) -> np.ndarray:
 
 def occluder_depth(standing: np.ndarray, camera: CameraModel) -> np.ndarray:
     """(H, W) distance of upright things from a boolean mask of their pixels (inf elsewhere):
-    each vertical run stands where its lowest pixel meets the ground."""
-    h, w = standing.shape
+    each connected body stands where its lowest pixel meets the ground (one that never
+    reaches below the horizon is farther than anything drawn)."""
     ground = ground_depth_by_row(camera)
-    depth = np.full((h, w), np.inf)
-    contact = np.full(w, np.inf)
-    below = np.zeros(w, dtype=bool)
-    for row in range(h - 1, -1, -1):
-        here = standing[row]
-        contact = np.where(here & ~below, ground[row], np.where(here, contact, np.inf))
-        depth[row] = contact
-        below = here
+    depth = np.full(standing.shape, np.inf)
+    if not standing.any():
+        return depth
+    _, regions, stats, _ = cv2.connectedComponentsWithStats(standing.astype(np.uint8),
+                                                            connectivity=8)
+    bottom = stats[:, cv2.CC_STAT_TOP] + stats[:, cv2.CC_STAT_HEIGHT] - 1
+    depth[standing] = ground[bottom][regions[standing]]
     return depth
 
 
