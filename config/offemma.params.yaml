@@ -39,7 +39,7 @@ planner_node:
     history.wait_s: 0.5             # how long a frame waits for odometry to cover its stamp
     history.buffer_s: 30.0
     # method
-    method: cot-sc                  # zero-shot | cot | cot-sc
+    method: cot-sc                  # zero-shot | cot | cot-sc | openemma | lightemma
     samples: 5                      # N chains for cot-sc (cot and zero-shot use 1)
     fusion.rule: sigma              # sigma (paper eq. 6-10) | robust (median/MAD, rejects)
     fusion.eps: 0.01
