@@ -156,3 +156,62 @@ def save_camera_overlay(rgb: np.ndarray, camera: CameraModel, record: dict[str, 
                 cv2.LINE_AA)
     cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     return path
+
+
+def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path | None:
+    """Scenario frames from above, in the ego frame at each stamp: the recorded path (green),
+    the swept plan (red, its footprint shaded), the obstacle's footprint where it is over the
+    horizon (darker when later). Panels come from scenario.success.birdseye_panel."""
+    if not panels:
+        return None
+    cols = min(3, len(panels))
+    rows = (len(panels) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+    for ax in axes.ravel()[len(panels):]:
+        ax.axis('off')
+    for ax, panel in zip(axes.ravel(), panels, strict=False):
+        recorded = _xy(panel.get('recorded'))
+        if recorded is not None:
+            ax.plot(-recorded[:, 1], recorded[:, 0], color='tab:green', lw=2,
+                    label='recorded path')
+        sweep = _xy(panel.get('sweep'))
+        radius = float(panel.get('clearance_m', 0.0))
+        if sweep is not None:
+            for x, y in sweep[::4]:
+                ax.add_patch(plt.Circle((-y, x), radius, color='tab:red', alpha=0.06, lw=0))
+            ax.plot(-sweep[:, 1], sweep[:, 0], color='tab:red', lw=2, label='plan (swept)')
+        footprints = panel.get('footprints') or []
+        for k, outline in enumerate(footprints):
+            xy = _xy(outline)
+            if xy is not None:
+                shade = 0.3 + 0.7 * (k + 1) / len(footprints)
+                ax.fill(-xy[:, 1], xy[:, 0], color='black', alpha=0.25 * shade, lw=0)
+                ax.plot(-xy[:, 1], xy[:, 0], color='black', lw=1, alpha=shade)
+        ax.plot([0], [0], marker='^', color='k', ms=8)
+        ax.set_title(str(panel.get('title', '')), fontsize=9,
+                     color='tab:green' if panel.get('success') else 'tab:red')
+        ax.set_aspect('equal', adjustable='datalim')
+        ax.grid(True, alpha=0.3)
+        ax.set_xlabel('-y (m, right)')
+        ax.set_ylabel('x (m, forward)')
+    axes.ravel()[0].legend(fontsize=8, loc='upper left')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def save_obstacle_overlay(rgb: np.ndarray, camera: CameraModel, record: dict[str, Any],
+                          footprint: Any, path: Path) -> Path:
+    """A scenario frame (the obstacle is in the image) with the plan and the obstacle's
+    footprint (base_link, yellow) drawn on the ground."""
+    image = draw_paths_on_image(rgb, camera, record.get('pred'), record.get('gt_path'),
+                                record.get('chains') or [])
+    outline = _xy(footprint)
+    if outline is not None:
+        uv, ok = camera.project(np.hstack([outline, np.zeros((len(outline), 1))]))
+        if ok.all():
+            cv2.polylines(image, [np.round(uv).astype(np.int32).reshape(-1, 1, 2)], True,
+                          (255, 220, 0), max(1, round(image.shape[1] / 640)), cv2.LINE_AA)
+    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    return path

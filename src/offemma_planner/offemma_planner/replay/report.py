@@ -230,3 +230,40 @@ def frames_csv(records: Sequence[dict[str, Any]], horizons: Sequence[float]) -> 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
     write_atomic(path, json.dumps(data, indent=2, sort_keys=False, allow_nan=False) + '\n')
+
+
+SCENE_NAMES = {'static': 'Static Obstacle', 'dynamic': 'Dynamic Obstacle',
+               'sudden': 'Sudden Obstacle', 'all': 'All'}
+
+
+def table2(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]]) -> str:
+    """The paper's Table 2 layout: for each run (its backend / model label) the rows of a
+    scenario suite (scenario.success.table2: one per scene type and `all`)."""
+    lines = ['| Backend / model | Scene Type | Success Rate(%) | L2(m) Avg | Failure Rate(%) '
+             '| Cases | Frames |', '|---|---|---|---|---|---|---|']
+    for label, rows in runs:
+        for k, row in enumerate(rows):
+            lines.append(f'| {label if k == 0 else ""} | '
+                         f'{SCENE_NAMES.get(row["scene_type"], row["scene_type"])} | '
+                         f'{_pct(row.get("success_rate"))} | {_m(row.get("l2_avg"))} | '
+                         f'{_pct(row.get("failure_rate"))} | {row.get("cases_succeeded")}/'
+                         f'{row.get("cases")} | {row.get("frames")} |')
+    return '\n'.join(lines)
+
+
+def table2_cases(cases: Sequence[dict[str, Any]]) -> str:
+    """One line per scenario case (scenario.success.CaseScore.to_dict()): did it avoid?"""
+    lines = ['| Case | Scene Type | Obstacle | Success | Decision frames avoided | Frames scored '
+             '| L2(m) Avg | Outcomes |', '|---|---|---|---|---|---|---|---|']
+    for case in cases:
+        outcomes: dict[str, int] = {}
+        for frame in case.get('frames', []):
+            if frame.get('decision'):
+                outcomes[frame['outcome']] = outcomes.get(frame['outcome'], 0) + 1
+        lines.append(f'| {case["case_id"]} | {case["scene_type"]} | {case["kind"]} | '
+                     f'{"yes" if case["succeeded"] else "no"} | '
+                     f'{case["decision_succeeded"]}/{case["decision_frames"]} | '
+                     f'{case["frames_scored"]} | {_m(case.get("l2_avg"))} | '
+                     + (', '.join(f'{k} x{v}' for k, v in sorted(outcomes.items())) or '-')
+                     + ' |')
+    return '\n'.join(lines)

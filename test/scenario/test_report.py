@@ -1,0 +1,54 @@
+"""Table 2 layout in report.md, and the obstacle plots."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+from test_success import SETTINGS, STRAIGHT, SWERVE, case, record, straight_track
+
+from offemma_planner.camera import CameraModel
+from offemma_planner.replay import report as rep
+from offemma_planner.replay.plots import plot_obstacle_birdseye, save_obstacle_overlay
+from offemma_planner.scenario.success import birdseye_panel, footprint_outline, score_case
+from offemma_planner.scenario.success import table2 as table2_rows
+
+
+def scores():
+    track = straight_track()
+    return [score_case(case(), [record(i, SWERVE, l2=1.25) for i in range(3)], track,
+                       SETTINGS),
+            score_case(case(), [record(i, STRAIGHT, l2=0.5) for i in range(3)], track,
+                       SETTINGS)]
+
+
+def test_table2_layout():
+    text = rep.table2([('COT-SC kinematic / constant-velocity-curvature',
+                        table2_rows(scores()))])
+    lines = text.splitlines()
+    assert lines[0].startswith('| Backend / model | Scene Type | Success Rate(%) | L2(m) Avg')
+    assert lines[2] == ('| COT-SC kinematic / constant-velocity-curvature | Static Obstacle | '
+                        '50.00 | 0.88 | 0.00 | 1/2 | 6 |')
+    assert lines[3].startswith('|  | All | 50.00 |')
+    cases = rep.table2_cases([s.to_dict() for s in scores()]).splitlines()
+    assert cases[2] == '| static_000 | static | rock | yes | 3/3 | 3 | 1.25 | clear x3 |'
+    assert cases[3] == '| static_000 | static | rock | no | 0/3 | 3 | 0.50 | collision x3 |'
+
+
+def test_obstacle_plots(tmp_path: Path):
+    track = straight_track()
+    panels = [birdseye_panel(case(), record(0, plan), track, SETTINGS)
+              for plan in (STRAIGHT, SWERVE)]
+    assert [p['success'] for p in panels] == [False, True]
+    # the footprint is drawn in the ego frame: the rock 6 m ahead (x = 12 in odom, 6 at T0)
+    centre = np.mean(np.asarray(panels[0]['footprints'][0]), axis=0)
+    assert np.allclose(centre, [6.0, 0.0], atol=0.05)
+    out = plot_obstacle_birdseye(panels, tmp_path / 'birdseye.png')
+    assert out is not None and cv2.imread(str(out)) is not None
+    camera = CameraModel.rellis(320, 200)
+    rgb = np.zeros((200, 320, 3), dtype=np.uint8)
+    outline = footprint_outline(case(), 100.0) - np.array([6.0, 0.0])   # ego frame at T0
+    image = cv2.imread(str(save_obstacle_overlay(rgb, camera, record(0, STRAIGHT), outline,
+                                                 tmp_path / 'camera.png')))
+    assert image is not None and (image[:, :, 1] > 150).sum() > 20   # the yellow outline
