@@ -313,3 +313,14 @@ def test_scoring_config_refuses_what_cannot_score(horizons: tuple[float, ...],
 
     with pytest.raises(ValueError, match=message):
         ScoringConfig(horizons=horizons, failure_l2_m=failure_l2)
+
+
+def test_failure_kinds_count_reasons_that_differ_only_in_detail() -> None:
+    from offemma_planner.replay.scoring import aggregate
+
+    records = [{'index': i, 'status': 'failure', 'failure': f} for i, f in enumerate(
+        ['bad_image: image has zero size (0x0)', 'bad_image: truncated image data',
+         'timeout', 'no_valid_chain: no_list x5'])]
+    summary = aggregate(records)
+    assert summary['failure_kinds'] == {'bad_image': 2, 'no_valid_chain': 1, 'timeout': 1}
+    assert len(summary['failure_reasons']) == 4

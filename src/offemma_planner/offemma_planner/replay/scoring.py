@@ -205,6 +205,12 @@ def no_gt_reason(track: OdometryTrack, stamp: float, horizon: float) -> str | No
     return None
 
 
+def failure_kind(failure: str | None) -> str:
+    """The kind of a failure reason: its text before the first ':' ("bad_image: ..." ->
+    "bad_image"), so that reasons differing only in detail count together."""
+    return str(failure).split(':', 1)[0].strip()
+
+
 PARSE_FAILURE_MARKERS = (*(f.value for f in ParseFailure), 'parse')
 
 
@@ -246,6 +252,7 @@ def aggregate(records: Iterable[dict[str, Any]], config: ScoringConfig | None = 
         'parse_failures': sum(is_parse_failure(r.get('failure')) for r in failures),
         'timeouts': sum(str(r.get('failure')) == 'timeout' for r in failures),
         'failure_reasons': _count(str(r.get('failure')) for r in failures),
+        'failure_kinds': _count(failure_kind(r.get('failure')) for r in failures),
         'no_gt_reasons': _count(str(r.get('no_gt_reason') or NO_GT_SHORT)
                                 for r in frames if r.get('status') == 'no_gt'),
         'failure_l2_m': config.failure_l2_m,
