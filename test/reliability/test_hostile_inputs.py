@@ -324,3 +324,25 @@ def test_failure_kinds_count_reasons_that_differ_only_in_detail() -> None:
     summary = aggregate(records)
     assert summary['failure_kinds'] == {'bad_image': 2, 'no_valid_chain': 1, 'timeout': 1}
     assert len(summary['failure_reasons']) == 4
+
+
+def test_a_broken_camera_frame_is_recorded_as_it_came(tmp_path: Path) -> None:
+    from rosbags.highlevel import AnyReader
+    from sensor_msgs.msg import Image
+
+    from offemma_msgs_py import numpy_to_image, rclpy_types
+    from offemma_msgs_py.image import bad_frame_image
+    from offemma_planner.replay.recorder import McapRecorder
+
+    types = rclpy_types()
+    good = numpy_to_image(types, np.zeros((4, 6, 3), np.uint8), 'rgb8', types.Header())
+    empty = Image(height=0, width=0, encoding='rgb8', step=0)
+    marker = bad_frame_image(types, types.Header(), 'segment_node: no pixels')
+    recorder = McapRecorder(tmp_path / 'replay.mcap', 'jpeg')
+    for i, msg in enumerate((good, empty, marker)):
+        recorder.write('/cam', msg, i + 1)
+    assert recorder.close() == tmp_path / 'replay.mcap'
+    with AnyReader([tmp_path / 'replay.mcap']) as reader:
+        kept = [(c.topic, c.msgtype) for c, _, _ in reader.messages()]
+    assert kept == [('/cam/compressed', 'sensor_msgs/msg/CompressedImage'),
+                    ('/cam', 'sensor_msgs/msg/Image'), ('/cam', 'sensor_msgs/msg/Image')]

@@ -4,7 +4,8 @@ Messages are recorded as rclpy serialised them (CDR), into a rosbags rosbag2 wri
 mcap storage and the ROS 2 Jazzy typestore's schemas, then the .mcap file is moved out of the
 rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). Colour images
 can be kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200
-rgb8 frame is 6.9 MB), or left out; single-channel label images stay raw, their ids exact.
+rgb8 frame is 6.9 MB), or left out; single-channel label images stay raw, their ids exact,
+and so do frames that cannot be converted (a broken camera frame is recorded as it came).
 Log times are the messages' own (sim) stamps, so inputs and the outputs computed from them
 line up.
 
@@ -23,7 +24,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from offemma_msgs_py.image import BAD_FRAME_ENCODING
+from offemma_msgs_py.image import BAD_FRAME_ENCODING, ImageConversionError
 
 IMAGE_MODES = ('jpeg', 'raw', 'none')
 # single-channel images (segmentation label ids) are never JPEG-compressed, nor bad-frame
@@ -106,9 +107,13 @@ class McapRecorder:
             if self.image_mode == 'none':
                 return
             if str(msg.encoding) not in KEEP_RAW:   # label ids must stay exact
-                msg = _to_jpeg(msg)
-                topic = topic.rstrip('/') + '/compressed'
-                msgtype = 'sensor_msgs/msg/CompressedImage'
+                try:
+                    msg = _to_jpeg(msg)
+                except ImageConversionError:
+                    pass   # a broken frame is recorded as it came: that is the evidence
+                else:
+                    topic = topic.rstrip('/') + '/compressed'
+                    msgtype = 'sensor_msgs/msg/CompressedImage'
         self._write(topic, msgtype, msg, log_ns)
 
     def _write(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
