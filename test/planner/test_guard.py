@@ -12,14 +12,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_msgs_py.legend import Legend, load_legend
 from offemma_msgs_py.reasoning import decode_reasoning, encode_reasoning
 from offemma_planner.camera import CameraModel, ground_under_pixels
 from offemma_planner.cot_sc import fuse_cot_sc
 from offemma_planner.guard import (
     BELOW_VIEW,
+    TALLY_KEYS,
     GuardConfig,
     GuardMode,
+    GuardTally,
     LabelsError,
     PlanGuard,
     Verdict,
@@ -323,3 +326,23 @@ def test_the_bench_runs_and_prints_a_row_per_mode(repo_root: Path) -> None:
         median, p90 = float(cells[0]), float(cells[1])
         assert 0.0 < median <= p90
         assert sum(int(part.split()[1]) for part in cells[4].split(',')) == 4
+
+
+def test_the_tally_counts_verdicts_and_says_error_after_a_stop(
+        guard: PlanGuard, camera: CameraModel, block_right: np.ndarray) -> None:
+    tally = GuardTally()
+    assert tally.status()[0] == OK
+    tally.add(run(plan_of([STRAIGHT] * 5), guard, 'stop', block_right, camera))
+    assert tally.status()[0] == OK
+    tally.add(run(plan_of([RIGHT] * 5), guard, 'stop', block_right, camera))
+    level, message, values = tally.status()
+    assert level == ERROR and message.startswith('stop plan published: obstacle')
+    tally.add(run(plan_of([RIGHT] * 5), guard, 'stop', None, camera))
+    level, message, values = tally.status()
+    assert level == WARN and 'labels missing' in message
+    assert {k: values[k] for k in TALLY_KEYS} == {
+        'frames_guarded': 3, 'frames_ok': 1, 'frames_unsafe': 1, 'frames_unseen': 1,
+        'frames_stopped': 1, 'chains_dropped': 0, 'labels_ok': 2, 'labels_missing': 1,
+        'labels_bad': 0}
+    tally.add(run(plan_of([RIGHT] * 5), guard, 'off', block_right, camera))
+    assert tally.counts['frames_guarded'] == 3

@@ -27,6 +27,7 @@ import enum
 import math
 import os
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -34,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from offemma_msgs_py.config import load_yaml
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_msgs_py.legend import Legend
 
 from .camera import CameraModel
@@ -504,6 +506,7 @@ class GuardedPlan:
     dropped: tuple[int, ...] = ()
     labels_error: str | None = None
     elapsed_ms: float = 0.0
+    labels_state: str = 'ok'       # ok | missing | bad
 
     @property
     def verdict(self) -> Verdict | None:
@@ -521,10 +524,53 @@ class GuardedPlan:
         return {'mode': self.mode.value,
                 'verdict': self.verdict.value if self.verdict is not None else None,
                 'action': self.action, 'dropped_chains': list(self.dropped),
-                'labels_error': self.labels_error,
+                'labels': self.labels_state, 'labels_error': self.labels_error,
                 'fused': self.fused.to_record() if self.fused is not None else None,
                 'chains': [c.to_record() if c is not None else None for c in self.chains],
                 'elapsed_ms': round(self.elapsed_ms, 3)}
+
+
+@dataclass
+class GuardTally:
+    """The guard's counts and last frame, for /diagnostics. Not thread-safe by itself: the
+    node updates and reads it under its lock."""
+
+    counts: Counter[str] = field(default_factory=Counter)
+    last: GuardedPlan | None = None
+
+    def add(self, guarded: GuardedPlan) -> None:
+        if guarded.mode is GuardMode.OFF:
+            return
+        self.last = guarded
+        self.counts['frames_guarded'] += 1
+        self.counts[f'frames_{guarded.verdict.value if guarded.verdict else "unseen"}'] += 1
+        self.counts['frames_stopped'] += guarded.stopped
+        self.counts['chains_dropped'] += len(guarded.dropped)
+        self.counts[f'labels_{guarded.labels_state}'] += 1
+
+    def status(self) -> tuple[int, str, dict[str, Any]]:
+        """(level, message, values): ERROR when the last frame got the stop plan, WARN when
+        its labels were missing or broken, else OK."""
+        values: dict[str, Any] = {key: self.counts.get(key, 0) for key in TALLY_KEYS}
+        last = self.last
+        if last is None:
+            return OK, 'no frame guarded yet', values
+        fused = last.fused
+        values['last_verdict'] = last.verdict.value if last.verdict else ''
+        values['last_reason'] = fused.reason if fused is not None else ''
+        values['last_labels_error'] = last.labels_error or ''
+        if last.stopped:
+            why = fused.reason if fused is not None else 'every chain was unsafe'
+            return ERROR, f'stop plan published: {why}'[:200], values
+        if last.labels_state != 'ok':
+            what = last.labels_error or 'no labels of its stamp arrived in time'
+            return WARN, f'last frame unseen: labels {last.labels_state}: {what}'[:200], values
+        return OK, f'last frame {values["last_verdict"]}', values
+
+
+#: The counters GuardTally publishes, in order.
+TALLY_KEYS = ('frames_guarded', 'frames_ok', 'frames_unsafe', 'frames_unseen', 'frames_stopped',
+              'chains_dropped', 'labels_ok', 'labels_missing', 'labels_bad')
 
 
 def stop_plan(plan: PlanResult, steps: int) -> PlanResult:
@@ -547,11 +593,12 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
         return GuardedPlan(plan, mode)
     start = time.perf_counter()
     labels_error = None
+    labels_state = 'missing' if labels is None else 'ok'
     if labels is not None:
         try:
             labels = check_labels(labels, camera)
         except LabelsError as exc:
-            labels_error, labels = str(exc), None
+            labels_error, labels, labels_state = str(exc), None, 'bad'
     if labels is not None and camera is None:
         camera = guard.camera_for(labels)
     dt = plan.dt_s
@@ -584,7 +631,8 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
         action, published = 'stop', stop_plan(plan, config.horizon_steps)
     elapsed = (time.perf_counter() - start) * 1e3
     published = replace(published, timings_ms={**published.timings_ms, 'guard': elapsed})
-    return GuardedPlan(published, mode, chains, fused, action, dropped, labels_error, elapsed)
+    return GuardedPlan(published, mode, chains, fused, action, dropped, labels_error, elapsed,
+                       labels_state)
 
 
 def _refuse(plan: PlanResult, dropped: Sequence[int], config: PlannerConfig) -> PlanResult:
@@ -607,6 +655,6 @@ def _refuse(plan: PlanResult, dropped: Sequence[int], config: PlannerConfig) -> 
     return replace(plan, trajectory=fused, chains=chains)
 
 
-__all__ = ['DEFAULT_GUARD_FILE', 'FootprintSamples', 'GuardConfig', 'GuardMode', 'GuardResult',
-           'GuardedPlan', 'LabelsError', 'PlanGuard', 'StepCheck', 'Verdict', 'check_labels',
-           'guard_plan', 'load_guard_config', 'stop_plan']
+__all__ = ['DEFAULT_GUARD_FILE', 'TALLY_KEYS', 'FootprintSamples', 'GuardConfig', 'GuardMode',
+           'GuardResult', 'GuardTally', 'GuardedPlan', 'LabelsError', 'PlanGuard', 'StepCheck',
+           'Verdict', 'check_labels', 'guard_plan', 'load_guard_config', 'stop_plan']
