@@ -14,8 +14,10 @@ import numpy as np
 import pytest
 
 from offemma_planner.backends.base import BackendError, GenerationRequest
+from offemma_planner.backends.kinematic import KinematicBackend
 from offemma_planner.backends.openai_backend import OpenAIBackend
-from offemma_planner.backends.server_pool import ServerPool
+from offemma_planner.backends.recorded import RecordingBackend
+from offemma_planner.backends.server_pool import ServerPool, pool_of
 from offemma_planner.history import EgoHistory
 from offemma_planner.parsing import parse_actions
 
@@ -91,8 +93,11 @@ def test_avoided_and_cooling_servers_come_last() -> None:
     assert pool.acquire() == 'a'  # b now has one outstanding
     pool.release('a')
     assert pool.acquire() == 'a'
+    assert pool.snapshot()[1].failing  # b's last request so far failed
+    pool.release('b')
     stats = {s.url: s for s in pool.snapshot()}
     assert (stats['b'].failures, stats['b'].last_error) == (1, 'ConnectionRefusedError: refused')
+    assert not stats['b'].failing  # its last request succeeded
     assert stats['a'].failures == 0
 
 
@@ -101,6 +106,7 @@ def test_diagnostic_values_name_each_server() -> None:
     pool.release(pool.acquire(), 'HTTP 500\n  Internal   error')
     values = pool.diagnostic_values()
     assert values['servers'] == '2' and values['server_failures'] == '1'
+    assert values['servers_failing'] == '1'
     assert values['server_0_url'] == 'http://x/v1'
     assert values['server_0_last_error'] == 'HTTP 500 Internal error'  # one line
     assert (values['server_1_requests'], values['server_1_failures']) == ('0', '0')
@@ -187,3 +193,12 @@ def test_pool_is_thread_safe() -> None:
     stats = pool.snapshot()
     assert sum(s.requests for s in stats) == 4000
     assert all(s.outstanding == 0 for s in stats)
+
+
+def test_pool_of_finds_the_pool_behind_a_recording(tmp_path: Path) -> None:
+    backend = OpenAIBackend(['http://127.0.0.1:1/v1', 'http://127.0.0.1:2/v1'], 'standin')
+    assert pool_of(backend) is backend.pool
+    recording = RecordingBackend(backend, tmp_path / 'replies.jsonl')
+    assert pool_of(recording) is backend.pool
+    assert pool_of(KinematicBackend()) is None
+    recording.close()

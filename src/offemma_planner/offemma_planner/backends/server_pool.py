@@ -29,6 +29,7 @@ class ServerStats:
     requests: int
     failures: int
     last_error: str
+    failing: bool  # its last request failed (it is passed over while it cools down)
 
 
 class ServerPool:
@@ -99,13 +100,15 @@ class ServerPool:
         """Every server's counters, in the order the URLs were given."""
         with self._lock:
             return [ServerStats(url, self._outstanding[i], self._requests[i],
-                                self._failures[i], self._last_error[i])
+                                self._failures[i], self._last_error[i],
+                                self._failed_at[i] is not None)
                     for i, url in enumerate(self.urls)]
 
     def diagnostic_values(self) -> dict[str, str]:
         """The counters as /diagnostics key-value pairs (server_<i>_...), plus the total."""
         stats = self.snapshot()
         values = {'servers': str(len(stats)),
+                  'servers_failing': str(sum(server.failing for server in stats)),
                   'server_failures': str(sum(server.failures for server in stats))}
         for i, server in enumerate(stats):
             values[f'server_{i}_url'] = server.url
@@ -114,3 +117,13 @@ class ServerPool:
             values[f'server_{i}_failures'] = str(server.failures)
             values[f'server_{i}_last_error'] = server.last_error
         return values
+
+
+def pool_of(backend: object) -> ServerPool | None:
+    """The server pool of a backend, also behind a wrapper that keeps it as `inner` (the
+    RecordingBackend); None for backends without servers."""
+    for candidate in (backend, getattr(backend, 'inner', None)):
+        pool = getattr(candidate, 'pool', None)
+        if isinstance(pool, ServerPool):
+            return pool
+    return None
