@@ -19,6 +19,13 @@ from offemma_planner.scenario.cli import main as scenario_main
 from offemma_planner.scenario.model import load_manifest
 from offemma_planner.scenario.sprites import place_in_image
 from offemma_planner.scenario.success import score_case, table2
+from offemma_planner.scenario.suite import (
+    CaseRun,
+    score_runs,
+    suite_markdown,
+    suite_report,
+    write_case_plots,
+)
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / 'config'
 OBSTACLES, LABELS = '/offemma/scenario/obstacles', '/offemma/scenario/labels'
@@ -193,3 +200,25 @@ def test_person_cases_need_the_frame_they_were_cut_from(tmp_path: Path, source_b
     assert scenario_main(['build', str(tmp_path / 'again'), '--manifest', str(out),
                           '--person-from', str(rellis_example)]) == 0
     assert (out / case.bag).read_bytes() == (tmp_path / 'again' / case.bag).read_bytes()
+
+
+def test_suite_report_and_plots_from_case_records(suite: Path, tmp_path: Path):
+    manifest = load_manifest(suite)
+    runs = []
+    for case, score in zip(manifest.cases, following_the_recorded_path(suite), strict=True):
+        index = index_bags([manifest.bag_path(case)])
+        records = [{'index': f.index, 'stamp': f.stamp, 'status': 'ok', 'failure': None,
+                    'pred': None, 'pred_offsets': None, 'l2_avg': 0.0} for f in index.frames]
+        records[0] = {**records[0], 'pred': [[1.0, 0.0], [2.0, 0.0]],
+                      'pred_offsets': [1.5, 3.0]}
+        runs.append(CaseRun(case=case, records=records, index=index))
+        assert not score.succeeded
+    report = suite_report(manifest, suite / 'manifest.yaml', score_runs(manifest, runs))
+    assert [r['scene_type'] for r in report['table2']] == ['static', 'dynamic', 'sudden', 'all']
+    assert report['table2'][-1]['success_rate'] == 0.0     # no plan is never a success
+    assert set(report['table2'][0]) == {'scene_type', 'cases', 'cases_succeeded',
+                                        'success_rate', 'frames', 'l2_avg', 'failure_rate'}
+    text = suite_markdown('kinematic', report)
+    assert '| kinematic | Static Obstacle | 0.00 |' in text
+    written = write_case_plots(manifest, runs[0], tmp_path)
+    assert [p.name for p in written] == ['obstacle_birdseye.png', 'obstacle_camera.png']

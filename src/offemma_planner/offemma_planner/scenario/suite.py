@@ -1,0 +1,97 @@
+"""A replayed suite: each case's frame records scored, the Table 2 rows, the plots.
+
+The replay runs every case bag on its own (one output folder per case under `cases/`); this
+module turns what those runs left (frames.jsonl records and the case bag's odometry) into the
+suite's report: `table2` (success.table2), the per-case and per-frame outcomes, markdown, and
+for each case a bird's-eye view of its decision frames and a camera view of one of them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offemma_msgs_py import compressed_to_rgb, image_to_rgb
+
+from ..replay import report as rep
+from ..replay.bags import BagIndex, iter_frames
+from ..replay.plots import plot_obstacle_birdseye, save_obstacle_overlay
+from .builder import camera_for
+from .model import Case, Manifest
+from .sprites import to_base
+from .success import CaseScore, birdseye_panel, footprint_outline, score_case, table2
+
+CASES_DIR = 'cases'
+SUCCESS_DEFINITION = (
+    'a frame succeeds when its valid fused plan, swept over the horizon with a disc of '
+    'half-width + margin in the odometry frame, keeps clear of the obstacle footprint taken at '
+    'the same times; no valid plan is a failure; a case succeeds when all its decision '
+    'frames do (docs/scenarios.md)')
+
+
+@dataclass(frozen=True)
+class CaseRun:
+    """What the replay of one case left: its frame records and its bag's index."""
+
+    case: Case
+    records: Sequence[Mapping[str, Any]]
+    index: BagIndex
+
+
+def case_dir(out: Path, case: Case) -> Path:
+    return out / CASES_DIR / case.case_id
+
+
+def score_runs(manifest: Manifest, runs: Sequence[CaseRun]) -> list[CaseScore]:
+    return [score_case(run.case, run.records, run.index.odometry, manifest.settings)
+            for run in runs]
+
+
+def suite_report(manifest: Manifest, manifest_path: Path, scores: Sequence[CaseScore]
+                 ) -> dict[str, Any]:
+    """The suite's keys of report.json: table2, cases (with their frames), the definition."""
+    return {'table2': table2(scores), 'cases': [s.to_dict() for s in scores],
+            'scenario': {'manifest': str(manifest_path), 'cases': len(manifest.cases),
+                         'settings': manifest.settings.to_config(),
+                         'success_definition': SUCCESS_DEFINITION}}
+
+
+def suite_markdown(label: str, report: Mapping[str, Any]) -> str:
+    """The Table 2 layout and the per-case table, for report.md."""
+    return '\n'.join([
+        '## Table 2 layout (obstacle scenarios)', '',
+        'Success: ' + SUCCESS_DEFINITION + '.', '',
+        rep.table2([(label, report['table2'])]), '', '## Cases', '',
+        rep.table2_cases(report['cases']), ''])
+
+
+def write_case_plots(manifest: Manifest, run: CaseRun, out: Path, count: int = 6
+                     ) -> list[Path]:
+    """obstacle_birdseye.png (decision frames first) and obstacle_camera.png (the first
+    decision frame's image with the plan and the footprint) in `out`."""
+    settings = manifest.settings
+    decisions = set(run.case.decision_frames)
+    records = sorted(run.records, key=lambda r: (int(r['index']) not in decisions,
+                                                 int(r['index'])))[:count]
+    written = []
+    panels = [birdseye_panel(run.case, r, run.index.odometry, settings) for r in records]
+    path = plot_obstacle_birdseye(sorted(panels, key=lambda p: p['title']),
+                                  out / 'obstacle_birdseye.png')
+    if path is not None:
+        written.append(path)
+    first = next((r for r in records if int(r['index']) in decisions), None)
+    if first is None:
+        return written
+    camera = camera_for(run.index, manifest.camera_mount, 1.0)
+    stamp = float(first['stamp'])
+    pose = tuple(float(v[0]) for v in run.index.odometry.pose_at(np.array([stamp])))
+    outline = to_base(footprint_outline(run.case, stamp), pose)  # type: ignore[arg-type]
+    for _, msg in iter_frames(run.index, {int(first['index'])}):
+        rgb = compressed_to_rgb(msg) if run.index.compressed else image_to_rgb(msg)
+        written.append(save_obstacle_overlay(rgb, camera, dict(first), outline,
+                                             out / 'obstacle_camera.png'))
+    return written
