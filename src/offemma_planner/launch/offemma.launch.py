@@ -16,7 +16,12 @@ non-zero exit status: half a graph would otherwise run on, waiting for input nob
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler
+from launch.actions import (
+    DeclareLaunchArgument,
+    OpaqueFunction,
+    RegisterEventHandler,
+    TimerAction,
+)
 from launch.event_handlers import OnProcessExit
 from launch.logging import get_logger
 from launch.substitutions import LaunchConfiguration
@@ -45,6 +50,10 @@ DEFAULT_VISUAL_PROMPT = next(spec.default for spec in planner_node_parameters()
                              if spec.name == 'visual_prompt')
 
 
+#: Seconds between a node's exit and the check whether the launch is shutting down anyway.
+EXIT_GRACE_S = 0.5
+
+
 class NodeExitedError(RuntimeError):
     """A node of the graph ended while the launch was not shutting down."""
 
@@ -62,16 +71,23 @@ def _describe_exit(returncode):
 
 
 def _end_launch_when_it_exits(name):
-    """An OnProcessExit callback: a node gone before a shutdown ends the launch.
+    """An OnProcessExit callback: a node gone while the launch is not shutting down ends it.
 
     Raising is how a launch file makes `ros2 launch` exit non-zero (launch logs the message,
-    shuts every other process down and returns 1); a Shutdown event alone would exit 0.
+    shuts every other process down and returns 1); a Shutdown event alone would exit 0. The
+    check waits EXIT_GRACE_S: a Ctrl-C reaches the nodes and the launch at once, and a node
+    may end before the launch has taken its own SIGINT.
     """
+    def end_unless_shutting_down(context, returncode):
+        if not context.is_shutdown:
+            raise NodeExitedError(f'{name} {_describe_exit(returncode)}: stopping the graph, '
+                                  'as offemma-graph does')
+
     def on_exit(event, context):
-        if context.is_shutdown:   # Ctrl-C or another node already ended the launch
+        if context.is_shutdown:
             return None
-        raise NodeExitedError(f'{name} {_describe_exit(event.returncode)}: stopping the graph, '
-                         'as offemma-graph does')
+        return [TimerAction(period=EXIT_GRACE_S, actions=[OpaqueFunction(
+            function=end_unless_shutting_down, args=[event.returncode])])]
     return on_exit
 
 

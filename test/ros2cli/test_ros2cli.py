@@ -1,0 +1,215 @@
+"""What a Jazzy user does with the real ros2 tools after colcon build and sourcing setup.bash.
+
+`ros2 pkg`, `ros2 run` (the README's commands), `ros2 launch` with the replay's
+--external-graph run against it, `ros2 topic echo`, `ros2 param`, a node dying under the
+launch and Ctrl-C. See conftest.py for where `ros2` comes from.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import yaml
+from catkin_pkg.package import parse_package
+from ros2_tools import Ros2, Ros2Process, colcon_workspace, process_environment
+
+from offemma_msgs_py import topics
+from offemma_planner.node_params import planner_node_parameters
+from offemma_planner.planner_node import READY_MESSAGE
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+SHIPPED_PARAMS = ('$(ros2 pkg prefix offemma_msgs_py)/share/offemma_msgs_py/config/'
+                  'offemma.params.yaml')
+SEGMENT_READY = 'segmenting '
+LAUNCH = ('launch', 'offemma_planner', 'offemma.launch.py')
+PATH_TOPIC = f'/{topics.PLANNER_PATH}'             # the nodes run in the root namespace
+REASONING_TOPIC = f'/{topics.PLANNER_REASONING}'
+
+
+def node_pids(launch: Ros2Process) -> dict[str, int]:
+    """{node: pid} from launch's 'process started with pid [N]' lines."""
+    pids = {}
+    for line in launch.lines:
+        if 'process started with pid [' in line:
+            name = line.split('[', 3)[2].split(']')[0].rsplit('-', 1)[0]
+            pids[name] = int(line.rsplit('[', 1)[1].rstrip(']'))
+    return pids
+
+
+def echoed(text: str) -> dict:
+    """The first message `ros2 topic echo` printed (YAML up to its '---')."""
+    message = yaml.safe_load(text.split('\n---', 1)[0])
+    assert isinstance(message, dict), text
+    return message
+
+
+def test_every_installed_package_xml_parses_with_catkin_pkg(ros2: Ros2):
+    for package in colcon_workspace.PACKAGES:
+        manifest = parse_package(ros2.install / package / 'share' / package)
+        assert manifest.name == package
+
+
+def test_ros2_pkg_knows_every_package_and_lists_the_nodes(ros2: Ros2):
+    listed = ros2.run('pkg', 'list')
+    assert listed.returncode == 0, listed.stderr
+    for package in colcon_workspace.PACKAGES:
+        assert package in listed.stdout.split(), f'ros2 pkg list lacks {package}'
+    prefix = ros2.run('pkg', 'prefix', 'offemma_msgs_py')   # no package.xml parse, no prefix
+    assert prefix.stdout.strip() == str(ros2.install / 'offemma_msgs_py'), prefix.stderr
+    executables = ros2.run('pkg', 'executables').stdout.splitlines()
+    assert 'offemma_planner planner_node' in executables
+    assert 'offemma_segment segment_node' in executables
+
+
+def test_ros2_run_as_the_readme_shows_it(ros2: Ros2, tmp_path: Path):
+    """A params path that is not there is one line; the installed one the README names
+    works, and segment_node logs the remapped camera topic it really reads."""
+    missing = ros2.run('run', 'offemma_planner', 'planner_node', '--ros-args',
+                       '--params-file', 'config/offemma.params.yaml', cwd=tmp_path)
+    assert missing.returncode != 0
+    assert 'Traceback' not in missing.stderr + missing.stdout
+    assert missing.stderr.strip().splitlines() == [missing.stderr.strip()], missing.stderr
+    assert 'planner_node: cannot start: --params-file config/offemma.params.yaml' in \
+        missing.stderr
+    planner = ros2.start_shell(f'ros2 run offemma_planner planner_node --ros-args '
+                               f'--params-file {SHIPPED_PARAMS}', cwd=tmp_path)
+    segment = ros2.start_shell(f'ros2 run offemma_segment segment_node --ros-args '
+                               f'--params-file {SHIPPED_PARAMS} '
+                               f'-r {topics.CAMERA_IMAGE}:=/front/image_raw', cwd=tmp_path)
+    try:
+        planner.wait_for_line(READY_MESSAGE)
+        line = segment.wait_for_line(SEGMENT_READY)
+        assert f'{SEGMENT_READY}/front/image_raw ' in line
+        for process in (planner, segment):
+            process.interrupt()
+            assert process.wait() == 0, process.output()
+            assert process.left_behind() == []
+    finally:
+        planner.kill()
+        segment.kill()
+
+
+@pytest.fixture(scope='module')
+def launched(ros2: Ros2) -> Iterator[Ros2Process]:
+    """`ros2 launch` of both nodes, kinematic backend, following /clock."""
+    launch = ros2.start(*LAUNCH, 'backend:=kinematic', 'use_sim_time:=true')
+    try:
+        launch.wait_for_line(SEGMENT_READY)
+        launch.wait_for_line(READY_MESSAGE)
+        yield launch
+    finally:
+        launch.kill()
+
+
+def test_launch_starts_both_nodes_on_the_installed_transport_profile(ros2: Ros2, launched):
+    nodes = ros2.run('node', 'list').stdout.split()
+    assert '/planner_node' in nodes and '/segment_node' in nodes, nodes
+    pids = node_pids(launched)
+    assert set(pids) == {'segment_node', 'planner_node'}, launched.output()
+    profile = ros2.install / 'offemma_msgs_py' / 'share' / 'offemma_msgs_py' / 'config' / \
+        'fastdds_shm.xml'
+    for name, pid in pids.items():
+        env = process_environment(pid)
+        assert env.get('FASTRTPS_DEFAULT_PROFILES_FILE') == str(profile), name
+        assert env.get('ROS_DOMAIN_ID') == ros2.env['ROS_DOMAIN_ID'], name
+
+
+def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
+        ros2: Ros2, launched, repo_root: Path, tmp_path: Path):
+    path_echo = ros2.start('topic', 'echo', '--once', PATH_TOPIC)
+    record_echo = ros2.start('topic', 'echo', '--once', '--full-length', REASONING_TOPIC)
+    try:
+        for topic in (PATH_TOPIC, REASONING_TOPIC):
+            _wait_for_subscriber(ros2, topic)
+        replay = ros2.shell(
+            f'ros2 run offemma_planner offemma-replay {repo_root / "bags" / "rellis_like_arc.bag"} '
+            '--external-graph '
+            f'--max-frames 3 --out {tmp_path / "replay"} --no-progress --record-images off',
+            timeout=300)
+        assert replay.returncode == 0, replay.stdout + replay.stderr
+        report = json.loads((tmp_path / 'replay' / 'report.json').read_text())
+        assert (report['frames_total'], report['frames_ok']) == (3, 3), report
+        assert report['backend'] == 'kinematic'
+        assert path_echo.wait(timeout=60) == 0, path_echo.output()
+        assert record_echo.wait(timeout=60) == 0, record_echo.output()
+    finally:
+        path_echo.kill()
+        record_echo.kill()
+    path = echoed(path_echo.output())
+    assert path['header']['frame_id'] == 'base_link'
+    assert len(path['poses']) >= 2
+    record = json.loads(echoed(record_echo.output())['data'])   # the full, valid JSON
+    assert record['backend'] == 'kinematic'
+    assert record['trajectory'], record
+
+
+def _wait_for_subscriber(ros2: Ros2, topic: str, tries: int = 10) -> None:
+    """Until `ros2 topic info` counts a subscription (the echo started just before)."""
+    info = None
+    for _ in range(tries):
+        info = ros2.run('topic', 'info', topic)
+        if 'Subscription count: 1' in info.stdout:
+            return
+    raise AssertionError(f'no subscriber on {topic}: {info}')
+
+
+def test_ros2_param_describe_and_an_out_of_range_set_is_refused(ros2: Ros2, launched):
+    spec = next(s for s in planner_node_parameters() if s.name == 'samples')
+    assert spec.range is not None
+    low, high = spec.range
+    described = ros2.run('param', 'describe', '/planner_node', 'samples')
+    assert described.returncode == 0, described.stderr
+    assert spec.description in described.stdout
+    assert f'Min value: {low}' in described.stdout and f'Max value: {high}' in described.stdout
+    before = ros2.run('param', 'get', '/planner_node', 'samples').stdout
+    refused = ros2.run('param', 'set', '/planner_node', 'samples', str(high + 1))
+    assert 'Setting parameter failed' in refused.stdout + refused.stderr, refused
+    assert ros2.run('param', 'get', '/planner_node', 'samples').stdout == before
+
+
+def test_ctrl_c_ends_the_launch_with_0_and_leaves_no_process(launched):
+    pids = node_pids(launched)
+    launched.interrupt()
+    assert launched.wait() == 0, launched.output()
+    assert launched.left_behind() == [], launched.output()
+    assert 'Caught exception' not in launched.output()
+    for name in pids:
+        assert 'process has finished cleanly' in '\n'.join(
+            line for line in launched.lines if f'[{name}-' in line), name
+
+
+def test_a_node_that_dies_ends_the_launch_non_zero_and_says_which(ros2: Ros2):
+    launch = ros2.start(*LAUNCH, 'backend:=telepathy')   # planner_node cannot start
+    try:
+        code = launch.wait(timeout=120)
+        assert code != 0, launch.output()
+        launch.wait_for_line('planner_node exited with status 1: stopping the graph', 5)
+        segment = node_pids(launch).get('segment_node')
+        assert segment is not None, launch.output()   # it was started, and then stopped
+        assert launch.left_behind() == [], launch.output()
+    finally:
+        launch.kill()
+
+
+def test_start_segment_false_warns_when_the_planner_reads_segmentation(ros2: Ros2):
+    warned = ros2.start(*LAUNCH, 'start_segment:=false', 'backend:=kinematic')
+    raw = ros2.start(*LAUNCH, 'start_segment:=false', 'visual_prompt:=raw',
+                     'backend:=kinematic')
+    try:
+        for launch in (warned, raw):
+            launch.wait_for_line(READY_MESSAGE)
+        assert 'start_segment:=false but planner_node reads the segmentation overlay' in \
+            warned.output()
+        assert '(visual_prompt raw)' in raw.wait_for_line(READY_MESSAGE)
+        assert 'start_segment:=false' not in raw.output()
+        for launch in (warned, raw):
+            assert set(node_pids(launch)) == {'planner_node'}
+            launch.interrupt()
+            assert launch.wait() == 0, launch.output()
+    finally:
+        warned.kill()
+        raw.kill()
