@@ -151,6 +151,11 @@ class VisualPromptPipeline:
         self._palette = self.legend.palette
         self._display_names = {label.id: label.name.replace('_', ' ')
                                for label in self.legend.labels}
+        # legend id -> stage-1 group index, for oracle labels (UNKNOWN: no group, keep)
+        self._id_to_group = np.full(256, UNKNOWN, dtype=np.uint8)
+        for label in self.legend.labels:
+            if label.group is not None:
+                self._id_to_group[label.id] = GROUPS.index(label.group)
 
     @classmethod
     def from_params(cls, params: dict[str, Any]) -> VisualPromptPipeline:
@@ -161,8 +166,11 @@ class VisualPromptPipeline:
     def stage1_name(self) -> str:
         return self.stage1.name
 
-    def segment(self, rgb: np.ndarray) -> SegmentationResult:
-        """Segment one HxWx3 uint8 RGB image."""
+    def segment(self, rgb: np.ndarray,
+                oracle_labels: np.ndarray | None = None) -> SegmentationResult:
+        """Segment one HxWx3 uint8 RGB image. oracle_labels (HxW legend ids, such as a
+        scenario bag's ground-truth obstacles) replace stage 1's groups wherever their id
+        has a group; elsewhere (id 0, unknown) stage 1's own classes stay."""
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8 or rgb.size == 0:
             raise ValueError(f'expected a non-empty HxWx3 uint8 RGB image, got {rgb.dtype} '
                              f'{rgb.shape}')
@@ -177,6 +185,8 @@ class VisualPromptPipeline:
         groups: np.ndarray = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
         if groups.shape != (work_size[1], work_size[0]):
             groups = cv2.resize(groups, work_size, interpolation=cv2.INTER_NEAREST)
+        if oracle_labels is not None:
+            groups = self._with_oracle(groups, oracle_labels, work_size)
         timings['stage1'] = _ms_since(start)
 
         start = time.perf_counter()
@@ -203,6 +213,16 @@ class VisualPromptPipeline:
         return SegmentationResult(labels=labels, mask=mask, overlay=overlay, timings_ms=timings,
                                   stage1_name=self.stage1.name, clusters=clusters,
                                   groups=groups)
+
+    def _with_oracle(self, groups: np.ndarray, oracle: np.ndarray,
+                     work_size: tuple[int, int]) -> np.ndarray:
+        oracle = np.asarray(oracle)
+        if oracle.ndim != 2 or oracle.dtype != np.uint8 or oracle.size == 0:
+            raise ValueError(f'oracle labels must be HxW uint8 legend ids, got {oracle.dtype} '
+                             f'{oracle.shape}')
+        small = self._id_to_group[cv2.resize(oracle, work_size,
+                                             interpolation=cv2.INTER_NEAREST)]
+        return np.where(small != UNKNOWN, small, groups).astype(np.uint8)
 
     def _draw_names(self, overlay: np.ndarray, labels_small: np.ndarray, scale: float) -> None:
         """Set-of-Mark style: the label name at the centre of every large region."""
