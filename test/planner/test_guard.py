@@ -19,16 +19,14 @@ from offemma_planner.camera import CameraModel, ground_under_pixels
 from offemma_planner.cot_sc import fuse_cot_sc
 from offemma_planner.guard import (
     BELOW_VIEW,
-    TALLY_KEYS,
     GuardConfig,
     GuardMode,
-    GuardTally,
     LabelsError,
     PlanGuard,
     Verdict,
-    guard_plan,
     load_guard_config,
 )
+from offemma_planner.guarded_plan import TALLY_KEYS, GuardTally, guard_plan
 from offemma_planner.kinematics import integrate_actions
 from offemma_planner.planner import ChainResult, PlanResult
 from offemma_planner.planner_config import PlannerConfig
