@@ -33,6 +33,7 @@ from .settings import (
     METHODS,
     Pacing,
     ReplaySettings,
+    RunnerConfig,
     RunSpec,
     UsageError,
     vp_to_visual_prompt,
@@ -93,6 +94,7 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         raise UsageError('--stride and --max-frames must be at least 1')
     if args.samples is not None and args.samples < 1:
         raise UsageError('--samples must be at least 1')
+    startup_timeout_s = float(args.startup_timeout or replay.get('startup_timeout_s', 180))
     return ReplaySettings(
         bags=list(args.bags), out=args.out,
         topics=TopicSelection(
@@ -104,13 +106,15 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
             horizons=tuple(float(h) for h in scoring.get('horizons_s', (1.0, 2.0, 3.0))),
             failure_l2_m=float(args.failure_l2 if args.failure_l2 is not None
                                else scoring.get('failure_l2_m', 10.0))),
-        mode=_pacing(args.mode or replay.get('mode', Pacing.LOCKSTEP.value)),
-        rate_factor=float(args.rate_factor or replay.get('rate_factor', 1.0)),
-        timeout_s=float(args.timeout or replay.get('timeout_s', 60.0)),
-        lookahead_s=float(replay.get('lookahead_s', 0.1)),
-        startup_timeout_s=float(args.startup_timeout or replay.get('startup_timeout_s', 180)),
+        runner=RunnerConfig(
+            mode=_pacing(args.mode or replay.get('mode', Pacing.LOCKSTEP.value)),
+            rate_factor=float(args.rate_factor or replay.get('rate_factor', 1.0)),
+            timeout_s=float(args.timeout or replay.get('timeout_s', 60.0)),
+            lookahead_s=float(replay.get('lookahead_s', 0.1)),
+            discovery_timeout_s=startup_timeout_s, namespace=args.namespace),
+        startup_timeout_s=startup_timeout_s,
         stride=args.stride, max_frames=args.max_frames, resume=args.resume,
-        external_graph=args.external_graph, namespace=args.namespace,
+        external_graph=args.external_graph,
         record_images=args.record_images or replay.get('record_images', 'jpeg'),
         mount={k: float(v) for k, v in (defaults.get('camera_mount') or {}).items()},
         birdseye_frames=int(plots.get('birdseye_frames', 6)),

@@ -73,23 +73,11 @@ from ..graph import transport_environment
 from .bags import BagIndex, FrameRef, camera_info_field, iter_frames
 from .recorder import McapRecorder
 from .scoring import Prediction
-from .settings import Pacing
+from .settings import Pacing, RunnerConfig
 
 
 class ReplayError(RuntimeError):
     """The replay could not run (graph did not start, inputs never discovered)."""
-
-
-@dataclass(frozen=True)
-class RunnerConfig:
-    mode: Pacing = Pacing.LOCKSTEP
-    rate_factor: float = 1.0
-    timeout_s: float = 60.0
-    lookahead_s: float = 0.1
-    path_grace_s: float = 1.0
-    discovery_timeout_s: float = 60.0
-    odometry_confirm_s: float = 10.0   # how long to wait for the graph to report odometry
-    namespace: str = ''
 
 
 @dataclass

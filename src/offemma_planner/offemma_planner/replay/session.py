@@ -31,7 +31,6 @@ from .runner import (
     GraphProcess,
     ReplayError,
     ReplayNode,
-    RunnerConfig,
     run_frames,
     use_graph_transport,
 )
@@ -235,11 +234,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                                      job.out / 'graph.log')
                 graph.start()
                 graph.wait_ready(settings.startup_timeout_s)
-            config = RunnerConfig(mode=settings.mode, rate_factor=settings.rate_factor,
-                                  timeout_s=settings.timeout_s,
-                                  lookahead_s=settings.lookahead_s,
-                                  discovery_timeout_s=settings.startup_timeout_s,
-                                  namespace=settings.namespace)
+            config = settings.runner
             node = ReplayNode(config, recorder)
             if graph is not None:
                 node.abort_check = graph.death
@@ -302,10 +297,10 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
             'name': run_spec.name, 'params_file': str(config_path(run_spec.params_file)),
             'overrides': {k: v for k, v in vars(run_spec).items()
                           if k not in ('name', 'params_file') and v not in (None, ())},
-            'planner': job.planner, 'mode': settings.mode.value,
-            'rate_factor': settings.rate_factor,
+            'planner': job.planner, 'mode': settings.runner.mode.value,
+            'rate_factor': settings.runner.rate_factor,
             'stride': settings.stride, 'max_frames': settings.max_frames,
-            'timeout_s': settings.timeout_s, 'external_graph': settings.external_graph,
+            'timeout_s': settings.runner.timeout_s, 'external_graph': settings.external_graph,
             'namespace': settings.namespace, 'resumed': bool(job.previous),
         },
         'bags': index.describe(),
@@ -316,7 +311,7 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
     rep.write_atomic(out / rep.REPORT_MD, rep.render_markdown(
         [row], settings.scoring.horizons, f'offemma-replay: {run_spec.name}',
         notes=[f'Bags: {", ".join(str(p) for p in settings.bags)}',
-               f'Mode: {settings.mode.value}; frames: {summary["frames_total"]} of '
+               f'Mode: {settings.runner.mode.value}; frames: {summary["frames_total"]} of '
                f'{len(index.frames)} in the bags (stride {settings.stride}).']))
     rep.write_atomic(out / rep.FRAMES_CSV, rep.frames_csv(records, settings.scoring.horizons))
     plot_birdseye(records, out / 'birdseye.png', settings.birdseye_frames)

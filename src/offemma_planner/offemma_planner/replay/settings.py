@@ -20,7 +20,8 @@ from .bags import TopicSelection
 from .scoring import ScoringConfig
 
 __all__ = ['EXIT_FAILED', 'EXIT_INTERRUPTED', 'EXIT_OK', 'EXIT_USAGE', 'METHODS', 'RUN_FILE',
-           'Pacing', 'ReplaySettings', 'RunSpec', 'UsageError', 'vp_to_visual_prompt']
+           'Pacing', 'ReplaySettings', 'RunSpec', 'RunnerConfig', 'UsageError',
+           'vp_to_visual_prompt']
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 #: The file in an output directory that says which bags and run it holds (for --resume).
@@ -77,6 +78,20 @@ class RunSpec:
         return args
 
 
+@dataclass(frozen=True)
+class RunnerConfig:
+    """How the runner feeds frames and waits for the graph's answers."""
+
+    mode: Pacing = Pacing.LOCKSTEP
+    rate_factor: float = 1.0
+    timeout_s: float = 60.0
+    lookahead_s: float = 0.1
+    path_grace_s: float = 1.0
+    discovery_timeout_s: float = 60.0
+    odometry_confirm_s: float = 10.0   # how long to wait for the graph to report odometry
+    namespace: str = ''
+
+
 @dataclass
 class ReplaySettings:
     """How to replay (shared by every row of a matrix)."""
@@ -85,21 +100,22 @@ class ReplaySettings:
     out: Path
     topics: TopicSelection = field(default_factory=TopicSelection)
     scoring: ScoringConfig = field(default_factory=ScoringConfig)
-    mode: Pacing = Pacing.LOCKSTEP
-    rate_factor: float = 1.0
-    timeout_s: float = 60.0
-    lookahead_s: float = 0.1
+    runner: RunnerConfig = field(default_factory=RunnerConfig)
     startup_timeout_s: float = 180.0
     stride: int = 1
     max_frames: int | None = None
     resume: bool = False
     external_graph: bool = False
-    namespace: str = ''
     record_images: str = 'jpeg'
     mount: dict[str, float] = field(default_factory=dict)
     birdseye_frames: int = 6
     overlay_frames: int = 4
     progress: bool = True
+
+    @property
+    def namespace(self) -> str:
+        """The graph's namespace (the runner's)."""
+        return self.runner.namespace
 
 
 def vp_to_visual_prompt(vp: str | None, params_file: str) -> str | None:
