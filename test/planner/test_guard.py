@@ -247,7 +247,8 @@ def test_chains_mode_drops_exactly_the_unsafe_chains_and_fuses_the_rest(
     assert guarded.action == 'chains_dropped'
     np.testing.assert_allclose(guarded.plan.trajectory, integrate_actions(STRAIGHT, 1.0))
     assert [c.kept for c in guarded.plan.chains] == [True, False, True, False, True]
-    assert guarded.verdict is Verdict.OK
+    assert guarded.verdict is report.verdict      # the model's own fused path
+    assert guarded.refused is not None and guarded.refused.verdict is Verdict.OK
     assert 'guard' in guarded.plan.timings_ms
 
 
@@ -256,6 +257,7 @@ def test_chains_mode_with_every_chain_unsafe_publishes_the_stop_plan(
     guarded = run(plan_of([RIGHT] * 5), guard, 'chains', block_right, camera)
     assert guarded.action == 'stop' and guarded.stopped
     assert guarded.dropped == (0, 1, 2, 3, 4)
+    assert guarded.verdict is Verdict.UNSAFE and guarded.refused is None
     assert guarded.plan.failure is None
     np.testing.assert_array_equal(guarded.plan.trajectory, np.zeros((5, 2)))
     assert not any(c.kept for c in guarded.plan.chains)

@@ -31,8 +31,9 @@ class GuardedPlan:
     """A plan after the guard: what to publish, and the verdicts that decided it.
 
     action: 'none', 'chains_dropped' (some chains left out before fusion) or 'stop' (the
-    published path is the stop plan). fused: the verdict on the fused path the model's
-    (safe) chains gave, None where there was none.
+    published path is the stop plan). fused: the verdict on the model's fused path, the
+    frame's verdict (None where there was no path); refused: with chains_dropped, the
+    verdict on the path fused again from the safe chains, which is the one published.
     """
 
     plan: PlanResult
@@ -44,6 +45,7 @@ class GuardedPlan:
     labels_error: str | None = None
     elapsed_ms: float = 0.0
     labels_state: str = 'ok'       # ok | missing | bad
+    refused: GuardResult | None = None
 
     @property
     def verdict(self) -> Verdict | None:
@@ -63,6 +65,7 @@ class GuardedPlan:
                 'action': self.action, 'dropped_chains': list(self.dropped),
                 'labels': self.labels_state, 'labels_error': self.labels_error,
                 'fused': self.fused.to_record() if self.fused is not None else None,
+                'refused': self.refused.to_record() if self.refused is not None else None,
                 'chains': [c.to_record() if c is not None else None for c in self.chains],
                 'elapsed_ms': round(self.elapsed_ms, 3)}
 
@@ -118,19 +121,20 @@ def stop_plan(plan: PlanResult, steps: int) -> PlanResult:
 
 def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
                labels: np.ndarray | None, camera: CameraModel | None,
-               config: PlannerConfig) -> GuardedPlan:
+               config: PlannerConfig, labels_error: str | None = None) -> GuardedPlan:
     """Apply the guard to a planned frame as `mode` says; never raises.
 
     chains: the unsafe chains are left out and the rest fused again by the planner's rule,
     so the consensus is taken among safe answers; none left: the stop plan. stop: an unsafe
     fused path becomes the stop plan. A frame that had no plan stays without one.
+    labels_error: why the frame's labels message could not be read (the labels are then
+    None and every verdict unseen).
     """
     mode = GuardMode(mode)
     if mode is GuardMode.OFF:
         return GuardedPlan(plan, mode)
     start = time.perf_counter()
-    labels_error = None
-    labels_state = 'missing' if labels is None else 'ok'
+    labels_state = 'bad' if labels_error else 'missing' if labels is None else 'ok'
     if labels is not None:
         try:
             labels = check_labels(labels, camera)
@@ -154,22 +158,23 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
     chains = tuple(chain_results)
     action = 'none'
     dropped: tuple[int, ...] = ()
+    refused: GuardResult | None = None
     published = plan
     if plan.trajectory is not None and mode is GuardMode.CHAINS:
         dropped = tuple(c.index for c, r in zip(plan.chains, chains, strict=True)
                         if r is not None and r.verdict is Verdict.UNSAFE)
         if dropped:
-            published, fused = _refuse(plan, dropped, config), None
+            published = _refuse(plan, dropped, config)
             if published.trajectory is None:
                 action, published = 'stop', stop_plan(published, config.horizon_steps)
             else:
-                action, fused = 'chains_dropped', check([published.trajectory])[0]
+                action, refused = 'chains_dropped', check([published.trajectory])[0]
     elif mode is GuardMode.STOP and fused is not None and fused.verdict is Verdict.UNSAFE:
         action, published = 'stop', stop_plan(plan, config.horizon_steps)
     elapsed = (time.perf_counter() - start) * 1e3
     published = replace(published, timings_ms={**published.timings_ms, 'guard': elapsed})
     return GuardedPlan(published, mode, chains, fused, action, dropped, labels_error, elapsed,
-                       labels_state)
+                       labels_state, refused)
 
 
 def _refuse(plan: PlanResult, dropped: Sequence[int], config: PlannerConfig) -> PlanResult:
