@@ -8,6 +8,7 @@ import time
 from offemma_msgs_py.ego import EgoState
 from offemma_planner.frame_slot import Frame, FrameSlot
 from offemma_planner.history import OdometryBuffer
+from offemma_planner.planner_config import PlannerConfig
 
 
 def frame(stamp: float) -> Frame:
@@ -54,3 +55,16 @@ def test_take_returns_as_soon_as_odometry_covers_the_stamp_and_none_once_stopped
     with slot.cond:
         slot.stop()
         assert slot.take(lambda: 5.0) is None
+
+
+def test_history_says_why_a_frame_has_none() -> None:
+    odometry = OdometryBuffer(10.0)
+    slot = FrameSlot(odometry)
+    cfg = PlannerConfig()
+    assert slot.history(3.0, cfg)[0] == 'no_odometry'
+    for k in range(5):
+        odometry.add(EgoState(stamp=float(k), x=float(k), y=0.0, yaw=0.0, speed=1.0,
+                              yaw_rate=0.0))
+    assert slot.history(9.0, cfg)[0] == 'odometry_behind'
+    history = slot.history(4.0, cfg)
+    assert not isinstance(history, tuple) and len(history.times) == cfg.history_steps

@@ -5,8 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from offemma_msgs_py.diagnostics import OK, STALE, WARN
+from offemma_planner.backends import make_backend
 from offemma_planner.node_stats import NodeStats, input_status
-from offemma_planner.planner import ChainResult, PlanResult
+from offemma_planner.planner import ChainResult, Planner, PlanResult
+from offemma_planner.planner_config import PlannerConfig
 
 
 def result(ok: bool, chain_failures: list[str | None], failure: str | None = None
@@ -58,3 +60,15 @@ def test_input_status_levels_follow_the_age() -> None:
     warn = input_status('n', 't', 2.0, 2.0, ages)
     assert warn['level'] == WARN and warn['values']['newest_stamp'] == '2.000'
     assert input_status('n', 't', 4.0, None, ages)['level'] == STALE
+
+
+def test_planner_status_warns_while_the_last_frame_failed() -> None:
+    planner = Planner(PlannerConfig(samples=3), make_backend(PlannerConfig()))
+    stats = NodeStats()
+    idle = stats.snapshot().planner_status('n: planner', planner, 0.0)
+    assert idle['level'] == OK and idle['message'] == 'idle'
+    assert idle['values']['samples'] == 3 and idle['values']['backend'] == 'kinematic'
+    stats.failed('bad_image: empty')
+    failed = stats.snapshot().planner_status('n: planner', planner, 1.25)
+    assert failed['level'] == WARN and failed['message'] == 'last frame failed: bad_image: empty'
+    assert failed['values']['planning_for_s'] == '1.2'

@@ -13,7 +13,7 @@ from typing import Any
 
 from offemma_msgs_py.diagnostics import OK, STALE, WARN
 
-from .planner import PlanResult
+from .planner import Planner, PlanResult
 
 #: Diagnostic value name -> counter name, in the order they are published.
 COUNTER_KEYS = (
@@ -53,6 +53,20 @@ class StatsSnapshot:
         values.update({f'skipped_{reason}': n
                        for reason, n in sorted(self.skip_reasons.items())})
         return values
+
+    def planner_status(self, name: str, planner: Planner, busy_s: float) -> dict[str, Any]:
+        """The planner's diagnostic status: WARN while the last frame failed; what it runs,
+        these counters, and for how long the frame in hand has been planned (0: idle)."""
+        config = planner.config
+        values = {'backend': planner.backend.name, 'model': planner.backend.model,
+                  'method': config.method, 'samples': planner.samples,
+                  'visual_prompt': config.visual_prompt, **self.values(),
+                  'planning_for_s': f'{busy_s:.1f}'}
+        message = (f'last frame failed: {self.last_failure}' if self.last_frame_failed
+                   else 'planning' if busy_s else 'idle')
+        return {'name': name, 'level': WARN if self.last_frame_failed else OK,
+                'message': message[:200], 'hardware_id': planner.backend.name,
+                'values': values}
 
 
 @dataclass

@@ -50,15 +50,15 @@ from offemma_msgs_py import (
     topics,
     trajectory_to_path,
 )
-from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
+from offemma_msgs_py.diagnostics import make_diagnostic_array
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
 from .chain_markers import chain_markers
-from .frame_slot import Frame, FrameSlot
-from .history import EgoHistory, OdometryBuffer
+from .frame_slot import Frame, FrameHistory, FrameSlot
+from .history import OdometryBuffer
 from .node_params import READ_ONLY_PARAMETERS, planner_node_parameters
 from .node_stats import NodeStats, input_status
 from .planner import Planner, PlanResult
@@ -79,10 +79,6 @@ READY_MESSAGE = 'planner_node ready'
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 _PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
-
-
-#: A frame's ego history, or why it has none (a skip reason and its detail).
-_History = EgoHistory | tuple[str, str]
 
 
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
@@ -256,34 +252,19 @@ class PlannerNode(Node):
             finally:
                 self._busy_since = None
 
-    def _take_frame(self) -> tuple[Frame, _History, Planner, list[Planner]] | None:
+    def _take_frame(self) -> tuple[Frame, FrameHistory, Planner, list[Planner]] | None:
         """The newest frame, once odometry covers its stamp or history.wait_s passed, with its
         history, the planner to plan it and the planners retired since; None: stopping."""
         with self._cond:
             frame = self._slot.take(lambda: self._planner.config.history_wait_s)
             if frame is None:
                 return None
-            history = self._history_locked(frame.stamp, self._planner.config)
+            history = self._slot.history(frame.stamp, self._planner.config)
             retired, self._retired = self._retired, []
             self._busy_since = time.monotonic()
             return frame, history, self._planner, retired
 
-    def _history_locked(self, stamp: float, cfg: PlannerConfig) -> _History:
-        """The ego history at a frame stamp from the buffered odometry (only the states of
-        its window are read), or why there is none: a skip reason and its detail."""
-        latest = self._odometry.latest_stamp
-        if latest is None:
-            return 'no_odometry', 'no odometry received yet'
-        if not self._odometry.covers(stamp):
-            return 'odometry_behind', (f'odometry ends at {latest:.3f}, before the frame stamp '
-                                       f'{stamp:.3f} (waited {cfg.history_wait_s:.2f} s)')
-        try:
-            return self._odometry.history(stamp, cfg.history_step_s, cfg.history_steps,
-                                          cfg.history_min_speed_mps)
-        except ValueError as exc:
-            return 'no_history', str(exc)
-
-    def _plan(self, frame: Frame, history: _History, planner: Planner) -> None:
+    def _plan(self, frame: Frame, history: FrameHistory, planner: Planner) -> None:
         cfg = planner.config
         if isinstance(history, tuple):
             self._skip(frame, *history, planner=planner)
@@ -387,16 +368,7 @@ class PlannerNode(Node):
                                       Source.ODOMETRY, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
                                        Source.IMAGE, ages)
-        values = {'backend': planner.backend.name, 'model': planner.backend.model,
-                  'method': planner.config.method, 'samples': planner.samples,
-                  'visual_prompt': planner.config.visual_prompt, **stats.values(),
-                  'planning_for_s': f'{busy:.1f}'}
-        message = (f'last frame failed: {stats.last_failure}' if stats.last_frame_failed
-                   else 'planning' if busy else 'idle')
-        planner_status = {'name': f'{self.get_name()}: planner',
-                          'level': WARN if stats.last_frame_failed else OK,
-                          'message': message[:200], 'hardware_id': planner.backend.name,
-                          'values': values}
+        planner_status = stats.planner_status(f'{self.get_name()}: planner', planner, busy)
         array = make_diagnostic_array(self.get_clock().now().to_msg(),
                                       [planner_status, odom, image])
         with contextlib.suppress(Exception):
