@@ -11,6 +11,7 @@ chooses and counts; the backend does the requests.
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 from collections.abc import Callable, Collection, Sequence
@@ -18,6 +19,13 @@ from dataclasses import dataclass
 
 DEFAULT_COOLDOWN_S = 5.0
 ERROR_CHARS = 160
+_URL_SEPARATORS = re.compile(r'[\s,]+')
+
+
+def split_urls(text: str) -> list[str]:
+    """The URLs of a parameter value holding one or several, separated by commas or
+    whitespace (a base URL has neither), e.g. 'http://a:8000/v1, http://b:8000/v1'."""
+    return [url for url in _URL_SEPARATORS.split(text.strip()) if url]
 
 
 @dataclass(frozen=True)
