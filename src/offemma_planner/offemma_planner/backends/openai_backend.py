@@ -9,7 +9,8 @@ seed, so that a frame costs about one round trip either way.
 The API key is read from the environment variable whose NAME is configured, at each request;
 it is never stored on the object, logged, or put into an exception or a repr.
 
-base_url may also be a list of servers of the same model (vLLM replicas): each request goes
+base_url may also be several servers of the same model (vLLM replicas), as a list or one
+string with the URLs separated by commas or whitespace: each request goes
 to the one with the fewest outstanding requests, and a request that fails on one is retried
 on another (see server_pool.py).
 """
@@ -31,7 +32,7 @@ from typing import Any
 
 from .base import BackendError, GenerationRequest
 from .images import DEFAULT_MAX_PIXELS, to_data_url
-from .server_pool import ServerPool
+from .server_pool import ServerPool, split_urls
 
 LOGGER = logging.getLogger(__name__)
 
@@ -62,9 +63,10 @@ class OpenAIBackend:
         max_concurrency: int = 8,
         extra_body: Mapping[str, Any] | None = None,
     ) -> None:
-        urls = [base_url] if isinstance(base_url, str) else list(base_url)
+        urls = split_urls(base_url) if isinstance(base_url, str) else list(base_url)
         if not urls:
-            raise BackendError('openai base_url is an empty list (give one URL or several)')
+            raise BackendError("openai base_url is empty: give one URL or several (e.g. "
+                               "'http://127.0.0.1:8000/v1')")
         for url in urls:
             parsed = urllib.parse.urlsplit(url or '')
             if parsed.scheme not in ('http', 'https') or not parsed.netloc:
