@@ -17,7 +17,7 @@ from offemma_planner.backends.base import BackendError, GenerationRequest
 from offemma_planner.backends.kinematic import KinematicBackend
 from offemma_planner.backends.openai_backend import OpenAIBackend
 from offemma_planner.backends.recorded import RecordingBackend
-from offemma_planner.backends.server_pool import ServerPool, pool_of
+from offemma_planner.backends.server_pool import ServerPool, pool_of, split_urls
 from offemma_planner.history import EgoHistory
 from offemma_planner.parsing import parse_actions
 
@@ -202,3 +202,21 @@ def test_pool_of_finds_the_pool_behind_a_recording(tmp_path: Path) -> None:
     assert pool_of(recording) is backend.pool
     assert pool_of(KinematicBackend()) is None
     recording.close()
+
+
+@pytest.mark.parametrize(('text', 'urls'), [
+    ('http://a:8000/v1', ['http://a:8000/v1']),
+    ('http://a:8000/v1, http://b:8000/v1', ['http://a:8000/v1', 'http://b:8000/v1']),
+    (' http://a/v1\n http://b/v1 ,http://c/v1 ', ['http://a/v1', 'http://b/v1', 'http://c/v1']),
+    ('', []),
+])
+def test_split_urls(text: str, urls: list[str]) -> None:
+    assert split_urls(text) == urls
+
+
+def test_a_string_of_several_urls_is_a_pool() -> None:
+    backend = OpenAIBackend('http://127.0.0.1:1/v1, http://127.0.0.1:2/v1/', 'standin')
+    assert backend.base_urls == ('http://127.0.0.1:1/v1', 'http://127.0.0.1:2/v1')
+    assert len(backend.pool) == 2
+    with pytest.raises(BackendError, match='base_url is empty'):
+        OpenAIBackend(' , ', 'standin')
