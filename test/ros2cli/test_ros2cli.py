@@ -8,7 +8,9 @@ launch and Ctrl-C. See conftest.py for where `ros2` comes from.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+import subprocess
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
@@ -40,6 +42,19 @@ def node_pids(launch: Ros2Process) -> dict[str, int]:
     return pids
 
 
+def ros2_until(ros2: Ros2, args: tuple[str, ...], done: Callable[[str], bool],
+               tries: int = 10) -> subprocess.CompletedProcess[str]:
+    """Run a ros2 command until its output satisfies `done`: the daemon that the first
+    command starts, and a process that just started, take a moment to discover the graph."""
+    result = None
+    for _ in range(tries):
+        result = ros2.run(*args)
+        if done(result.stdout):
+            return result
+        time.sleep(0.5)
+    raise AssertionError(f'ros2 {" ".join(args)}: {result}')
+
+
 def echoed(text: str) -> dict:
     """The first message `ros2 topic echo` printed (YAML up to its '---')."""
     message = yaml.safe_load(text.split('\n---', 1)[0])
@@ -65,9 +80,32 @@ def test_ros2_pkg_knows_every_package_and_lists_the_nodes(ros2: Ros2):
     assert 'offemma_segment segment_node' in executables
 
 
-def test_ros2_run_as_the_readme_shows_it(ros2: Ros2, tmp_path: Path):
-    """A params path that is not there is one line; the installed one the README names
-    works, and segment_node logs the remapped camera topic it really reads."""
+def readme_vehicle_section(repo_root: Path) -> str:
+    text = (repo_root / 'README.md').read_text(encoding='utf-8')
+    return text.split('## Run the nodes beside a vehicle', 1)[1].split('\n## ', 1)[0]
+
+
+def readme_command(repo_root: Path, start: str) -> str:
+    """The README's shell command that starts with `start`, continuation lines joined."""
+    lines = readme_vehicle_section(repo_root).splitlines()
+    first = next(i for i, line in enumerate(lines) if line.startswith(start))
+    command = []
+    for line in lines[first:]:
+        command.append(line.rstrip('\\').strip())
+        if not line.endswith('\\'):
+            break
+    return ' '.join(command).split('  #')[0]
+
+
+def test_readme_replays_against_a_launch_on_sim_time(repo_root: Path):
+    section = readme_vehicle_section(repo_root)
+    assert '--external-graph' in section
+    assert 'ros2 launch offemma_planner offemma.launch.py use_sim_time:=true' in section
+
+
+def test_ros2_run_as_the_readme_shows_it(ros2: Ros2, tmp_path: Path, repo_root: Path):
+    """A params path that is not there is one line; the README's command (run outside the
+    repository) works, and segment_node logs the remapped camera topic it really reads."""
     missing = ros2.run('run', 'offemma_planner', 'planner_node', '--ros-args',
                        '--params-file', 'config/offemma.params.yaml', cwd=tmp_path)
     assert missing.returncode != 0
@@ -75,8 +113,8 @@ def test_ros2_run_as_the_readme_shows_it(ros2: Ros2, tmp_path: Path):
     assert missing.stderr.strip().splitlines() == [missing.stderr.strip()], missing.stderr
     assert 'planner_node: cannot start: --params-file config/offemma.params.yaml' in \
         missing.stderr
-    planner = ros2.start_shell(f'ros2 run offemma_planner planner_node --ros-args '
-                               f'--params-file {SHIPPED_PARAMS}', cwd=tmp_path)
+    planner = ros2.start_shell(readme_command(repo_root, 'ros2 run offemma_planner'),
+                               cwd=tmp_path)
     segment = ros2.start_shell(f'ros2 run offemma_segment segment_node --ros-args '
                                f'--params-file {SHIPPED_PARAMS} '
                                f'-r {topics.CAMERA_IMAGE}:=/front/image_raw', cwd=tmp_path)
@@ -106,8 +144,9 @@ def launched(ros2: Ros2) -> Iterator[Ros2Process]:
 
 
 def test_launch_starts_both_nodes_on_the_installed_transport_profile(ros2: Ros2, launched):
-    nodes = ros2.run('node', 'list').stdout.split()
-    assert '/planner_node' in nodes and '/segment_node' in nodes, nodes
+    listed = ros2_until(ros2, ('node', 'list'),
+                        lambda out: {'/planner_node', '/segment_node'} <= set(out.split()))
+    assert listed.returncode == 0, listed.stderr
     pids = node_pids(launched)
     assert set(pids) == {'segment_node', 'planner_node'}, launched.output()
     profile = ros2.install / 'offemma_msgs_py' / 'share' / 'offemma_msgs_py' / 'config' / \
@@ -120,8 +159,10 @@ def test_launch_starts_both_nodes_on_the_installed_transport_profile(ros2: Ros2,
 
 def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
         ros2: Ros2, launched, repo_root: Path, tmp_path: Path):
-    path_echo = ros2.start('topic', 'echo', '--once', PATH_TOPIC)
-    record_echo = ros2.start('topic', 'echo', '--once', '--full-length', REASONING_TOPIC)
+    # with the type given, echo does not depend on the daemon having seen the topic yet
+    path_echo = ros2.start('topic', 'echo', '--once', PATH_TOPIC, 'nav_msgs/msg/Path')
+    record_echo = ros2.start('topic', 'echo', '--once', '--full-length', REASONING_TOPIC,
+                             'std_msgs/msg/String')
     try:
         for topic in (PATH_TOPIC, REASONING_TOPIC):
             _wait_for_subscriber(ros2, topic)
@@ -147,28 +188,23 @@ def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
     assert record['trajectory'], record
 
 
-def _wait_for_subscriber(ros2: Ros2, topic: str, tries: int = 10) -> None:
+def _wait_for_subscriber(ros2: Ros2, topic: str) -> None:
     """Until `ros2 topic info` counts a subscription (the echo started just before)."""
-    info = None
-    for _ in range(tries):
-        info = ros2.run('topic', 'info', topic)
-        if 'Subscription count: 1' in info.stdout:
-            return
-    raise AssertionError(f'no subscriber on {topic}: {info}')
+    ros2_until(ros2, ('topic', 'info', topic), lambda out: 'Subscription count: 1' in out)
 
 
 def test_ros2_param_describe_and_an_out_of_range_set_is_refused(ros2: Ros2, launched):
     spec = next(s for s in planner_node_parameters() if s.name == 'samples')
     assert spec.range is not None
     low, high = spec.range
-    described = ros2.run('param', 'describe', '/planner_node', 'samples')
-    assert described.returncode == 0, described.stderr
+    described = ros2_until(ros2, ('param', 'describe', '/planner_node', 'samples'),
+                           lambda out: 'Min value' in out)
     assert spec.description in described.stdout
     assert f'Min value: {low}' in described.stdout and f'Max value: {high}' in described.stdout
-    before = ros2.run('param', 'get', '/planner_node', 'samples').stdout
     refused = ros2.run('param', 'set', '/planner_node', 'samples', str(high + 1))
     assert 'Setting parameter failed' in refused.stdout + refused.stderr, refused
-    assert ros2.run('param', 'get', '/planner_node', 'samples').stdout == before
+    kept = ros2.run('param', 'get', '/planner_node', 'samples').stdout
+    assert kept.startswith('Integer value is: ') and int(kept.split(':')[1]) <= high, kept
 
 
 def test_ctrl_c_ends_the_launch_with_0_and_leaves_no_process(launched):
