@@ -11,6 +11,9 @@ cost the same FLOPs as trained ones; only the text is garbage. Prints a table of
 - prefill: generate with one new token (image encoder + prompt for the N sequences + 1 step)
 - plan: the whole N-chain generate with --new-tokens tokens per chain
 - decode: (plan - prefill) / (new tokens - 1), the time of one step for all N chains
+- with --frames F (default 4): F frames' chains in one generate call (their prompts padded
+  into one batch) against F calls, what batching across frames in flight would gain (the
+  backend makes one call per frame)
 
     .venv/bin/python bench/bench_gpu_latency.py                   # both models, full size on CUDA
     .venv/bin/python bench/bench_gpu_latency.py --shape smoke     # scaled down (CPU smoke test)
@@ -187,6 +190,7 @@ class Figures:
     build_s: float
     prefill_ms: list[float]
     plan_ms: list[float]
+    batched_ms: list[float]  # --frames frames' chains in one generate call
     peak_gib: float
 
     def medians(self, new_tokens: int) -> tuple[float, float, float]:
@@ -216,6 +220,29 @@ def prompt_tokens(backend: TransformersBackend, request: GenerationRequest) -> i
     inputs = backend.processor(text=[text], images=images, return_tensors='pt',
                                add_special_tokens=False)
     return int(inputs['input_ids'].shape[1])
+
+
+def one_call_for_frames(backend: TransformersBackend, requests: list[GenerationRequest],
+                        family: str) -> None:
+    """What batching across frames would cost: the frames' prompts padded into one batch,
+    N sequences each, in ONE generate call (the backend makes one call per frame)."""
+    processor, model = backend.processor, backend.hf_model
+    texts = [processor.apply_chat_template(backend.messages(request),
+                                           add_generation_prompt=True, tokenize=False)
+             for request in requests]
+    images = [to_pil(request.images[0], backend.max_image_pixels) for request in requests]
+    processor.tokenizer.padding_side = 'left'  # generation appends on the right
+    inputs = processor(text=texts, images=[[image] for image in images] if family == 'mllama'
+                       else images, return_tensors='pt', padding=True, add_special_tokens=False)
+    inputs = inputs.to(model.device, dtype=model.dtype)
+    first = requests[0]
+    tokens = int(first.max_new_tokens)
+    with torch.inference_mode():
+        output = model.generate(**inputs, max_new_tokens=tokens, min_new_tokens=tokens,
+                                num_return_sequences=first.samples, do_sample=True,
+                                temperature=first.temperature, top_p=first.top_p, top_k=0,
+                                pad_token_id=processor.tokenizer.pad_token_id)
+    assert output.shape[0] == len(requests) * first.samples
 
 
 def timed_ms(function: Any, cuda: bool) -> float:
@@ -257,13 +284,21 @@ def measure(family: str, shape: str, args: argparse.Namespace, scratch: Path) ->
         for _ in range(args.repeats):
             prefill_ms.append(timed_ms(lambda: run(prefill), cuda))
             plan_ms.append(timed_ms(lambda: run(plan), cuda))
+        frames = [make_request(args.samples, args.new_tokens, seed) for seed in range(args.frames)]
+        batched_ms = []
+        if args.frames > 1:
+            for _ in range(args.warmups):
+                one_call_for_frames(backend, frames, family)
+            batched_ms = [timed_ms(lambda: one_call_for_frames(backend, frames, family), cuda)
+                          for _ in range(args.repeats)]
         sent = fitted_size(*CAMERA, backend.max_image_pixels)
         tokens = prompt_tokens(backend, plan)
         peak = torch.cuda.max_memory_allocated() / 2**30 if cuda else 0.0
     finally:
         backend.close()
         gc.collect()
-    return Figures(family, params_b, sent, tokens, build_s, prefill_ms, plan_ms, peak)
+    return Figures(family, params_b, sent, tokens, build_s, prefill_ms, plan_ms, batched_ms,
+                   peak)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -278,6 +313,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--new-tokens', type=int, default=256,
                         help='tokens generated per chain, every chain exactly this many (256)')
     parser.add_argument('--repeats', type=int, default=3, help='timed runs after a warm-up (3)')
+    parser.add_argument('--frames', type=int, default=4,
+                        help='also time this many frames in one generate call (4; 1: not)')
     parser.add_argument('--warmups', type=int, default=1, help='untimed runs of each first (1)')
     parser.add_argument('--dtype', default='', help='default: bfloat16 on CUDA, float32 on CPU')
     parser.add_argument('--json', default='', help='also write the figures to this file')
@@ -287,8 +324,10 @@ def main(argv: list[str] | None = None) -> int:
     if shape == 'full' and not cuda:
         parser.error('--shape full needs a CUDA GPU (about 17 GB for the 7B model and 22 GB '
                      'for the 11B in bf16); use --shape smoke here')
-    if args.samples < 1 or args.new_tokens < 2 or args.repeats < 1 or args.warmups < 0:
-        parser.error('--samples and --repeats must be >= 1, --new-tokens >= 2, --warmups >= 0')
+    if min(args.samples, args.repeats, args.frames) < 1 or args.new_tokens < 2 \
+            or args.warmups < 0:
+        parser.error('--samples, --repeats and --frames must be >= 1, --new-tokens >= 2, '
+                     '--warmups >= 0')
     args.dtype = args.dtype or ('bfloat16' if cuda else 'float32')
     families = FAMILIES if args.model == 'both' else (args.model,)
     transformers.logging.set_verbosity_error()  # random weights: no "not initialised" noise
@@ -305,11 +344,24 @@ def main(argv: list[str] | None = None) -> int:
     print('| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |')
     for row in rows:
         prefill, plan, step = row.medians(args.new_tokens)
-        rate = args.samples * (args.new_tokens - 1) / max(1e-9, (plan - prefill) / 1e3)
+        # a plan timed below its prefill (noise on a loaded CPU) has no decode figure
+        decode, rate = ((f'{step:.2f}', f'{args.samples / step * 1e3:.0f}') if step > 0
+                        else ('-', '-'))
         title = TITLES[row.family] + ('' if shape == 'full' else ' (smoke)')
         print(f'| {title} | {row.params_b:.2f} | {row.image_sent[0]}x{row.image_sent[1]} '
-              f'| {row.prompt_tokens} | {prefill:.1f} | {step:.2f} | {plan:.1f} | {rate:.0f} '
+              f'| {row.prompt_tokens} | {prefill:.1f} | {decode} | {plan:.1f} | {rate} '
               f'| {row.peak_gib:.1f} | {row.build_s:.1f} |')
+    if args.frames > 1:
+        print(f'\n{args.frames} frames x N = {args.samples} chains: one generate call per frame '
+              '(what TransformersBackend does) against all in one call (batching across '
+              'frames)\n')
+        print('| model | one call per frame, ms | one call for all, ms | gain |')
+        print('| --- | ---: | ---: | ---: |')
+        for row in rows:
+            serial = args.frames * row.medians(args.new_tokens)[1]
+            batched = statistics.median(row.batched_ms)
+            print(f'| {TITLES[row.family]} | {serial:.1f} | {batched:.1f} | '
+                  f'{serial / batched:.2f}x |')
     if args.json:
         Path(args.json).write_text(json.dumps({
             'shape': shape, 'samples': args.samples, 'new_tokens': args.new_tokens,

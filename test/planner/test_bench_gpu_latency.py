@@ -35,11 +35,13 @@ def test_smoke_shape_plans_with_both_families(repo_root: Path, tmp_path: Path,
     out = tmp_path / 'figures.json'
     # N = 2 and no warm-up keep it short on a shared CPU; the full run's N = 5 is the default
     assert bench.main(['--samples', '2', '--new-tokens', '2', '--repeats', '1', '--warmups', '0',
-                       '--json', str(out)]) == 0
-    table = [line for line in capsys.readouterr().out.splitlines()
-             if line.startswith('| ') and '(smoke)' in line]
+                       '--frames', '2', '--json', str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    table = [line for line in printed if line.startswith('| ') and '(smoke)' in line]
     assert [line.split('|')[1].strip() for line in table] == [
         'Qwen2.5-VL-7B (smoke)', 'Llama-3.2-11B-Vision (smoke)']
+    across = [line for line in printed if line.startswith('| ') and line.endswith('x |')]
+    assert len(across) == 2  # the frames-in-one-call table, a row per model
     figures = json.loads(out.read_text())
     assert (figures['shape'], figures['samples'], figures['dtype']) == ('smoke', 2, 'float32')
     sent = list(fitted_size(1920, 1200, DEFAULT_MAX_PIXELS))
@@ -48,6 +50,7 @@ def test_smoke_shape_plans_with_both_families(repo_root: Path, tmp_path: Path,
         assert row['prompt_tokens'] > 100  # the project's cot-sc prompt, not a stub
         assert 0 < row['params_b'] < 0.01  # scaled down
         assert row['prefill_ms'][0] > 0 and row['plan_ms'][0] > 0
+        assert len(row['batched_ms']) == 1 and row['batched_ms'][0] > 0
 
 
 def test_full_shape_is_refused_without_cuda(repo_root: Path,
