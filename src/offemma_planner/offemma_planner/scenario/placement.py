@@ -65,10 +65,9 @@ def candidate_starts(frames: Sequence[FrameRef], track: OdometryTrack,
     starts = []
     for i in range(len(frames) - settings.frames + 1):
         first, last = frames[i].stamp, frames[i + settings.frames - 1].stamp
-        if not track.covers(first - min(settings.lead_in_s, first - track.t[0]),
-                            last + settings.horizon_s) or track.t[0] > first:
-            continue
-        if last + settings.tail_s > track.t[-1] + 1e-6:
+        # odometry from before the first frame (the history; as much of lead_in_s as there
+        # is) to tail_s after the last (the ground truth of the horizon)
+        if not track.covers(first, last + settings.tail_s):
             continue
         end = last + settings.horizon_s
         driven = float(np.interp(end, track.t, s) - np.interp(first, track.t, s))

@@ -1,0 +1,126 @@
+"""offemma-replay --suite: replay every case of an obstacle scenario suite and score success.
+
+Each case is its own bag and its own run (the graph started for it, in lockstep, as any
+replay), in `OUT/cases/<case_id>/` with the usual files; `--resume` carries on a suite where it
+stopped (finished cases are not run again). The suite's report.json has the replay's usual
+keys over all frames of all cases plus `table2` (one row per scene type and one `all`),
+`cases` (every case's decision frames and outcomes) and `scenario` (the manifest and the
+settings it was built with); report.md has the Table 2 layout. With --matrix, every row of the
+matrix replays the whole suite in its own folder and one Table 2 compares them.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from ..scenario.model import Manifest, ManifestError, load_manifest
+from ..scenario.suite import (
+    CaseRun,
+    case_dir,
+    score_runs,
+    suite_markdown,
+    suite_report,
+    write_case_plots,
+)
+from . import report as rep
+from .bags import BagError, BagIndex, index_bags
+from .scoring import aggregate
+from .session import replay_one, row_of
+from .settings import EXIT_OK, ReplaySettings, RunSpec, UsageError
+
+
+def load_suite(path: Path, settings: ReplaySettings) -> tuple[Manifest, dict[str, BagIndex]]:
+    """The manifest and every case bag's index, checked before anything runs (UsageError)."""
+    try:
+        manifest = load_manifest(path)
+    except ManifestError as exc:
+        raise UsageError(str(exc)) from exc
+    indexes = {}
+    for case in manifest.cases:
+        try:
+            indexes[case.case_id] = index_bags([manifest.bag_path(case)], settings.topics)
+        except BagError as exc:
+            raise UsageError(f'case {case.case_id}: {exc}') from exc
+    return manifest, indexes
+
+
+def row_label(row: rep.TableRow) -> str:
+    """What a Table 2 row says ran: method, backend / model."""
+    return f'{rep.METHOD_NAMES.get(row.method, row.method)} {row.backend} / {row.model}'
+
+
+def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: Manifest,
+                 indexes: dict[str, BagIndex]) -> tuple[int, rep.TableRow, dict[str, Any]]:
+    """Every case of the suite replayed into out/cases/, then the suite's report in out."""
+    out.mkdir(parents=True, exist_ok=True)
+    runs: list[CaseRun] = []
+    status = EXIT_OK
+    for case in manifest.cases:
+        case_out = case_dir(out, case)
+        case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out)
+        code, _, _ = replay_one(case_settings, replace(spec, name=case.case_id), case_out,
+                                indexes[case.case_id])
+        records = sorted({int(r['index']): r for r in rep.read_frames(
+            case_out / rep.FRAMES_FILE)}.values(), key=lambda r: r['index'])
+        runs.append(CaseRun(case=case, records=records, index=indexes[case.case_id]))
+        write_case_plots(manifest, runs[-1], case_out)
+        if code != EXIT_OK:
+            status = code
+            break
+    scores = score_runs(manifest, runs)
+    records = [dict(r) for run in runs for r in run.records]
+    summary = aggregate(records, settings.scoring)
+    row = row_of(out.name, records, summary, spec.planner_params(settings.namespace))
+    report = {
+        **summary,
+        **suite_report(manifest, manifest.root / 'manifest.yaml', scores),
+        'cases_in_suite': len(manifest.cases), 'cases_run': len(runs),
+        'complete': len(runs) == len(manifest.cases) and status == EXIT_OK,
+        'backend': row.backend, 'model': row.model, 'method': row.method,
+        'visual_prompt': row.visual_prompt,
+        'configuration': {'name': spec.name, 'params_file': spec.params_file,
+                          'overrides': {k: v for k, v in vars(spec).items()
+                                        if k not in ('name', 'params_file')
+                                        and v not in (None, ())},
+                          'mode': settings.runner.mode.value, 'stride': settings.stride,
+                          'timeout_s': settings.runner.timeout_s},
+        'versions': rep.versions(),
+    }
+    rep.write_json(out / rep.REPORT_JSON, report)
+    rep.write_atomic(out / rep.REPORT_MD, rep.render_markdown(
+        [row], settings.scoring.horizons, f'offemma-replay --suite: {out.name}',
+        notes=[suite_markdown(row_label(row), report),
+               f'Suite: {manifest.root / "manifest.yaml"} ({len(manifest.cases)} cases, '
+               f'{len(runs)} replayed; each in cases/<case_id>/).']))
+    return status, row, report
+
+
+def run_suite(settings: ReplaySettings, specs: list[RunSpec], manifest_path: Path,
+              matrix: bool) -> int:
+    """The suite once (specs has one run) or once per matrix row; prints Table 2."""
+    manifest, indexes = load_suite(manifest_path, settings)
+    results: list[tuple[str, list[dict[str, Any]]]] = []
+    reports: dict[str, Any] = {}
+    status = EXIT_OK
+    for spec in specs:
+        out = settings.out / spec.name if matrix else settings.out
+        code, row, report = replay_suite(settings, spec, out, manifest, indexes)
+        results.append((row_label(row) if not matrix else f'{spec.name}: {row_label(row)}',
+                        report['table2']))
+        reports[spec.name] = {k: report[k] for k in ('table2', 'cases_run', 'complete',
+                                                     'backend', 'model', 'method')}
+        if code != EXIT_OK:
+            status = code
+            break
+    table = rep.table2(results)
+    if matrix:
+        rep.write_atomic(settings.out / 'matrix.md', '# offemma-replay --suite --matrix\n\n'
+                         + table + '\n')
+        rep.write_json(settings.out / 'matrix.json', {'rows': reports})
+    print(table)
+    print(f'offemma-replay: suite {manifest_path} ({len(manifest.cases)} cases) in '
+          f'{settings.out}', file=sys.stderr)
+    return status
