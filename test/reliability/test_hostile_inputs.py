@@ -346,3 +346,17 @@ def test_a_broken_camera_frame_is_recorded_as_it_came(tmp_path: Path) -> None:
         kept = [(c.topic, c.msgtype) for c, _, _ in reader.messages()]
     assert kept == [('/cam/compressed', 'sensor_msgs/msg/CompressedImage'),
                     ('/cam', 'sensor_msgs/msg/Image'), ('/cam', 'sensor_msgs/msg/Image')]
+
+
+def test_segment_parameters_are_checked_against_their_table() -> None:
+    from offemma_segment.segment_params import unknown_parameters, value_problem
+
+    assert unknown_parameters({'stage2.clusterz': 3, 'use_sim_time': True,
+                               'qos_overrides./x.depth': 1, 'work_width': 8}) == \
+        ['stage2.clusterz']
+    assert value_problem('work_width', 640) is None
+    assert 'out of range' in str(value_problem('stage2.clusters', 99))
+    assert 'takes an integer' in str(value_problem('stage2.clusters', 'four'))
+    assert 'not one of' in str(value_problem('image_transport', 'theora'))
+    assert 'not one of' in str(value_problem('stage1.backend', 'magic'))
+    assert value_problem('overlay.alpha', 1) is None   # an int where a float is declared

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -42,78 +41,19 @@ from offemma_msgs_py.qos import IMAGE_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
 
-from .pipeline import BACKENDS, PipelineConfig, VisualPromptPipeline
+from .pipeline import PipelineConfig, VisualPromptPipeline
+from .segment_params import PARAMETERS, Param, unknown_parameters
 from .stage1 import Stage1Error
 
 NODE_NAME = 'segment_node'
 DIAGNOSTIC_NAME = 'segment_node: VP-Block'
-#: Parameters ROS itself gives every node (or a params file's `/**` section may carry).
-ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
-
-
-@dataclass(frozen=True)
-class Param:
-    default: Any
-    description: str
-    range: tuple[float, float] | None = None
-
-
-_PIPELINE_DEFAULTS = PipelineConfig()
-
-
-def _pipeline(name: str, description: str,
-              value_range: tuple[float, float] | None = None) -> Param:
-    """A parameter of the pipeline itself: its default is PipelineConfig's."""
-    return Param(getattr(_PIPELINE_DEFAULTS, PipelineConfig.PARAMS[name]), description,
-                 value_range)
-
-
-PARAMETERS: dict[str, Param] = {
-    'image_topic': Param(topics.CAMERA_IMAGE, 'Camera topic (raw Image; with image_transport '
-                         'compressed, CompressedImage on <image_topic>/compressed).'),
-    'image_transport': Param('raw', 'raw (sensor_msgs/Image) or compressed '
-                             '(sensor_msgs/CompressedImage).'),
-    'legend_file': _pipeline('legend_file',
-                             'Colour legend of the labels (config/ or a path).'),
-    'stage1.backend': _pipeline('stage1.backend', f'Stage-1 segmenter: {" | ".join(BACKENDS)}; '
-                                'builtin is a heuristic with no trained weights.'),
-    'stage1.weights': _pipeline('stage1.weights',
-                                'Checkpoint directory (segformer) or TorchScript file.'),
-    'stage1.class_map': _pipeline('stage1.class_map', 'Network class id -> group table; '
-                                  "'groups' for a network whose classes are the four groups."),
-    'stage1.device': _pipeline('stage1.device',
-                               'Torch device of a network stage 1: cpu, cuda, cuda:N.'),
-    'stage1.input_width': _pipeline('stage1.input_width', 'TorchScript input width, pixels.',
-                                    (16, 8192)),
-    'stage1.input_height': _pipeline('stage1.input_height', 'TorchScript input height, pixels.',
-                                     (16, 8192)),
-    'work_width': _pipeline('work_width',
-                            'Working width of stage 2 and the builtin stage 1, pixels.',
-                            (16, 4096)),
-    'stage2.enabled': _pipeline('stage2.enabled',
-                                'Split the traversable region by colour clustering.'),
-    'stage2.clusters': _pipeline('stage2.clusters', 'k of the k-means in CIE Lab.', (1, 16)),
-    'stage2.sample_pixels': _pipeline('stage2.sample_pixels', 'Pixels the k-means is fitted on.',
-                                      (100, 10_000_000)),
-    'stage2.seed': _pipeline('stage2.seed', 'Seed of the pixel sample and the k-means++ start.',
-                             (0, 2**31 - 1)),
-    'overlay.alpha': _pipeline('overlay.alpha', 'Weight of the mask in the overlay.',
-                               (0.0, 1.0)),
-    'overlay.names': _pipeline('overlay.names',
-                               'Draw label names on large regions (Set-of-Mark style).'),
-    'overlay.min_region': _pipeline('overlay.min_region',
-                                    'Smallest named region, fraction of the image.', (0.0, 1.0)),
-    'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
-                                  (0.05, 60.0)),
-    'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
-                             'seconds (all are counted and reported on /diagnostics).',
-                             (0.0, 3600.0)),
-}
 
 
 def _descriptor(name: str, param: Param) -> ParameterDescriptor:
     return parameter_descriptor(name, param.default, param.description, param.range,
-                                read_only=True)
+                                read_only=True,
+                                constraints=('one of: ' + ', '.join(param.choices)
+                                             if param.choices else ''))
 
 
 class SegmentNode(Node):
@@ -264,13 +204,6 @@ class SegmentNode(Node):
             self._stopping = True
             self._lock.notify_all()
         self.worker.join(timeout=10.0)
-
-
-def unknown_parameters(overrides: dict[str, Any]) -> list[str]:
-    """The names among a node's parameter overrides that it does not have."""
-    return sorted(name for name in overrides
-                  if name not in PARAMETERS and name not in ROS_OWN_PARAMETERS
-                  and not name.startswith('qos_overrides.'))
 
 
 def main(args: list[str] | None = None) -> int:

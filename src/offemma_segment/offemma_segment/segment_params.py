@@ -1,0 +1,111 @@
+"""segment_node's parameters: names, defaults, descriptions, ranges and choices, ROS-free.
+
+One table, read by the node (which declares them) and by offemma-graph (which checks a
+params file and `--set segment_node:...` against it before any node starts).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from offemma_msgs_py import topics
+
+from .pipeline import BACKENDS, PipelineConfig
+
+IMAGE_TRANSPORTS = ('raw', 'compressed')
+#: Parameters ROS itself gives every node (or a params file's `/**` section may carry).
+ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
+
+
+@dataclass(frozen=True)
+class Param:
+    default: Any
+    description: str
+    range: tuple[float, float] | None = None
+    choices: tuple[str, ...] = ()
+
+
+_PIPELINE_DEFAULTS = PipelineConfig()
+
+
+def _pipeline(name: str, description: str,
+              value_range: tuple[float, float] | None = None,
+              choices: tuple[str, ...] = ()) -> Param:
+    """A parameter of the pipeline itself: its default is PipelineConfig's."""
+    return Param(getattr(_PIPELINE_DEFAULTS, PipelineConfig.PARAMS[name]), description,
+                 value_range, choices)
+
+
+PARAMETERS: dict[str, Param] = {
+    'image_topic': Param(topics.CAMERA_IMAGE, 'Camera topic (raw Image; with image_transport '
+                         'compressed, CompressedImage on <image_topic>/compressed).'),
+    'image_transport': Param('raw', 'raw (sensor_msgs/Image) or compressed '
+                             '(sensor_msgs/CompressedImage).', choices=IMAGE_TRANSPORTS),
+    'legend_file': _pipeline('legend_file',
+                             'Colour legend of the labels (config/ or a path).'),
+    'stage1.backend': _pipeline('stage1.backend', f'Stage-1 segmenter: {" | ".join(BACKENDS)}; '
+                                'builtin is a heuristic with no trained weights.',
+                                choices=tuple(BACKENDS)),
+    'stage1.weights': _pipeline('stage1.weights',
+                                'Checkpoint directory (segformer) or TorchScript file.'),
+    'stage1.class_map': _pipeline('stage1.class_map', 'Network class id -> group table; '
+                                  "'groups' for a network whose classes are the four groups."),
+    'stage1.device': _pipeline('stage1.device',
+                               'Torch device of a network stage 1: cpu, cuda, cuda:N.'),
+    'stage1.input_width': _pipeline('stage1.input_width', 'TorchScript input width, pixels.',
+                                    (16, 8192)),
+    'stage1.input_height': _pipeline('stage1.input_height', 'TorchScript input height, pixels.',
+                                     (16, 8192)),
+    'work_width': _pipeline('work_width',
+                            'Working width of stage 2 and the builtin stage 1, pixels.',
+                            (16, 4096)),
+    'stage2.enabled': _pipeline('stage2.enabled',
+                                'Split the traversable region by colour clustering.'),
+    'stage2.clusters': _pipeline('stage2.clusters', 'k of the k-means in CIE Lab.', (1, 16)),
+    'stage2.sample_pixels': _pipeline('stage2.sample_pixels', 'Pixels the k-means is fitted on.',
+                                      (100, 10_000_000)),
+    'stage2.seed': _pipeline('stage2.seed', 'Seed of the pixel sample and the k-means++ start.',
+                             (0, 2**31 - 1)),
+    'overlay.alpha': _pipeline('overlay.alpha', 'Weight of the mask in the overlay.',
+                               (0.0, 1.0)),
+    'overlay.names': _pipeline('overlay.names',
+                               'Draw label names on large regions (Set-of-Mark style).'),
+    'overlay.min_region': _pipeline('overlay.min_region',
+                                    'Smallest named region, fraction of the image.', (0.0, 1.0)),
+    'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
+                                  (0.05, 60.0)),
+    'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
+                             'seconds (all are counted and reported on /diagnostics).',
+                             (0.0, 3600.0)),
+}
+
+
+
+def unknown_parameters(names: Mapping[str, Any]) -> list[str]:
+    """The names that are no segment_node parameter (typos), ROS's own ones allowed."""
+    return sorted(name for name in names
+                  if name not in PARAMETERS and name not in ROS_OWN_PARAMETERS
+                  and not name.startswith('qos_overrides.'))
+
+
+_KINDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
+
+
+def value_problem(name: str, value: Any) -> str | None:
+    """Why a value does not fit the parameter's type, range or choices (None when it does)."""
+    param = PARAMETERS[name]
+    kind = type(param.default)
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if type(value) is not kind:
+        return f'{name} takes {_KINDS[kind]}, got {value!r}'
+    if param.choices and value not in param.choices:
+        return f'{name} = {value!r} is not one of {", ".join(param.choices)}'
+    if param.range is not None:
+        low, high = param.range
+        if not (math.isfinite(float(value)) and low <= value <= high):
+            return f'{name} = {value!r} is out of range [{low:g}, {high:g}]'
+    return None
