@@ -1,24 +1,23 @@
-"""The frame planner_node plans next, and the worker's wait for it, ROS-free.
+"""The frames planner_node plans next, and the workers' wait for them, ROS-free.
 
-One slot: a newer frame supersedes the one waiting (the node plans the newest frame). The
-worker takes a frame once odometry covers its stamp, or once the frame has waited
-history.wait_s, so that a frame is planned on the history it needs or skipped for want of
-it, never held forever. The slot's condition is the node's one lock: callers hold it.
+By default one slot: a newer frame supersedes the one waiting (the node plans the newest
+frame). With max_in_flight K > 1 (an evaluation keeping a model server busy) up to K frames
+wait, oldest first, for the K workers; only a frame beyond K supersedes the oldest. A worker
+takes a frame once odometry covers its stamp, or once the frame has waited history.wait_s,
+so that a frame is planned on the history it needs or skipped for want of it, never held
+forever. The slot's condition is the node's one lock: callers hold it.
 """
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .history import EgoHistory, OdometryBuffer
-from .planner_config import PlannerConfig
-
-#: A frame's ego history, or why it has none (a skip reason and its detail).
-FrameHistory = EgoHistory | tuple[str, str]
+from .history import OdometryBuffer
 
 
 @dataclass
@@ -32,23 +31,35 @@ class Frame:
 
 
 class FrameSlot:
-    """The newest frame not yet planned; every method expects `cond` held."""
+    """The frames not yet planned (at most `capacity`, oldest first); every method expects
+    `cond` held."""
 
-    def __init__(self, odometry: OdometryBuffer) -> None:
+    def __init__(self, odometry: OdometryBuffer, capacity: int = 1) -> None:
+        if capacity < 1:
+            raise ValueError(f'frame slot capacity must be >= 1, got {capacity}')
         self.cond = threading.Condition()
         self.odometry = odometry
-        self.pending: Frame | None = None
+        self.capacity = capacity
+        self._waiting: collections.deque[Frame] = collections.deque()
         self.stopping = False
 
+    @property
+    def pending(self) -> Frame | None:
+        """The frame a worker takes next (the oldest waiting), or None."""
+        return self._waiting[0] if self._waiting else None
+
     def put(self, frame: Frame) -> Frame | None:
-        """Make frame the next one; returns the frame it superseded."""
-        superseded, self.pending = self.pending, frame
+        """Queue frame; returns the frame it superseded (the oldest, when more than
+        `capacity` wait)."""
+        self._waiting.append(frame)
+        superseded = self._waiting.popleft() if len(self._waiting) > self.capacity else None
         self.cond.notify_all()
         return superseded
 
     def drop(self) -> bool:
-        """Forget the waiting frame (time went back); whether there was one."""
-        dropped, self.pending = self.pending is not None, None
+        """Forget the waiting frames (time went back); whether there was one."""
+        dropped = bool(self._waiting)
+        self._waiting.clear()
         self.cond.notify_all()
         return dropped
 
@@ -60,12 +71,11 @@ class FrameSlot:
         """Block until a frame is there and odometry covers its stamp, or it has waited
         wait_s() since it arrived; it then leaves the slot. None once stopping."""
         while True:
-            while self.pending is None and not self.stopping:
+            while not self._waiting and not self.stopping:
                 self.cond.wait()
             if self.stopping:
                 return None
-            frame = self.pending
-            assert frame is not None
+            frame = self._waiting[0]
             deadline = frame.received + wait_s()
             while (not self.stopping and self.pending is frame
                    and not self.odometry.covers(frame.stamp)):
@@ -76,21 +86,7 @@ class FrameSlot:
             if self.stopping:
                 return None
             if self.pending is frame:
-                self.pending = None
+                self._waiting.popleft()
+                self.cond.notify_all()  # the next frame, for another worker
                 return frame
-            # superseded or dropped while it waited: wait for the next one
-
-    def history(self, stamp: float, cfg: PlannerConfig) -> FrameHistory:
-        """The ego history at a taken frame's stamp from the buffered odometry (only the
-        states of its window are read), or why there is none."""
-        latest = self.odometry.latest_stamp
-        if latest is None:
-            return 'no_odometry', 'no odometry received yet'
-        if not self.odometry.covers(stamp):
-            return 'odometry_behind', (f'odometry ends at {latest:.3f}, before the frame stamp '
-                                       f'{stamp:.3f} (waited {cfg.history_wait_s:.2f} s)')
-        try:
-            return self.odometry.history(stamp, cfg.history_step_s, cfg.history_steps,
-                                         cfg.history_min_speed_mps)
-        except ValueError as exc:
-            return 'no_history', str(exc)
+            # superseded, dropped or taken by another worker while it waited: the next one

@@ -1,0 +1,87 @@
+"""Frames in flight without ROS: a FrameSlot of capacity K queues K frames oldest first for K
+workers, and each frame's history is the same whatever later odometry the buffer holds."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from offemma_msgs_py.ego import EgoState
+from offemma_planner.frame_slot import Frame, FrameSlot
+from offemma_planner.history import OdometryBuffer
+
+
+def frame(stamp: float) -> Frame:
+    return Frame(msg=None, stamp=stamp, received=time.monotonic(), epoch=0)
+
+
+def state(stamp: float) -> EgoState:
+    # speed and yaw rate change with time, so a history read from other samples differs
+    return EgoState(stamp=stamp, x=stamp, y=0.0, yaw=0.01 * stamp * stamp, speed=1.0 + stamp,
+                    yaw_rate=0.02 * stamp)
+
+
+def test_capacity_one_is_the_newest_frame_only() -> None:
+    slot = FrameSlot(OdometryBuffer(10.0))
+    with slot.cond:
+        first = frame(1.0)
+        assert slot.put(first) is None
+        assert slot.put(frame(2.0)) is first
+        assert slot.pending is not None and slot.pending.stamp == 2.0
+
+
+def test_k_frames_wait_oldest_first_and_only_the_k_plus_first_supersedes() -> None:
+    slot = FrameSlot(OdometryBuffer(10.0), capacity=3)
+    with slot.cond:
+        frames = [frame(float(i)) for i in range(4)]
+        assert [slot.put(f) for f in frames[:3]] == [None, None, None]
+        assert slot.put(frames[3]) is frames[0]
+        assert [slot.take(lambda: 0.0) for _ in range(3)] == frames[1:]
+        assert slot.pending is None
+
+
+def test_k_workers_take_k_frames_at_once_once_odometry_covers_them() -> None:
+    odometry = OdometryBuffer(30.0)
+    slot = FrameSlot(odometry, capacity=4)
+    taken: list[float] = []
+
+    def worker() -> None:
+        with slot.cond:
+            got = slot.take(lambda: 10.0)
+        if got is not None:
+            with slot.cond:
+                taken.append(got.stamp)
+
+    workers = [threading.Thread(target=worker) for _ in range(4)]
+    for thread in workers:
+        thread.start()
+    with slot.cond:
+        for i in range(4):
+            slot.put(frame(1.0 + i))
+    time.sleep(0.2)
+    assert not taken  # no odometry yet: every worker waits
+    with slot.cond:
+        odometry.extend(state(0.1 * i) for i in range(60))
+        slot.cond.notify_all()
+    for thread in workers:
+        thread.join(5.0)
+    assert sorted(taken) == [1.0, 2.0, 3.0, 4.0]
+    with slot.cond:
+        slot.stop()
+
+
+def test_capacity_must_be_positive() -> None:
+    with pytest.raises(ValueError, match='capacity'):
+        FrameSlot(OdometryBuffer(10.0), capacity=0)
+
+
+@pytest.mark.parametrize('stamp', [2.0, 2.03, 2.5])
+def test_history_at_a_stamp_ignores_later_odometry(stamp: float) -> None:
+    """What the replay does with frames in flight: odometry seconds past a frame's stamp is
+    already in the buffer when the frame is planned; its history must not change."""
+    early, late = OdometryBuffer(30.0), OdometryBuffer(30.0)
+    early.extend(state(0.05 * i) for i in range(int(stamp / 0.05) + 2))  # just past the stamp
+    late.extend(state(0.05 * i) for i in range(300))                      # 15 s of it
+    assert late.history(stamp, 0.5, 5) == early.history(stamp, 0.5, 5)
