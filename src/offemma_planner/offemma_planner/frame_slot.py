@@ -17,7 +17,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from .history import OdometryBuffer
+from .history import EgoHistory, OdometryBuffer
+from .planner_config import PlannerConfig
+
+#: A frame's ego history, or why it has none (a skip reason and its detail).
+FrameHistory = EgoHistory | tuple[str, str]
 
 
 @dataclass
@@ -90,3 +94,18 @@ class FrameSlot:
                 self.cond.notify_all()  # the next frame, for another worker
                 return frame
             # superseded, dropped or taken by another worker while it waited: the next one
+
+    def history(self, stamp: float, cfg: PlannerConfig) -> FrameHistory:
+        """The ego history at a taken frame's stamp from the buffered odometry (only the
+        states of its window are read), or why there is none."""
+        latest = self.odometry.latest_stamp
+        if latest is None:
+            return 'no_odometry', 'no odometry received yet'
+        if not self.odometry.covers(stamp):
+            return 'odometry_behind', (f'odometry ends at {latest:.3f}, before the frame stamp '
+                                       f'{stamp:.3f} (waited {cfg.history_wait_s:.2f} s)')
+        try:
+            return self.odometry.history(stamp, cfg.history_step_s, cfg.history_steps,
+                                         cfg.history_min_speed_mps)
+        except ValueError as exc:
+            return 'no_history', str(exc)
