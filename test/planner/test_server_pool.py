@@ -110,6 +110,10 @@ def test_diagnostic_values_name_each_server() -> None:
     assert values['server_0_url'] == 'http://x/v1'
     assert values['server_0_last_error'] == 'HTTP 500 Internal error'  # one line
     assert (values['server_1_requests'], values['server_1_failures']) == ('0', '0')
+    status = pool.diagnostic_status('planner_node: model servers')
+    assert (status['level'], status['message']) == (1, '1 of 2 server(s) failing')  # WARN
+    pool.release(pool.acquire(avoid={'http://y/v1'}))  # x answers again
+    assert pool.diagnostic_status('s')['message'] == '2 server(s) answering'
 
 
 @pytest.mark.parametrize('urls', [[], ['a', 'b', 'a']])

@@ -16,6 +16,9 @@ import threading
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+from offemma_msgs_py.diagnostics import OK, WARN
 
 DEFAULT_COOLDOWN_S = 5.0
 ERROR_CHARS = 160
@@ -125,6 +128,16 @@ class ServerPool:
             values[f'server_{i}_failures'] = str(server.failures)
             values[f'server_{i}_last_error'] = server.last_error
         return values
+
+
+    def diagnostic_status(self, name: str) -> dict[str, Any]:
+        """A /diagnostics status of the servers: WARN while one is failing."""
+        values = self.diagnostic_values()
+        failing = int(values['servers_failing'])
+        return {'name': name, 'level': WARN if failing else OK,
+                'message': (f'{failing} of {len(self)} server(s) failing' if failing
+                            else f'{len(self)} server(s) answering'),
+                'hardware_id': 'openai', 'values': values}
 
 
 def pool_of(backend: object) -> ServerPool | None:
