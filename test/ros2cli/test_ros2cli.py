@@ -21,6 +21,7 @@ from ros2_tools import Ros2, Ros2Process, colcon_workspace, process_environment
 from offemma_msgs_py import topics
 from offemma_planner.node_params import planner_node_parameters
 from offemma_planner.planner_node import READY_MESSAGE
+from offemma_planner.replay.make_bag import BagSpec, make_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -158,17 +159,20 @@ def test_launch_starts_both_nodes_on_the_installed_transport_profile(ros2: Ros2,
 
 
 def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
-        ros2: Ros2, launched, repo_root: Path, tmp_path: Path):
+        ros2: Ros2, launched, tmp_path: Path):
     # with the type given, echo does not depend on the daemon having seen the topic yet
+    # The sample bag's layout and full-size 1920x1200 frames (they cross the installed
+    # shared-memory profile), four frames and uncompressed: decompressing the whole bz2
+    # sample bag alone takes the replay about 15 s here.
+    bag = make_bag(tmp_path / 'arc.bag', BagSpec(fmt='ros1', frames=4, compression='none')).path
     path_echo = ros2.start('topic', 'echo', '--once', PATH_TOPIC, 'nav_msgs/msg/Path')
     record_echo = ros2.start('topic', 'echo', '--once', '--full-length', REASONING_TOPIC,
                              'std_msgs/msg/String')
     try:
-        for topic in (PATH_TOPIC, REASONING_TOPIC):
-            _wait_for_subscriber(ros2, topic)
+        ros2_until(ros2, ('topic', 'list', '-v'), lambda out: {PATH_TOPIC, REASONING_TOPIC}
+                   <= subscribed_topics(out))   # both echoes, before the first plan
         replay = ros2.shell(
-            f'ros2 run offemma_planner offemma-replay {repo_root / "bags" / "rellis_like_arc.bag"} '
-            '--external-graph '
+            f'ros2 run offemma_planner offemma-replay {bag} --external-graph '
             f'--max-frames 3 --out {tmp_path / "replay"} --no-progress --record-images off',
             timeout=300)
         assert replay.returncode == 0, replay.stdout + replay.stderr
@@ -188,9 +192,11 @@ def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
     assert record['trajectory'], record
 
 
-def _wait_for_subscriber(ros2: Ros2, topic: str) -> None:
-    """Until `ros2 topic info` counts a subscription (the echo started just before)."""
-    ros2_until(ros2, ('topic', 'info', topic), lambda out: 'Subscription count: 1' in out)
+def subscribed_topics(listing: str) -> set[str]:
+    """The topic names under 'Subscribed topics:' in `ros2 topic list -v`."""
+    section = listing.split('Subscribed topics:', 1)[-1] if 'Subscribed topics:' in listing \
+        else ''
+    return {line.split()[1] for line in section.splitlines() if line.strip().startswith('* ')}
 
 
 def test_ros2_param_describe_and_an_out_of_range_set_is_refused(ros2: Ros2, launched):
