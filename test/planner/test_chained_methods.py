@@ -203,6 +203,40 @@ def test_the_previous_intent_comes_from_the_previous_frame_of_the_same_run() -> 
     assert 't=1>' not in intents(light)[1]
 
 
+def test_frames_planned_side_by_side_keep_the_newest_intent() -> None:
+    """A slow older frame finishing last neither overwrites a newer frame's intent nor
+    brings one back after a reset."""
+    release = threading.Event()
+
+    class Slow(Scripted):
+        def generate(self, request: GenerationRequest) -> list[str]:
+            if request.stamp in (1.0, 5.0) and request.call == 'motion':
+                assert release.wait(10)
+            return super().generate(request)
+
+    spy = Spy(Slow())
+    run = planner_for(spy)
+    slow = threading.Thread(target=run.plan, args=([IMAGE], HISTORY, 1.0))
+    slow.start()
+    while not any(r.stamp == 1.0 and r.call == 'motion' for r in list(spy.requests)):
+        threading.Event().wait(0.01)
+    assert run.plan([IMAGE], HISTORY, 2.0).ok  # begun after 1.0, finished before it
+    release.set()
+    slow.join(10)
+    run.plan([IMAGE], HISTORY, 3.0)
+    assert 'intent was: <intent answer, chain 0, t=2>' in intents(spy)[-1]
+    release.clear()
+    slow = threading.Thread(target=run.plan, args=([IMAGE], HISTORY, 5.0))
+    slow.start()
+    while not any(r.stamp == 5.0 and r.call == 'motion' for r in list(spy.requests)):
+        threading.Event().wait(0.01)
+    run.reset()  # time jumped while 5.0 was being planned
+    release.set()
+    slow.join(10)
+    run.plan([IMAGE], HISTORY, 6.0)
+    assert 'no earlier intent' in intents(spy)[-1]
+
+
 def test_a_failed_frame_carries_no_intent_into_the_next() -> None:
     backend = Scripted(fail_call='motion')
     spy = Spy(backend)

@@ -167,7 +167,8 @@ class Planner:
         self.method = self.prompts.spec
         self._state_lock = threading.Lock()
         self._remembered: tuple[float, str] | None = None  # (stamp, answer) of the last frame
-        self._last_stamp: float | None = None
+        self._last_stamp: float | None = None  # the stamp of the frame begun last
+        self._epoch = 0  # counts resets, so that a frame begun before one keeps nothing
 
     @property
     def samples(self) -> int:
@@ -181,24 +182,28 @@ class Planner:
         with self._state_lock:
             self._remembered = None
             self._last_stamp = None
+            self._epoch += 1
 
-    def _previous(self, stamp: float) -> str:
+    def _previous(self, stamp: float) -> tuple[str, int]:
         """$previous for this frame: the remembered answer if it is from an earlier frame of
-        this run and at most max_age_s old; the method's `none` text otherwise."""
+        this run and at most max_age_s old, else the method's `none` text; and the epoch the
+        frame began in. Frames planned side by side get the newest answer finished."""
         remember = self.method.remember
-        if remember is None:
-            return ''
         with self._state_lock:
-            if self._last_stamp is not None and not stamp > self._last_stamp:
+            if self._last_stamp is not None and stamp < self._last_stamp:
                 self._remembered = None  # time went back: another run, or a seek
+                self._epoch += 1
             self._last_stamp = stamp
-            kept = self._remembered
+            kept, epoch = self._remembered, self._epoch
+        if remember is None:
+            return '', epoch
         if kept is None or not 0 < stamp - kept[0] <= remember.max_age_s:
-            return self.prompts.previous_text(None, 0.0)
-        return self.prompts.previous_text(kept[1], stamp - kept[0])
+            return self.prompts.previous_text(None, 0.0), epoch
+        return self.prompts.previous_text(kept[1], stamp - kept[0]), epoch
 
-    def _remember(self, stamp: float, chains: Sequence[ChainResult]) -> None:
-        """Keep this frame's answer of the remembered call: a kept chain's, else the first."""
+    def _remember(self, stamp: float, epoch: int, chains: Sequence[ChainResult]) -> None:
+        """Keep this frame's answer of the remembered call (a kept chain's, else the first)
+        unless time was reset since the frame began or a later frame's answer is kept."""
         remember = self.method.remember
         if remember is None:
             return
@@ -206,8 +211,10 @@ class Planner:
         ordered = [a for kept, a in answers if kept] + [a for _, a in answers]
         answer = next((a for a in ordered if a is not None), None)
         with self._state_lock:
-            if self._last_stamp == stamp:  # no reset or later frame came in between
-                self._remembered = None if answer is None else (stamp, answer)
+            if epoch != self._epoch or (self._remembered is not None
+                                        and self._remembered[0] > stamp):
+                return
+            self._remembered = None if answer is None else (stamp, answer)
 
     def _result(self, stamp: float, trajectory: np.ndarray | None, chains: list[ChainResult],
                 failure: str | None, *, timings_ms: dict[str, float],
@@ -243,7 +250,8 @@ class Planner:
 
         t0 = time.perf_counter()
         finite = math.isfinite(stamp)
-        previous = self._previous(stamp) if finite else self.prompts.previous_text(None, 0.0)
+        previous, epoch = (self._previous(stamp) if finite
+                           else (self.prompts.previous_text(None, 0.0), -1))
         history_block = self.prompts.history_block(history)
         first_user = self.prompts.user(0, history_block, {}, previous)
         prompt = Prompt(system=self.prompts.system, user=first_user, hash=self.prompts.hash)
@@ -264,7 +272,7 @@ class Planner:
             replies, calls, missing = self._run_chains(base, history_block, previous, timings)
         except _CallError as exc:
             timings['generate'] = (time.perf_counter() - t0) * 1e3
-            self._remember(stamp, [])
+            self._remember(stamp, epoch, [])
             return result(None, [], f'backend_error: {exc}', prompt)
         timings['generate'] = (time.perf_counter() - t0) * 1e3
 
@@ -314,7 +322,7 @@ class Planner:
                               failure=failure, kept=kept[i], kept_fraction=kept_fraction[i],
                               calls=tuple(calls[i]) if self.method.chained else ())
                   for i, (text, actions, failure) in enumerate(parsed)]
-        self._remember(stamp, chains)
+        self._remember(stamp, epoch, chains)
         failure = None
         if fused is None:
             summary = ', '.join(f'{reason} x{count}'
