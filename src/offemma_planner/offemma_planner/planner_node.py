@@ -183,6 +183,7 @@ class PlannerNode(Node):
     def _reset_locked(self, why: str) -> None:
         """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
+        self._planner.reset()  # what a method carries across frames (openemma's intent)
         if self._slot.drop():
             self._stats.skipped('time_jump')
         self._stats.count('time_jumps')
