@@ -21,8 +21,11 @@ from offemma_planner.backends import BackendError, GenerationRequest
 from offemma_planner.backends.openai_backend import OpenAIBackend
 from offemma_planner.backends.recorded import RecordedBackend, RecordingBackend, stamp_ns
 from offemma_planner.prompts import DEFAULT_TEMPLATES, load_templates, templates_from_dict
+from offemma_planner.replay import report
 from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.replay.matrix import load_matrix
 from offemma_planner.replay.report import read_frames
+from offemma_planner.replay.settings import RunSpec
 
 HISTORY = EgoHistory(times=(-2.0, -1.0, 0.0), speeds=(1.8, 1.9, 2.0),
                      curvatures=(0.0, 0.02, 0.05), complete=True)
@@ -455,6 +458,25 @@ def test_a_server_error_in_call_two_fails_the_frame_naming_it(fake_server: Any  
     assert result.failure.startswith('backend_error: call 2 (intent) of lightemma: ')
     assert 'HTTP 500' in result.failure or 'no answer' in result.failure
     assert len(server.bodies) == 2
+
+
+def test_the_table1_matrix_has_the_papers_four_rows(repo_root: Path) -> None:
+    base = RunSpec(model='meta-llama/Llama-3.2-11B-Vision-Instruct')
+    rows = load_matrix(repo_root / 'config' / 'matrix.table1.yaml', base)
+    assert [(r.method, r.samples, r.visual_prompt) for r in rows] == [
+        ('zero-shot', 1, 'raw'), ('openemma', 1, 'raw'), ('lightemma', 1, 'raw'),
+        ('cot-sc', 5, 'overlay')]
+    assert {r.backend for r in rows} == {'openai'}
+    assert {r.model for r in rows} == {base.model}  # the command line's --model
+    for row in rows:  # each row is a planner configuration offemma-graph accepts
+        params = row.planner_params()
+        assert params['method'] == row.method
+        assert Planner(PlannerConfig.from_params(params), Scripted()).samples == row.samples
+    table = report.table1([report.TableRow(r.name, str(r.method), str(r.visual_prompt),
+                                           'openai', str(r.model), {}) for r in rows],
+                          (1.0, 2.0, 3.0))
+    names = [line.split('|')[1].strip() for line in table.splitlines()[2:]]
+    assert names == ['Zero-shot', 'OpenEMMA', 'LightEMMA', 'COT-SC']
 
 
 #: A fragment of each call's text in config/prompts/offroad.yaml, to tell the calls apart.
