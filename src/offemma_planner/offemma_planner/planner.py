@@ -9,7 +9,7 @@ PlanResult with trajectory None and a failure that says why (and which call), so
 frame is counted (an unparseable frame is a failure, not a skipped frame).
 
 Cross-frame state (openemma's previous intent) is kept per Planner, that is per run: it is
-dropped by reset(), when a frame's stamp is not after the previous one (time jumped back),
+dropped by reset(), when a frame's stamp is before the previous frame's (time jumped back),
 and when it is older than the method's max_age_s.
 """
 
