@@ -102,10 +102,10 @@ methods:
         text: |-
           $image
 
-          ${visual_legend}Imagine you are driving this vehicle. Describe the off-road scene: the terrain
-          and its condition (grass, dirt track, mud, water, gravel, slope), where the
-          drivable ground continues ahead, and anything that moves. Describe only; do not
-          give driving actions.
+          ${visual_legend}Imagine you are driving this vehicle. Describe the off-road
+          scene: the terrain and its condition (grass, dirt track, mud, water, gravel,
+          slope), where the drivable ground continues ahead, and anything that moves.
+          Describe only; do not give driving actions.
       - name: objects
         image: true
         uses: [scene]
