@@ -21,6 +21,11 @@ NODE_ONLY_PARAMETERS: list[ParameterSpec] = [
                   (0.05, 600.0)),
     ParameterSpec('diagnostics.stale_age_s', 3.0,
                   'An input silent for this long (s) is STALE', (0.1, 3600.0)),
+    ParameterSpec('max_in_flight', 1,
+                  'Frames planned at once, each on its own worker (1: the newest frame only, '
+                  'the vehicle setting; K > 1 for evaluation against a model server with batch '
+                  'room: up to K frames wait, oldest first, and plans may finish out of stamp '
+                  'order)', (1, 256)),
     ParameterSpec('time_jump.tolerance_s', 1.0,
                   'An input stamp this far (s) behind the newest one, or /clock jumping back, '
                   'means time restarted: buffers and pending frames are dropped', (0.0, 3600.0)),
@@ -29,7 +34,7 @@ NODE_ONLY_PARAMETERS: list[ParameterSpec] = [
 #: Parameters that are fixed once the node runs (subscriptions are made at start-up):
 #: declared read-only, so `ros2 param set` is refused with a reason.
 READ_ONLY_PARAMETERS = frozenset({'visual_prompt', 'odometry_topic', 'image_topic',
-                                  'history.buffer_s', 'diagnostics.period_s'})
+                                  'history.buffer_s', 'diagnostics.period_s', 'max_in_flight'})
 
 #: Parameters whose change needs a new backend (a model load); the others only rebuild
 #: the Planner around the backend it already has.

@@ -24,6 +24,7 @@ The bookkeeping is node_stats.NodeStats; the node feeds it under its lock.
 from __future__ import annotations
 
 import contextlib
+import copy
 import threading
 import time
 from typing import Any
@@ -56,6 +57,7 @@ from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
+from .backends.server_pool import pool_of
 from .chain_markers import chain_markers
 from .frame_slot import Frame, FrameHistory, FrameSlot
 from .history import OdometryBuffer
@@ -101,14 +103,18 @@ class PlannerNode(Node):
         self._switch = PlannerSwitch()
 
         self._odometry = OdometryBuffer(config.history_buffer_s)
-        self._slot = FrameSlot(self._odometry)
+        # max_in_flight workers plan side by side; as many frames may wait for them.
+        self._in_flight = int(self.get_parameter('max_in_flight').value)
+        self._slot = FrameSlot(self._odometry, capacity=self._in_flight)
         # One lock, the slot's, for everything the callbacks and the worker share.
         self._cond = self._slot.cond
         self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
         self._stats = NodeStats()
         self._odom_rx: float | None = None
         self._image_rx: float | None = None
-        self._busy_since: float | None = None
+        # per worker planning now: since when, and with which planner (a retired planner
+        # is closed only once no worker still plans with it)
+        self._planning: dict[int, tuple[float, Planner]] = {}
 
         self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS)
         self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS)
@@ -120,13 +126,20 @@ class PlannerNode(Node):
         prompt = config.visual_prompt
         self._image_topic = (self.get_parameter('image_topic').value
                              if prompt in ('raw', 'none') else topics.VISUAL_PROMPT_TOPICS[prompt])
-        self._worker = threading.Thread(target=self._work, name='planner-worker', daemon=True)
-        self._worker.start()
+        self._workers = [threading.Thread(target=self._work, args=(worker,), daemon=True,
+                                          name=f'planner-worker-{worker}')
+                         for worker in range(self._in_flight)]
+        for thread in self._workers:
+            thread.start()
         # Subscriptions last: a publisher that waits for a matched subscriber then knows
         # the backend is loaded and frames will be planned.
         self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
                                  ODOMETRY_QOS)
-        self.create_subscription(Image, self._image_topic, self._on_image, IMAGE_QOS)
+        image_qos = IMAGE_QOS
+        if self._in_flight > 1:  # K frames sent at once must all be kept until taken
+            image_qos = copy.copy(IMAGE_QOS)
+            image_qos.depth = max(IMAGE_QOS.depth, self._in_flight)
+        self.create_subscription(Image, self._image_topic, self._on_image, image_qos)
         if self.get_parameter('use_sim_time').value:
             self.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS)
         # Wall-clock (steady) timer: diagnostics go on while a replay pauses sim time.
@@ -236,8 +249,8 @@ class PlannerNode(Node):
 
     # -- planning (worker thread): take a frame -> is its odometry there -> plan -> publish
 
-    def _work(self) -> None:
-        while (taken := self._take_frame()) is not None:
+    def _work(self, worker: int) -> None:
+        while (taken := self._take_frame(worker)) is not None:
             frame, history, planner, retired = taken
             for old in retired:
                 self._close_planner(old)
@@ -251,18 +264,23 @@ class PlannerNode(Node):
                 self._publish_record(self._empty_record(
                     frame.stamp, planner, f'exception: {type(exc).__name__}: {exc}'))
             finally:
-                self._busy_since = None
+                with self._cond:
+                    self._planning.pop(worker, None)
 
-    def _take_frame(self) -> tuple[Frame, FrameHistory, Planner, list[Planner]] | None:
-        """The newest frame, once odometry covers its stamp or history.wait_s passed, with its
-        history, the planner to plan it and the planners retired since; None: stopping."""
+    def _take_frame(self, worker: int
+                    ) -> tuple[Frame, FrameHistory, Planner, list[Planner]] | None:
+        """The next frame (the newest, or the oldest waiting with frames in flight), once
+        odometry covers its stamp or history.wait_s passed, with its history, the planner to
+        plan it and the retired planners no other worker still uses; None: stopping."""
         with self._cond:
             frame = self._slot.take(lambda: self._planner.config.history_wait_s)
             if frame is None:
                 return None
             history = self._slot.history(frame.stamp, self._planner.config)
-            retired, self._retired = self._retired, []
-            self._busy_since = time.monotonic()
+            in_use = {id(planner) for _, planner in self._planning.values()}
+            retired = [p for p in self._retired if id(p) not in in_use]
+            self._retired = [p for p in self._retired if id(p) in in_use]
+            self._planning[worker] = (time.monotonic(), self._planner)
             return frame, history, self._planner, retired
 
     def _plan(self, frame: Frame, history: FrameHistory, planner: Planner) -> None:
@@ -293,7 +311,8 @@ class PlannerNode(Node):
                 # the new one, so nothing about it is published.
                 self._stats.count('discarded_after_time_jump')
                 return
-            stale = self._timeline.is_stale(frame.stamp)
+            # With frames in flight plans finish out of stamp order, and each is wanted.
+            stale = self._in_flight == 1 and self._timeline.is_stale(frame.stamp)
             if stale:
                 self._stats.count('stale')
             else:
@@ -364,14 +383,23 @@ class PlannerNode(Node):
         with self._cond:
             stats = self._stats.snapshot()
             planner = self._planner
-            busy = (time.monotonic() - self._busy_since) if self._busy_since else 0.0
+            starts = [since for since, _ in self._planning.values()]
+            busy = time.monotonic() - min(starts) if starts else 0.0
+            planning_now = len(starts)
             odom = self._input_status('odometry', planner.config.odometry_topic, self._odom_rx,
                                       Source.ODOMETRY, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
                                        Source.IMAGE, ages)
         planner_status = stats.planner_status(f'{self.get_name()}: planner', planner, busy)
-        array = make_diagnostic_array(self.get_clock().now().to_msg(),
-                                      [planner_status, odom, image])
+        planner_status['values'].update({'max_in_flight': self._in_flight,
+                                         'frames_in_flight': planning_now})
+        statuses = [planner_status, odom, image]
+        pool = pool_of(planner.backend)
+        if pool is not None:  # an openai backend: its servers' counters
+            servers = pool.diagnostic_status(f'{self.get_name()}: model servers')
+            planner_status['values'].update(servers['values'])
+            statuses.append(servers)
+        array = make_diagnostic_array(self.get_clock().now().to_msg(), statuses)
         with contextlib.suppress(Exception):
             self._diag_pub.publish(array)
 
@@ -384,11 +412,14 @@ class PlannerNode(Node):
             self.get_logger().warning(f'closing backend {planner.backend.name}: {exc}')
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Stop the worker (waiting up to timeout_s for a plan in flight) and the backends."""
+        """Stop the workers (waiting up to timeout_s for the plans in flight) and the
+        backends."""
         with self._cond:
             self._slot.stop()
-        self._worker.join(timeout=timeout_s)
-        if not self._worker.is_alive():
+        deadline = time.monotonic() + timeout_s
+        for thread in self._workers:
+            thread.join(timeout=max(0.0, deadline - time.monotonic()))
+        if not any(thread.is_alive() for thread in self._workers):
             for planner in [*self._retired, self._planner]:
                 self._close_planner(planner)
 
