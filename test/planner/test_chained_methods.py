@@ -480,7 +480,7 @@ def test_the_table1_matrix_has_the_papers_four_rows(repo_root: Path) -> None:
 
 
 #: A fragment of each call's text in config/prompts/offroad.yaml, to tell the calls apart.
-CALL_MARKS = {'openemma': {'scene': 'Describe the off-road scene', 'objects': 'Which elements',
+CALL_MARKS = {'openemma': {'scene': 'Imagine you are driving', 'objects': 'Which elements',
                            'intent': 'intent', 'motion': '(v1, c1)'},
               'lightemma': {'scene': 'Describe what you observe',
                             'intent': 'What was the vehicle doing', 'motion': '(v1, c1)'}}
