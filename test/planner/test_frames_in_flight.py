@@ -1,5 +1,6 @@
-"""Frames in flight without ROS: a FrameSlot of capacity K queues K frames oldest first for K
-workers, and each frame's history is the same whatever later odometry the buffer holds."""
+"""Frames in flight and server lists without ROS: a FrameSlot of capacity K queues K frames
+oldest first for K workers, each frame's history is the same whatever later odometry the
+buffer holds, and openai.base_url takes a list."""
 
 from __future__ import annotations
 
@@ -9,8 +10,11 @@ import time
 import pytest
 
 from offemma_msgs_py.ego import EgoState
+from offemma_planner.backends import make_backend
+from offemma_planner.backends.server_pool import pool_of
 from offemma_planner.frame_slot import Frame, FrameSlot
 from offemma_planner.history import OdometryBuffer
+from offemma_planner.planner_config import PlannerConfig, declared_value
 
 
 def frame(stamp: float) -> Frame:
@@ -85,3 +89,19 @@ def test_history_at_a_stamp_ignores_later_odometry(stamp: float) -> None:
     early.extend(state(0.05 * i) for i in range(int(stamp / 0.05) + 2))  # just past the stamp
     late.extend(state(0.05 * i) for i in range(300))                      # 15 s of it
     assert late.history(stamp, 0.5, 5) == early.history(stamp, 0.5, 5)
+
+
+def test_base_url_takes_a_list() -> None:
+    """A params file's `openai.base_url: [url, url]` (or a --set of a YAML list) is one
+    parameter string that the openai backend reads as a server pool."""
+    urls = ['http://127.0.0.1:8000/v1', 'http://127.0.0.1:8001/v1']
+    config = PlannerConfig.from_params({'openai.base_url': urls})
+    assert config.openai_base_url == 'http://127.0.0.1:8000/v1, http://127.0.0.1:8001/v1'
+    assert declared_value('', urls) == config.openai_base_url
+    assert declared_value('', ['a', 3]) == ['a', 3]  # not strings: left for the type check
+    with pytest.raises(ValueError, match='must be a string'):
+        PlannerConfig.from_params({'openai.base_url': ['a', 3]})
+    backend = make_backend(PlannerConfig.from_params({'backend': 'openai', 'model': 'm',
+                                                      'openai.base_url': urls}))
+    pool = pool_of(backend)
+    assert pool is not None and pool.urls == tuple(f'{url}/chat/completions' for url in urls)

@@ -187,7 +187,8 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
           'Attention implementation (sdpa | eager | flash_attention_2)'),
     _spec('transformers.max_image_pixels', 'Images are resized to at most this many pixels',
           (3136, 100_000_000)),
-    _spec('openai.base_url', 'OpenAI-compatible server base URL'),
+    _spec('openai.base_url', 'OpenAI-compatible server base URL, or several servers of the '
+          'model (a list, or URLs separated by commas): each request goes to the least busy'),
     _spec('openai.api_key_env',
           'Name of the environment variable holding the API key (never the key)'),
     _spec('openai.timeout_s', 'HTTP timeout per request (s)', (0.1, 3600.0)),
@@ -214,9 +215,14 @@ assert [f.name for f in fields(PlannerConfig)] == [_field_name(s.name) for s in 
 
 def declared_value(default: Any, value: Any) -> Any:
     """An integer given for a float parameter, as that float (a params file's `wait_s: 1`
-    means 1.0, which ROS would refuse); any other value unchanged."""
+    means 1.0, which ROS would refuse); a list of strings for a string parameter, as one
+    comma-separated string (`openai.base_url: [url, url]` is a server pool); any other value
+    unchanged."""
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
+    if isinstance(default, str) and isinstance(value, (list, tuple)) \
+            and all(isinstance(item, str) for item in value):
+        return ', '.join(value)
     return value
 
 
@@ -235,6 +241,7 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ValueError(f'parameter {spec.name} must be a number, got {value!r}')
         return declared_value(spec.default, value)
+    value = declared_value(spec.default, value)
     if not isinstance(value, str):
         raise ValueError(f'parameter {spec.name} must be a string, got {value!r}')
     return value
