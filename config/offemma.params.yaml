@@ -63,7 +63,7 @@ planner_node:
     transformers.device_map: auto   # auto | cpu | cuda | cuda:0 ...
     transformers.attn_implementation: sdpa
     transformers.max_image_pixels: 1003520   # images are resized to at most this many pixels
-    openai.base_url: http://127.0.0.1:8000/v1
+    openai.base_url: http://127.0.0.1:8000/v1   # or a list of servers of the model: [url, url]
     openai.api_key_env: OPENAI_API_KEY   # the name of the variable, never the key
     openai.timeout_s: 60.0
     openai.retries: 2
@@ -75,4 +75,5 @@ planner_node:
     diagnostics.period_s: 1.0       # seconds between /diagnostics messages
     diagnostics.warn_age_s: 1.0     # an input older than this is WARN
     diagnostics.stale_age_s: 3.0    # an input silent this long is STALE
+    max_in_flight: 1                # frames planned at once (1: the newest frame; >1: evaluation)
     time_jump.tolerance_s: 1.0      # a stamp this far behind the newest means time restarted
