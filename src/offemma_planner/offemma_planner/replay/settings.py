@@ -18,6 +18,7 @@ from ..errors import UsageError
 from ..planner_config import METHODS
 from .bags import TopicSelection
 from .scoring import ScoringConfig
+from .shards import Shard
 
 __all__ = ['EXIT_FAILED', 'EXIT_INTERRUPTED', 'EXIT_OK', 'EXIT_USAGE', 'METHODS', 'RUN_FILE',
            'Pacing', 'ReplaySettings', 'RunSpec', 'RunnerConfig', 'UsageError',
@@ -90,6 +91,10 @@ class RunnerConfig:
     discovery_timeout_s: float = 60.0
     odometry_confirm_s: float = 10.0   # how long to wait for the graph to report odometry
     namespace: str = ''
+    in_flight: int = 1                 # lockstep: frames waiting for their answers at once
+    prefetch_frames: int = 16          # frames read from the bag ahead of the loop
+    # odometry sent before the first frame: the planner keeps history.buffer_s of it at most
+    odometry_lead_s: float = 30.0
 
 
 @dataclass
@@ -111,6 +116,7 @@ class ReplaySettings:
     birdseye_frames: int = 6
     overlay_frames: int = 4
     progress: bool = True
+    shard: Shard | None = None         # replay only this block of the selected frames
 
     @property
     def namespace(self) -> str:
