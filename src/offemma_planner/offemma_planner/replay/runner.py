@@ -21,7 +21,9 @@ RatePlayer are the two pacings.
 
 from __future__ import annotations
 
+import bisect
 import collections
+import copy
 import math
 import os
 import subprocess
@@ -71,6 +73,7 @@ from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_Q
 from ..child_processes import READY_LINE, stop_ladder
 from ..graph import transport_environment
 from .bags import BagIndex, FrameRef, camera_info_field, iter_frames
+from .prefetch import Prefetcher
 from .recorder import McapRecorder
 from .scoring import Prediction
 from .settings import Pacing, RunnerConfig
@@ -267,7 +270,11 @@ class ReplayNode:
                                durability=DurabilityPolicy.VOLATILE)
         n = self.node
         self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos)
-        self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, IMAGE_QOS)
+        image_qos = IMAGE_QOS
+        if config.in_flight > 1:  # frames sent ahead are kept until the graph has them
+            image_qos = copy.copy(IMAGE_QOS)
+            image_qos.depth = max(IMAGE_QOS.depth, config.in_flight)
+        self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, image_qos)
         self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,
                                            CAMERA_INFO_QOS)
         self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS)
@@ -277,6 +284,7 @@ class ReplayNode:
         self.bad_records = 0
         self.newest_answered = -math.inf   # stamp of the newest reasoning record received
         self.graph_odometry_stamp = -math.inf   # the planner's newest odometry, last report
+        self.segmented: set[int] = set()   # stamps the segment node has passed on, not awaited
         self._odometry_topic = n.resolve_topic_name(topic_names.ODOMETRY)
         # returns why the replay cannot go on (the graph died), checked while waiting
         self.abort_check: Callable[[], str | None] = lambda: None
@@ -285,9 +293,10 @@ class ReplayNode:
         n.create_subscription(PathMsg, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
         n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
                               self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
-        for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
-                      topic_names.SEGMENTATION_LABELS):
-            n.create_subscription(Image, topic, self._recording(topic), IMAGE_QOS)
+        self.segmentation_subs = [
+            n.create_subscription(Image, topic, self._on_segmentation(topic), IMAGE_QOS)
+            for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
+                          topic_names.SEGMENTATION_LABELS)]
         n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
                               10)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -319,6 +328,36 @@ class ReplayNode:
                 msg.markers[0].header.stamp if getattr(msg, 'markers', None) else None)
             self._record(topic, msg, stamp_to_ns(stamp) if stamp is not None else 0)
         return callback
+
+    def _on_segmentation(self, topic: str) -> Callable[[Any], None]:
+        """Record a segmentation output and note its stamp (see wait_passed_on)."""
+        record = self._recording(topic)
+
+        def callback(msg: Any) -> None:
+            record(msg)
+            with self._cond:
+                self.segmented.add(_key(stamp_to_sec(msg.header.stamp)))
+                self._cond.notify_all()
+        return callback
+
+    def wait_passed_on(self, stamp: float, deadline: float) -> None:
+        """With frames in flight: until the segment node has passed this frame on (it keeps
+        only the newest frame, so the next one must wait for that), the frame is answered,
+        or the deadline; at once when no segment node runs (the planner takes the camera)."""
+        if not any(sub.get_publisher_count() for sub in self.segmentation_subs):
+            return
+        key = _key(stamp)
+        with self._cond:
+            while not ({key - 1, key, key + 1} & self.segmented) \
+                    and not any(k in self.reasoning for k in (key - 1, key, key + 1)):
+                why = self.abort_check()
+                if why:
+                    raise ReplayError(why)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return
+                self._cond.wait(min(remaining, 0.2))
+            self.segmented -= {key - 1, key, key + 1}
 
     def _on_reasoning(self, msg: Any) -> None:
         try:
@@ -563,19 +602,25 @@ class FrameFeeder:
         self.node.publish_odometry(self.odom[i:i + 1], self.odom_ns[i:i + 1], paced=False)
         self.pointer += 1
 
+    def start_at(self, ns: int) -> None:
+        """Send no odometry stamped before ns: a block of frames deep into a bag (a shard, a
+        resumed run) needs only the odometry its first frame's planner can hold."""
+        self.pointer = max(self.pointer, bisect.bisect_left(self.odom_ns, ns))
+
     def confirm_first_odometry(self, first: FrameRef) -> None:
         """Send the first sample and wait until the planner reports it (see
         ReplayNode.confirm_odometry); a warning, not an error, when it does not."""
-        if not self.odom or self.odom_ns[0] > first.stamp_ns + self.lookahead_ns:
+        i = self.pointer
+        if i >= len(self.odom) or self.odom_ns[i] > first.stamp_ns + self.lookahead_ns:
             return
-        self.clock_to(self.odom_ns[0])
-        if not self.node.confirm_odometry(self.odom[0], self.odom_ns[0],
+        self.clock_to(self.odom_ns[i])
+        if not self.node.confirm_odometry(self.odom[i], self.odom_ns[i],
                                           self.config.odometry_confirm_s):
             print(f'offemma-replay: warning: the planner did not report the first odometry '
                   f'sample on {self.node.resolved(topic_names.ODOMETRY)} within '
                   f'{self.config.odometry_confirm_s:.0f} s (no planner diagnostics?); going on',
                   file=sys.stderr)
-        self.pointer = 1
+        self.pointer = i + 1
 
     def send_frame(self, ref: FrameRef, msg: Any) -> Any:
         """Publish a frame (and camera_info) at its stamp; returns the rclpy Image sent."""
@@ -588,21 +633,37 @@ class FrameFeeder:
 
 def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
                  on_outcome: Callable[[FrameOutcome], None], keep_rgb: set[int]) -> None:
-    """Each frame after its odometry and /clock, then wait for its answer or the timeout."""
+    """Each frame after its odometry and /clock; up to config.in_flight frames wait for their
+    answers at once, each answered (or timed out) oldest first, so outcomes come in frame
+    order. With frames in flight the next frame goes out once the segment node has passed
+    this one on (it keeps only the newest frame), so none is dropped in front of the planner.
+    """
     node, config = feeder.node, feeder.config
+    waiting: collections.deque[tuple[FrameRef, float, Any]] = collections.deque()
+
+    def answer_oldest() -> None:
+        ref, sent, image = waiting.popleft()
+        record, path = node.take(ref.stamp, sent + config.timeout_s)
+        latency = time.monotonic() - sent if record is not None else None
+        outcome = outcome_of(ref, record, path, latency, 'timeout')
+        if image is not None:
+            outcome.rgb = image_to_rgb(image)
+        on_outcome(outcome)
+
     for ref, msg in frames:
+        while len(waiting) >= config.in_flight:
+            answer_oldest()
         feeder.clock_to(min(feeder.odom_ns[0], ref.stamp_ns) if feeder.odom_ns
                         else ref.stamp_ns)
         feeder.odometry_until(ref.stamp_ns + feeder.lookahead_ns)
         feeder.clock_to(ref.stamp_ns)
         sent = time.monotonic()
         image = feeder.send_frame(ref, msg)
-        record, path = node.take(ref.stamp, sent + config.timeout_s)
-        latency = time.monotonic() - sent if record is not None else None
-        outcome = outcome_of(ref, record, path, latency, 'timeout')
-        if ref.index in keep_rgb:
-            outcome.rgb = image_to_rgb(image)
-        on_outcome(outcome)
+        waiting.append((ref, sent, image if ref.index in keep_rgb else None))
+        if config.in_flight > 1:
+            node.wait_passed_on(ref.stamp, sent + config.timeout_s)
+    while waiting:
+        answer_oldest()
 
 
 class RatePlayer:
@@ -676,10 +737,19 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     if not todo:
         return
     feeder = FrameFeeder(node, index, config)
+    feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
     feeder.confirm_first_odometry(todo[0])
-    frames_iter = iter_frames(index, {f.index for f in todo})
-    if config.mode is Pacing.LOCKSTEP:
-        run_lockstep(feeder, frames_iter, on_outcome=on_outcome, keep_rgb=keep_rgb)
-        return
-    first_ns = min(todo[0].stamp_ns, feeder.odom_ns[0] if feeder.odom_ns else todo[0].stamp_ns)
-    RatePlayer(feeder, first_ns, on_outcome).play(frames_iter, todo[-1].stamp_ns, keep_rgb)
+    wanted = {f.index for f in todo}
+    # read ahead on a thread of its own (decompressing a frame is the loop's largest cost)
+    frames_iter = Prefetcher(lambda: iter_frames(index, wanted), depth=config.prefetch_frames)
+    try:
+        if config.mode is Pacing.LOCKSTEP:
+            run_lockstep(feeder, frames_iter, on_outcome=on_outcome, keep_rgb=keep_rgb)
+            return
+        start = feeder.pointer
+        first_ns = min(todo[0].stamp_ns, feeder.odom_ns[start] if start < len(feeder.odom_ns)
+                       else todo[0].stamp_ns)
+        RatePlayer(feeder, first_ns, on_outcome).play(frames_iter, todo[-1].stamp_ns,
+                                                      keep_rgb)
+    finally:
+        frames_iter.close()
