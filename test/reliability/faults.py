@@ -25,6 +25,12 @@ def garbage_jpeg(msg: Any) -> Any:
     return msg
 
 
+def empty_jpeg(msg: Any) -> Any:
+    """A CompressedImage with no bytes at all."""
+    msg.data = np.zeros(0, dtype=np.uint8)
+    return msg
+
+
 def zero_size(msg: Any) -> Any:
     """A raw Image of 0x0 pixels and no data."""
     msg.width = msg.height = msg.step = 0

@@ -6,11 +6,20 @@ are small (240x150, a few frames).
 
 from __future__ import annotations
 
+import json
+import os
+import signal
 import subprocess
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
+from offemma_planner.replay.make_bag import BagSpec, make_bag
+
+from .faults import break_frames, empty_jpeg, garbage_jpeg, short_data, zero_size
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -28,3 +37,117 @@ def test_segment_node_refuses_a_parameter_it_does_not_have() -> None:
     assert result.returncode == 1, out
     assert 'cannot start' in out and 'has no parameter(s) stage2.clusterz' in out, out
     assert 'use_sim_time' not in out.split('has no parameter(s)')[1].split('(')[0]
+
+
+# -- replays of broken bags, killed replays ------------------------------------------------
+
+SMALL = {'width': 240, 'height': 150}
+
+
+def _replay_cmd(bags: list[Path], out: Path, *extra: str) -> list[str]:
+    return [*_console('offemma-replay', 'offemma_planner.replay.cli'), *map(str, bags),
+            '--out', str(out), '--backend', 'kinematic', '--no-progress', '--timeout', '20',
+            '--startup-timeout', '90', '--record-images', 'none', *extra]
+
+
+def _run(cmd: list[str], timeout: float = 150) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, check=False)
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process runs (a zombie waiting for its parent counts as gone)."""
+    try:
+        state = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return False
+    return state != 'Z'
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is pid (Linux /proc)."""
+    found = []
+    for stat in Path('/proc').glob('[0-9]*/stat'):
+        try:
+            fields = stat.read_text().rsplit(')', 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def _node_pids(graph_log: Path) -> list[int]:
+    return [int(line.rsplit('(pid ', 1)[1].rstrip(')\n'))
+            for line in graph_log.read_text().splitlines() if 'started' in line and '(pid ' in line]
+
+
+def _wait(predicate: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return predicate()
+
+
+@pytest.fixture(scope='module')
+def raw_bag_with_bad_frames(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """8 raw frames, the 3rd of them 0x0 and the 6th short of data; the 3rd is also one the
+    replay draws its plan into (camera_NNNNN.png)."""
+    folder = tmp_path_factory.mktemp('bad_raw')
+    good = make_bag(folder / 'good', BagSpec(fmt='mcap', frames=8, **SMALL)).path
+    return break_frames(good, folder / 'bad', {2: zero_size, 5: short_data})
+
+
+def test_a_killed_replay_leaves_nothing_running_and_resume_finishes_it(
+        raw_bag_with_bad_frames: Path, tmp_path: Path) -> None:
+    out = tmp_path / 'out'
+    cmd = _replay_cmd([raw_bag_with_bad_frames], out)
+    replay = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    started: list[int] = []
+    try:
+        assert _wait(lambda: (out / 'frames.jsonl').exists() and
+                     (out / 'frames.jsonl').read_bytes().count(b'\n') >= 2, 120), \
+            'the replay never got going'
+        started = _children(replay.pid) + _node_pids(out / 'graph.log')
+        assert len(started) >= 3, started   # the graph and its two nodes
+        replay.kill()
+        replay.wait(10)
+        assert _wait(lambda: not any(_alive(pid) for pid in started), 10), \
+            [pid for pid in started if _alive(pid)]
+    finally:
+        if replay.poll() is None:
+            replay.kill()
+        for pid in started:   # what a failed check left: never into the next test
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+    # --resume completes it: every frame once, the two bad ones bad_image, the rest scored
+    result = _run([*cmd, '--resume'])
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((out / 'report.json').read_text())
+    assert report['frames_total'] == 8 and report['frames_this_run'] < 8
+    assert report['failure_kinds'] == {'bad_image': 2}, report['failure_reasons']
+    assert report['frames_ok'] == 6
+    records = [json.loads(line) for line in (out / 'frames.jsonl').read_text().splitlines()]
+    assert sorted(r['index'] for r in records) == list(range(8))
+    bad = {r['index']: r['failure'] for r in records if r['status'] == 'failure'}
+    assert set(bad) == {2, 5}
+    assert 'zero size' in bad[2] and 'truncated' in bad[5]
+    assert max(r['latency_s'] or 0.0 for r in records) < 10.0   # at once, not a timeout
+
+
+def test_undecodable_and_empty_jpegs_are_bad_images_and_the_rest_is_scored(
+        tmp_path: Path) -> None:
+    good = make_bag(tmp_path / 'good', BagSpec(fmt='mcap', frames=6, compressed_images=True,
+                                               **SMALL)).path
+    bag = break_frames(good, tmp_path / 'bad', {0: garbage_jpeg, 3: empty_jpeg})
+    out = tmp_path / 'out'
+    started = time.monotonic()
+    result = _run(_replay_cmd([bag], out))
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((out / 'report.json').read_text())
+    assert report['failure_kinds'] == {'bad_image': 2}, report['failure_reasons']
+    assert report['frames_ok'] == 4 and report['frames_total'] == 6
+    reasons = ' '.join(report['failure_reasons'])
+    assert 'does not decode' in reasons and 'no data' in reasons
+    assert time.monotonic() - started < 90   # no frame waited for its timeout

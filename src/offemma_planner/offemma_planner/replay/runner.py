@@ -68,6 +68,7 @@ from offemma_msgs_py import (
     stamp_to_sec,
 )
 from offemma_msgs_py import topics as topic_names
+from offemma_msgs_py.image import ImageConversionError, bad_frame_image
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
 from ..child_processes import READY_LINE, stop_ladder
@@ -182,14 +183,28 @@ def _header_at(msg: Any, stamp_ns: int | None) -> Any:
 
 def rclpy_image(msg: Any, compressed: bool, stamp_ns: int | None = None) -> Any:
     """The camera frame as an rclpy Image (a CompressedImage is decoded to rgb8), stamped
-    stamp_ns (the stamp the replay indexed it by) or its own header stamp."""
+    stamp_ns (the stamp the replay indexed it by) or its own header stamp.
+
+    A CompressedImage that does not decode becomes a bad-frame image saying why, so that the
+    graph answers it (bad_image) like any other bad frame and the replay goes on."""
     types = rclpy_types()
     header = _header_at(msg, stamp_ns)
     if compressed:
-        return numpy_to_image(types, compressed_to_rgb(msg), 'rgb8', header)
+        try:
+            return numpy_to_image(types, compressed_to_rgb(msg), 'rgb8', header)
+        except ImageConversionError as exc:
+            return bad_frame_image(types, header, f'offemma-replay: {exc}')
     return types.Image(header=header, height=int(msg.height), width=int(msg.width),
                        encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
                        step=int(msg.step), data=bytes(memoryview(msg.data).cast('B')))
+
+
+def frame_rgb(image: Any) -> np.ndarray | None:
+    """A sent frame's pixels, to draw the plan into; None for a frame that has none."""
+    try:
+        return image_to_rgb(image)
+    except ImageConversionError:
+        return None
 
 
 def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
@@ -647,7 +662,7 @@ def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
         latency = time.monotonic() - sent if record is not None else None
         outcome = outcome_of(ref, record, path, latency, 'timeout')
         if image is not None:
-            outcome.rgb = image_to_rgb(image)
+            outcome.rgb = frame_rgb(image)
         on_outcome(outcome)
 
     for ref, msg in frames:
@@ -723,7 +738,7 @@ class RatePlayer:
             self.feeder.clock_to(ref.stamp_ns)
             image = self.feeder.send_frame(ref, msg)
             self.pending.append((ref, time.monotonic(),
-                                 image_to_rgb(image) if ref.index in keep_rgb else None))
+                                 frame_rgb(image) if ref.index in keep_rgb else None))
         self.odometry_until(last_ns + self.feeder.lookahead_ns)
         self.drain(block=True)
 
