@@ -12,7 +12,7 @@ import json
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -95,6 +95,8 @@ def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
                                 'run': run_fields,
                                 'stride': settings.stride, 'topics': vars(settings.topics).copy(),
                                 'frames_in_bags': len(index.frames)}
+    if settings.shard is not None:
+        identity['shard'] = settings.shard.to_json()
     frames_file = out / rep.FRAMES_FILE
     if frames_file.exists() and not settings.resume:
         raise UsageError(f'{out} already holds a replay ({rep.FRAMES_FILE}); use --resume to '
@@ -162,6 +164,8 @@ def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIn
     identity = check_out(settings, out, run_spec, index)
     planner = run_spec.planner_params(settings.namespace)
     selected = select_frames(index.frames, settings.stride, settings.max_frames)
+    if settings.shard is not None:
+        selected = settings.shard.block(selected)
     out.mkdir(parents=True, exist_ok=True)
     previous = rep.read_frames(out / rep.FRAMES_FILE, repair=True) if settings.resume else []
     rep.write_json(out / RUN_FILE, {'identity': identity, 'name': run_spec.name,
@@ -234,7 +238,10 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                                      job.out / 'graph.log')
                 graph.start()
                 graph.wait_ready(settings.startup_timeout_s)
-            config = settings.runner
+            # the planner holds history.buffer_s of odometry: more before the first frame
+            # changes nothing
+            config = replace(settings.runner, odometry_lead_s=float(
+                job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)))
             node = ReplayNode(config, recorder)
             if graph is not None:
                 node.abort_check = graph.death
@@ -302,6 +309,8 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
             'stride': settings.stride, 'max_frames': settings.max_frames,
             'timeout_s': settings.runner.timeout_s, 'external_graph': settings.external_graph,
             'namespace': settings.namespace, 'resumed': bool(job.previous),
+            'in_flight': settings.runner.in_flight,
+            'shard': str(settings.shard) if settings.shard is not None else None,
         },
         'bags': index.describe(),
         'versions': rep.versions(),
