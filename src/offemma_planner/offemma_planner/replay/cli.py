@@ -4,7 +4,8 @@
                    [--method zero-shot|cot|cot-sc] [--samples N] [--vp on|off]
                    [--stride K] [--max-frames K] [--mode lockstep|rate] [--rate-factor F]
                    [--out DIR] [--resume] [--external-graph] [--namespace NS] [--timeout S]
-                   [--matrix FILE]
+                   [--matrix FILE] [--in-flight K] [--shard I/N|auto|auto/N]
+    offemma-replay --merge OUT SHARD_DIR...
 
 Exit status: 0 done, 1 the replay failed (graph did not start), 2 bad input (bag, options;
 nothing written), 130 interrupted (the frames done so far are kept and reported).
@@ -25,10 +26,12 @@ from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
 from . import report as rep
 from .bags import BagError, TopicSelection, index_bags
 from .matrix import load_matrix, run_matrix
+from .merge import merge
 from .scoring import ScoringConfig
 from .session import replay_one
 from .settings import (
     EXIT_INTERRUPTED,
+    EXIT_OK,
     EXIT_USAGE,
     METHODS,
     Pacing,
@@ -38,6 +41,7 @@ from .settings import (
     UsageError,
     vp_to_visual_prompt,
 )
+from .shards import parse_shard
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -45,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog='offemma-replay',
         description='Replay RELLIS-3D (ROS1 .bag) or ROS 2 (mcap, sqlite3) bags through the '
                     'OFF-EMMA graph and score the planned paths (L2 at 1/2/3 s, failures).')
-    p.add_argument('bags', nargs='+', type=Path, help='one bag or the split parts of one')
+    p.add_argument('bags', nargs='*', type=Path, help='one bag or the split parts of one')
     p.add_argument('--config', default=DEFAULT_PARAMS_FILE,
                    help='graph params file (default config/offemma.params.yaml)')
     p.add_argument('--replay-config', default='replay.yaml',
@@ -77,6 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--record-images', choices=('jpeg', 'raw', 'none', 'off'),
                    help='images in replay.mcap (off: no replay.mcap at all)')
     p.add_argument('--matrix', type=Path, help='YAML of configurations, one table row each')
+    p.add_argument('--in-flight', type=int, default=1, metavar='K',
+                   help='lockstep: keep K frames waiting for their plans at once (the planner '
+                        'plans K side by side: max_in_flight); answers and scores stay in frame '
+                        'order (default 1; docs/scale.md)')
+    p.add_argument('--shard', metavar='I/N',
+                   help='replay the I-th (from 0) of N contiguous blocks of the frames; auto: '
+                        'I and N from SLURM_ARRAY_TASK_ID/COUNT, auto/N: I from '
+                        'JOB_COMPLETION_INDEX (an indexed Kubernetes Job)')
+    p.add_argument('--merge', nargs='+', type=Path, metavar=('OUT', 'SHARD_DIR'),
+                   help="write one report to OUT from the shards' output directories")
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -94,6 +108,8 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         raise UsageError('--stride and --max-frames must be at least 1')
     if args.samples is not None and args.samples < 1:
         raise UsageError('--samples must be at least 1')
+    if args.in_flight < 1:
+        raise UsageError('--in-flight must be at least 1')
     startup_timeout_s = float(args.startup_timeout or replay.get('startup_timeout_s', 180))
     return ReplaySettings(
         bags=list(args.bags), out=args.out,
@@ -111,7 +127,8 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
             rate_factor=float(args.rate_factor or replay.get('rate_factor', 1.0)),
             timeout_s=float(args.timeout or replay.get('timeout_s', 60.0)),
             lookahead_s=float(replay.get('lookahead_s', 0.1)),
-            discovery_timeout_s=startup_timeout_s, namespace=args.namespace),
+            discovery_timeout_s=startup_timeout_s, namespace=args.namespace,
+            in_flight=args.in_flight),
         startup_timeout_s=startup_timeout_s,
         stride=args.stride, max_frames=args.max_frames, resume=args.resume,
         external_graph=args.external_graph,
@@ -119,7 +136,37 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         mount={k: float(v) for k, v in (defaults.get('camera_mount') or {}).items()},
         birdseye_frames=int(plots.get('birdseye_frames', 6)),
         overlay_frames=int(plots.get('overlay_frames', 4)),
-        progress=not args.no_progress)
+        progress=not args.no_progress,
+        shard=parse_shard(args.shard, os.environ) if args.shard else None)
+
+
+def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
+    """The planner setting --in-flight K needs (a graph the replay starts plans K at once)."""
+    if args.in_flight == 1:
+        return ()
+    if settings.runner.mode is not Pacing.LOCKSTEP:
+        raise UsageError('--in-flight applies to --mode lockstep')
+    if args.external_graph:
+        print(f'offemma-replay: warning: --in-flight {args.in_flight} with --external-graph: '
+              'the running graph plans as many frames at once as its own max_in_flight says',
+              file=sys.stderr)
+        return ()
+    return (f'planner_node:max_in_flight={args.in_flight}',)
+
+
+def _merge(args: argparse.Namespace, settings: ReplaySettings) -> int:
+    """--merge OUT SHARD_DIR...: one report from the shards; prints its table."""
+    if len(args.merge) < 2:
+        raise UsageError('--merge takes OUT and at least one SHARD_DIR')
+    out, shard_dirs = args.merge[0], args.merge[1:]
+    report = merge(out, shard_dirs, settings)
+    row = rep.TableRow(name=out.name, method=report['method'],
+                       visual_prompt=str(report['visual_prompt']), backend=report['backend'],
+                       model=report['model'], summary=report)
+    print(rep.table1([row], settings.scoring.horizons))
+    print(f'offemma-replay: merged {len(shard_dirs)} shard(s): {report["frames_total"]} frames '
+          f'({report["frames_scored"]} scored, {report["failures"]} failed); report in {out}')
+    return EXIT_OK
 
 
 def _pacing(name: str) -> Pacing:
@@ -137,16 +184,24 @@ def _interrupt_on_sigterm(signum: int, frame: object) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.merge and args.bags:
+        parser.error('--merge OUT SHARD_DIR... takes no BAG')
+    if not args.bags and not args.merge:
+        parser.error('give BAG... or --merge')
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
     os.environ.setdefault('HF_HUB_OFFLINE', '1')
     try:
         settings = _settings(args)
+        if args.merge:
+            return _merge(args, settings)
         config_path(args.config)
         base = RunSpec(params_file=args.config, method=args.method, samples=args.samples,
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
-                       backend=args.backend, model=args.model, sets=tuple(args.sets))
+                       backend=args.backend, model=args.model,
+                       sets=(*args.sets, *_in_flight_sets(args, settings)))
         rows = load_matrix(args.matrix, base) if args.matrix else None
         for spec in rows or [base]:
             spec.planner_params(settings.namespace)   # a bad --set fails before any row runs
