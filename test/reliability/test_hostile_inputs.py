@@ -360,3 +360,44 @@ def test_segment_parameters_are_checked_against_their_table() -> None:
     assert 'not one of' in str(value_problem('image_transport', 'theora'))
     assert 'not one of' in str(value_problem('stage1.backend', 'magic'))
     assert value_problem('overlay.alpha', 1) is None   # an int where a float is declared
+
+
+# -- items 6, 11: offemma-graph checks what it is given before starting anything -------
+
+@pytest.mark.parametrize(('argv', 'expected'), [
+    (['--set', 'planner_node:method=telepathy'], "method = 'telepathy' is not one of"),
+    (['--set', 'planner_node:samples=0'], 'samples = 0 outside'),
+    (['--set', 'planner_node:history.wait_s=-1'], 'history.wait_s'),
+    (['--set', 'segment_node:stage2.clusterz=3'],
+     "segment_node has no parameter 'stage2.clusterz'"),
+    (['--set', 'segment_node:stage2.clusters=99'], 'stage2.clusters = 99 is out of range'),
+    (['--set', 'segment_node:image_transport=theora'], "'theora' is not one of raw, compressed"),
+])
+def test_graph_refuses_values_its_nodes_would_refuse(
+        argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from offemma_planner.graph import EXIT_USAGE, main
+
+    assert main(argv) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert expected in err and err.count('\n') == 1, err
+
+
+def test_graph_says_a_params_directory_is_no_file(tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    from offemma_planner.graph import EXIT_USAGE, main
+
+    assert main(['--params', str(tmp_path)]) == EXIT_USAGE
+    assert 'is a directory, not a file' in capsys.readouterr().err
+
+
+def test_graph_does_not_start_for_a_parent_that_is_gone() -> None:
+    import os
+    import subprocess
+    import sys
+
+    # its own process: the death signal it sets must not land on this test process
+    result = subprocess.run([sys.executable, '-m', 'offemma_planner.graph', '--parent-pid',
+                             str(os.getpid() + 1_000_000)], capture_output=True, text=True,
+                            timeout=60, check=False)
+    assert result.returncode == 0, result.stderr
+    assert 'is gone; not starting' in result.stderr

@@ -2,7 +2,7 @@
 
     offemma-graph [--params FILE] [--namespace NS] [--backend NAME]
                   [--set NODE:NAME=VALUE ...] [--remap FROM:=TO ...] [--use-sim-time]
-                  [--no-segment] [--log-level LEVEL]
+                  [--no-segment] [--parent-pid PID] [--log-level LEVEL]
 
 Each node runs as `<python> -m <module> --ros-args --params-file F -r __ns:=/NS -r FROM:=TO
 -p NAME:=VALUE`, the same arguments `ros2 run` and the launch file give it. The launcher
@@ -38,11 +38,12 @@ import yaml
 from rclpy.signals import SignalHandlerOptions
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
+from offemma_segment import segment_params
 
 from .child_processes import READY_LINE, stop_ladder
 from .errors import UsageError
 from .node_params import planner_node_parameters
-from .planner_config import ROS_OWN_PARAMETERS, declared_value
+from .planner_config import ROS_OWN_PARAMETERS, PlannerConfig, declared_value
 
 __all__ = ['READY_LINE', 'UsageError', 'build_node_params', 'main', 'parse_set']
 
@@ -131,7 +132,11 @@ def _coerce(node: str, name: str, value: Any) -> Any:
     ROS 2 refuses an integer for a double parameter at start-up; this turns the common slip
     into the intended value and any real mismatch into a clear UsageError.
     """
-    wanted = PLANNER_PARAMETER_TYPES.get(name) if node == 'planner_node' else None
+    if node == 'planner_node':
+        wanted = PLANNER_PARAMETER_TYPES.get(name)
+    else:
+        declared = segment_params.PARAMETERS.get(name)
+        wanted = type(declared.default) if declared is not None else None
     if wanted is None:
         return value
     value = declared_value(wanted(), value)
@@ -155,11 +160,9 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     does not apply to `/ns/planner_node` in ROS 2; the launch file does the same.
     """
     params = dict(load_node_params(node, params_file, namespace))
-    if node == 'planner_node':
-        unknown = sorted(name for name in params if not _is_planner_parameter(name))
-        if unknown:
-            raise UsageError(f'{params_file}: planner_node has no parameter(s) '
-                             f'{", ".join(unknown)}')
+    unknown = sorted(name for name in params if not _is_parameter_of(node, name))
+    if unknown:
+        raise UsageError(f'{params_file}: {node} has no parameter(s) {", ".join(unknown)}')
     overrides: list[tuple[str, str, str]] = []
     if backend:
         overrides.append(('planner_node', 'backend', backend))
@@ -167,13 +170,36 @@ def build_node_params(node: str, params_file: Path, namespace: str, *,
     for target, name, text in overrides:
         if target != node:
             continue
-        if node == 'planner_node' and not _is_planner_parameter(name):
-            raise UsageError(f'--set {target}:{name}=...: planner_node has no parameter '
-                             f'{name!r}')
+        if not _is_parameter_of(node, name):
+            raise UsageError(f'--set {target}:{name}=...: {node} has no parameter {name!r}')
         params[name] = yaml.safe_load(text) if text.strip() else ''
     if use_sim_time:
         params['use_sim_time'] = True
-    return {name: _coerce(node, name, value) for name, value in params.items()}
+    resolved = {name: _coerce(node, name, value) for name, value in params.items()}
+    _check_values(node, resolved)
+    return resolved
+
+
+def _is_parameter_of(node: str, name: str) -> bool:
+    if node == 'planner_node':
+        return _is_planner_parameter(name)
+    return not segment_params.unknown_parameters({name: None})
+
+
+def _check_values(node: str, params: Mapping[str, Any]) -> None:
+    """Each value against its declared range and choices (and the planner's across-field
+    rules), so that a value the node would refuse fails here, before anything starts."""
+    if node == 'planner_node':
+        try:
+            PlannerConfig.from_params(params)
+        except ValueError as exc:
+            raise UsageError(f'planner_node: {exc}') from None
+        return
+    for name, value in params.items():
+        problem = segment_params.value_problem(name, value) \
+            if name in segment_params.PARAMETERS else None
+        if problem:
+            raise UsageError(f'segment_node: parameter {problem}')
 
 
 def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequence[str],
@@ -236,6 +262,17 @@ def _die_with_parent() -> None:
         pass
 
 
+def die_with(parent_pid: int) -> bool:
+    """Get SIGTERM (an orderly stop) when the parent dies, even by SIGKILL (Linux); False
+    when the parent is gone already (it died before this could be set).
+
+    Set here, in the graph's own process, not in a preexec_fn of the parent, which is
+    unsafe once the parent runs threads. The signal follows the parent thread that started
+    this process."""
+    _die_with_parent()
+    return os.getppid() == parent_pid
+
+
 class Graph:
     """The running child processes, their log forwarding and their orderly stop."""
 
@@ -248,8 +285,11 @@ class Graph:
 
     def say(self, line: str) -> None:
         with self.lock:
-            self.out.write(line + '\n')
-            self.out.flush()
+            try:
+                self.out.write(line + '\n')
+                self.out.flush()
+            except (BrokenPipeError, ValueError):
+                pass   # whoever read our output is gone; stopping the nodes matters more
 
     def start(self, name: str, argv: list[str], env: dict[str, str]) -> None:
         self.say(f'offemma-graph: starting {name}: {" ".join(argv)}')
@@ -363,6 +403,10 @@ def make_parser() -> argparse.ArgumentParser:
                         help='nodes follow /clock (use_sim_time:=true)')
     parser.add_argument('--no-segment', action='store_true',
                         help='start only planner_node (visual_prompt raw or none)')
+    parser.add_argument('--parent-pid', type=int, default=None, metavar='PID',
+                        help='stop the nodes and exit when process PID, the one that started '
+                             'this graph, dies, even by SIGKILL (Linux; offemma-replay '
+                             'passes its own)')
     parser.add_argument('--log-level', default=None,
                         choices=('debug', 'info', 'warn', 'error', 'fatal',
                                  'DEBUG', 'INFO', 'WARN', 'ERROR', 'FATAL'))
@@ -376,9 +420,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         try:
             params_file = config_path(args.params or DEFAULT_PARAMS_FILE)
-        except FileNotFoundError:
-            raise UsageError(f'params file {str(args.params or DEFAULT_PARAMS_FILE)!r} '
-                             'not found') from None
+        except FileNotFoundError as exc:
+            raise UsageError(f'params file: {exc}') from None
         check_namespace(args.namespace)
         sets = [parse_set(text) for text in args.sets]
         remaps = [parse_remap(text) for text in args.remaps]
@@ -393,6 +436,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f'offemma-graph: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
 
+    if args.parent_pid is not None and not die_with(args.parent_pid):
+        print(f'offemma-graph: process {args.parent_pid} that started this graph is gone; '
+              'not starting', file=sys.stderr)
+        return 0
     graph = Graph(out)
 
     received: list[int] = []
