@@ -71,6 +71,10 @@ planner_node:
     openai.extra_body: ''           # JSON merged into each request, e.g. '{"top_k": 0}' for vLLM
     record.path: ''                 # JSONL of every reply (any backend); '' = off
     recorded.path: ''               # JSONL to replay replies from (backend: recorded)
+    # plan guard (docs/guard.md): each chain and the fused path checked against the labels
+    guard.mode: report              # off | report | chains | stop
+    guard.file: guard.yaml          # unsafe labels, footprint, range, camera mount
+    guard.labels_wait_s: 0.5        # how long a planned frame waits for its labels
     # the node's own
     diagnostics.period_s: 1.0       # seconds between /diagnostics messages
     diagnostics.warn_age_s: 1.0     # an input older than this is WARN

@@ -58,6 +58,12 @@ class GuardedPlan:
     def stopped(self) -> bool:
         return self.action == 'stop'
 
+    @property
+    def unsafe_chains(self) -> frozenset[int]:
+        """The indices of the chains the guard found unsafe (none with the guard off)."""
+        return frozenset(chain.index for chain, result in zip(self.plan.chains, self.chains)
+                         if result is not None and result.verdict is Verdict.UNSAFE)
+
     def to_record(self) -> dict[str, Any]:
         """The `guard` field of the reasoning record."""
         return {'mode': self.mode.value,

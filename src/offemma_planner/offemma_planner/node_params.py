@@ -34,7 +34,8 @@ NODE_ONLY_PARAMETERS: list[ParameterSpec] = [
 #: Parameters that are fixed once the node runs (subscriptions are made at start-up):
 #: declared read-only, so `ros2 param set` is refused with a reason.
 READ_ONLY_PARAMETERS = frozenset({'visual_prompt', 'odometry_topic', 'image_topic',
-                                  'history.buffer_s', 'diagnostics.period_s', 'max_in_flight'})
+                                  'history.buffer_s', 'diagnostics.period_s', 'max_in_flight',
+                                  'guard.file'})
 
 #: Parameters whose change needs a new backend (a model load); the others only rebuild
 #: the Planner around the backend it already has.

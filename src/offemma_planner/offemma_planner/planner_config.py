@@ -18,6 +18,7 @@ from offemma_msgs_py import topics
 
 from .backends import KNOWN_BACKENDS, parse_extra_body
 from .cot_sc import FUSION_RULES
+from .guard import GUARD_MODES
 
 METHODS = ('zero-shot', 'cot', 'cot-sc', 'openemma', 'lightemma')
 BACKENDS = KNOWN_BACKENDS
@@ -84,6 +85,9 @@ class PlannerConfig:
     openai_extra_body: str = ''
     record_path: str = ''
     recorded_path: str = ''
+    guard_mode: str = 'report'
+    guard_file: str = 'guard.yaml'
+    guard_labels_wait_s: float = 0.5
 
     def __post_init__(self) -> None:
         for spec in PLANNER_PARAMETERS:
@@ -199,6 +203,14 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
           "sampled chains differ on servers that apply a checkpoint's top_k=1; '' = none"),
     _spec('record.path', "JSONL file recording every reply; '' = off"),
     _spec('recorded.path', 'JSONL of replies to replay (backend: recorded)'),
+    _spec('guard.mode', f'Plan guard, the path checked against the labels: '
+          f'{_choices(GUARD_MODES)} (report: verdicts in the record and diagnostics only; '
+          'chains: unsafe chains left out before fusion; stop: an unsafe fused path becomes '
+          'a stop plan)'),
+    _spec('guard.file', 'Plan guard settings: unsafe labels, footprint, range (a path, or '
+          'relative to the config directory)'),
+    _spec('guard.labels_wait_s', 'How long a planned frame waits for the labels of its stamp '
+          '(s); without them every verdict is unseen', (0.0, 10.0)),
 ]
 
 _SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
@@ -206,7 +218,7 @@ _SPEC_BY_NAME = {spec.name: spec for spec in PLANNER_PARAMETERS}
 ROS_OWN_PARAMETERS = frozenset({'use_sim_time', 'start_type_description_service'})
 _CHOICES = {'visual_prompt': VISUAL_PROMPTS, 'method': METHODS,
             'fusion.rule': FUSION_RULES, 'backend': BACKENDS,
-            'transformers.dtype': DTYPES}
+            'transformers.dtype': DTYPES, 'guard.mode': GUARD_MODES}
 
 
 # Every field has a spec and the other way round (checked at import, so they never drift).
@@ -216,13 +228,16 @@ assert [f.name for f in fields(PlannerConfig)] == [_field_name(s.name) for s in 
 def declared_value(default: Any, value: Any) -> Any:
     """An integer given for a float parameter, as that float (a params file's `wait_s: 1`
     means 1.0, which ROS would refuse); a list of strings for a string parameter, as one
-    comma-separated string (`openai.base_url: [url, url]` is a server pool); any other value
-    unchanged."""
+    comma-separated string (`openai.base_url: [url, url]` is a server pool); a boolean for
+    a string parameter, as the word YAML 1.1 read it from (`guard.mode: off` reads as
+    false); any other value unchanged."""
     if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     if isinstance(default, str) and isinstance(value, (list, tuple)) \
             and all(isinstance(item, str) for item in value):
         return ', '.join(value)
+    if isinstance(default, str) and isinstance(value, bool):
+        return 'on' if value else 'off'
     return value
 
 
