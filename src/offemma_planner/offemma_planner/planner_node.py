@@ -10,9 +10,13 @@ A thin ROS adapter around offemma_planner.planner.Planner:
   its stamp (waiting up to history.wait_s), so subscriptions, parameter services and
   diagnostics keep running during a multi-second VLM call; frames that a newer one
   replaced while waiting are skipped and counted;
+- checks every chain and the fused path against the segment node's labels of the frame's
+  stamp (waiting up to guard.labels_wait_s for them) with the plan guard, and applies
+  guard.mode (guarded_plan.guard_plan: report, chains or stop; docs/guard.md);
 - publishes the fused nav_msgs/Path (stamped with the image stamp, in base_frame), the
-  chains as a MarkerArray, a reasoning record for every frame it handles (planned, failed
-  or skipped: trajectory null and `failure` says why), and /diagnostics once a second;
+  chains as a MarkerArray (unsafe ones red), a reasoning record for every frame it handles
+  (planned, failed or skipped: trajectory null and `failure` says why; `guard` holds the
+  verdicts), and /diagnostics once a second;
 - resets its buffers when time jumps back (/clock with use_sim_time, or input stamps;
   timeline.TimelineGuard decides);
 - rebuilds the planner when a parameter is set at run time (planner_switch.PlannerSwitch:
@@ -38,12 +42,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from offemma_msgs_py import (
     encode_reasoning,
+    image_to_numpy,
     image_to_rgb,
     odometry_to_ego_state,
     rclpy_types,
@@ -51,16 +56,20 @@ from offemma_msgs_py import (
     topics,
     trajectory_to_path,
 )
-from offemma_msgs_py.diagnostics import make_diagnostic_array
+from offemma_msgs_py.diagnostics import OK, make_diagnostic_array
+from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.parameters import parameter_descriptor
-from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
 from .backends.server_pool import pool_of
 from .chain_markers import chain_markers
 from .frame_slot import Frame, FrameHistory, FrameSlot
+from .guard import GuardMode, PlanGuard, load_guard_config
+from .guarded_plan import GuardedPlan, GuardTally, guard_plan
 from .history import OdometryBuffer
+from .labels_buffer import LabelsBuffer
 from .node_params import READ_ONLY_PARAMETERS, planner_node_parameters
 from .node_stats import NodeStats, input_status
 from .planner import Planner, PlanResult
@@ -83,6 +92,13 @@ CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 _PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
 
 
+def labels_of(msg: Image) -> Any:
+    """The label ids of a segment node's labels image; ValueError unless it is mono8."""
+    if str(msg.encoding) not in ('mono8', '8UC1'):
+        raise ValueError(f'labels image encoding {msg.encoding!r}, expected mono8')
+    return image_to_numpy(msg)
+
+
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     read_only = spec.name in READ_ONLY_PARAMETERS
     return parameter_descriptor(
@@ -102,12 +118,19 @@ class PlannerNode(Node):
         self._retired: list[Planner] = []
         self._switch = PlannerSwitch()
 
+        self._guard = PlanGuard(load_guard_config(config.guard_file),
+                                load_legend(config.legend_file))
+        self._guard_tally = GuardTally()
+
         self._odometry = OdometryBuffer(config.history_buffer_s)
         # max_in_flight workers plan side by side; as many frames may wait for them.
         self._in_flight = int(self.get_parameter('max_in_flight').value)
         self._slot = FrameSlot(self._odometry, capacity=self._in_flight)
         # One lock, the slot's, for everything the callbacks and the worker share.
         self._cond = self._slot.cond
+        self._labels = LabelsBuffer(self._cond, capacity=max(8, 2 * self._in_flight))
+        self._camera_info: CameraInfo | None = None
+        self._labels_rx: float | None = None
         self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
         self._stats = NodeStats()
         self._odom_rx: float | None = None
@@ -140,6 +163,9 @@ class PlannerNode(Node):
             image_qos = copy.copy(IMAGE_QOS)
             image_qos.depth = max(IMAGE_QOS.depth, self._in_flight)
         self.create_subscription(Image, self._image_topic, self._on_image, image_qos)
+        self.create_subscription(Image, topics.SEGMENTATION_LABELS, self._on_labels, image_qos)
+        self.create_subscription(CameraInfo, topics.CAMERA_INFO, self._on_camera_info,
+                                 CAMERA_INFO_QOS)
         if self.get_parameter('use_sim_time').value:
             self.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS)
         # Wall-clock (steady) timer: diagnostics go on while a replay pauses sim time.
@@ -196,6 +222,7 @@ class PlannerNode(Node):
     def _reset_locked(self, why: str) -> None:
         """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
+        self._labels.reset()
         self._planner.reset()  # what a method carries across frames (openemma's intent)
         if self._slot.drop():
             self._stats.skipped('time_jump')
@@ -234,6 +261,15 @@ class PlannerNode(Node):
             if not self._odometry.add(state):
                 self._stats.count('odometry_rejected')
             self._cond.notify_all()
+
+    def _on_labels(self, msg: Image) -> None:
+        with self._cond:
+            self._labels_rx = time.monotonic()
+            self._labels.put(stamp_to_sec(msg.header.stamp), msg)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        with self._cond:
+            self._camera_info = msg
 
     def _on_image(self, msg: Image) -> None:
         stamp = stamp_to_sec(msg.header.stamp)
@@ -298,7 +334,10 @@ class PlannerNode(Node):
         started = time.perf_counter()
         result = planner.plan(images=images, history=history, stamp=frame.stamp)
         latency_ms = (time.perf_counter() - started) * 1e3
+        guarded = self._guard_plan(frame, result, cfg)
+        result = guarded.plan
         record = result.to_record(cfg.base_frame)
+        record['guard'] = guarded.to_record()
         record['history'] = {'times': list(history.times), 'speeds': list(history.speeds),
                              'curvatures': list(history.curvatures),
                              'complete': history.complete}
@@ -319,6 +358,7 @@ class PlannerNode(Node):
                 if result.ok:
                     self._timeline.published(frame.stamp)
                 self._stats.planned(result, latency_ms)
+                self._guard_tally.add(guarded)
         if stale:
             record['trajectory'] = None
             record['failure'] = 'stale: a plan for a newer frame was already published'
@@ -326,8 +366,45 @@ class PlannerNode(Node):
             if not result.ok:
                 self.get_logger().warning(f'frame {result.stamp:.3f}: {result.failure}',
                                           throttle_duration_sec=2.0)
-            self._publish_plan(result, frame, cfg.base_frame, cfg.horizon_dt_s)
+            if guarded.stopped:
+                why = guarded.fused.reason if guarded.fused else 'every chain was unsafe'
+                self.get_logger().error(f'frame {result.stamp:.3f}: stop plan published '
+                                        f'(plan guard): {why}', throttle_duration_sec=2.0)
+            self._publish_plan(result, frame, cfg.base_frame, cfg.horizon_dt_s,
+                               unsafe=guarded.unsafe_chains)
         self._publish_record(record)
+
+    def _guard_plan(self, frame: Frame, result: PlanResult, cfg: PlannerConfig) -> GuardedPlan:
+        """guard.mode applied to the plan, with the labels of the frame's stamp (waiting up to
+        guard.labels_wait_s for them while a labels publisher exists; without them every
+        verdict is unseen)."""
+        if cfg.guard_mode == GuardMode.OFF.value:
+            return guard_plan(result, self._guard, GuardMode.OFF, labels=None, camera=None,
+                              config=cfg)
+        # Wait only while something publishes labels: with no segment node there is
+        # nothing to wait for, and every frame would be held for nothing.
+        wait_s = cfg.guard_labels_wait_s if self.count_publishers(
+            topics.SEGMENTATION_LABELS) else 0.0
+        with self._cond:
+            msg = self._labels.wait_for(frame.stamp, wait_s, lambda: self._slot.stopping)
+            info = self._camera_info
+        labels, error, camera = None, None, None
+        if msg is not None:
+            try:
+                labels = labels_of(msg)
+            except ValueError as exc:
+                error = str(exc)
+        if labels is not None:
+            camera = self._guard.camera_for(labels)
+            if info is not None and (int(info.width), int(info.height)) == \
+                    (camera.width, camera.height):
+                camera = camera.with_intrinsics(list(info.k), camera.width, camera.height)
+        guarded = guard_plan(result, self._guard, cfg.guard_mode, labels=labels, camera=camera,
+                             config=cfg, labels_error=error)
+        if guarded.labels_error:
+            self.get_logger().warning(f'frame {frame.stamp:.3f}: plan guard: '
+                                      f'{guarded.labels_error}', throttle_duration_sec=5.0)
+        return guarded
 
     def _empty_record(self, stamp: float, planner: Planner | None,
                       failure: str) -> dict[str, Any]:
@@ -359,7 +436,7 @@ class PlannerNode(Node):
             self._reasoning_pub.publish(String(data=encode_reasoning(record)))
 
     def _publish_plan(self, result: PlanResult, frame: Frame, base_frame: str,
-                      dt: float) -> None:
+                      dt: float, unsafe: frozenset[int]) -> None:
         header_stamp = frame.msg.header.stamp
         if result.trajectory is not None:
             path = trajectory_to_path(self._types, result.trajectory, frame.stamp, base_frame,
@@ -368,7 +445,7 @@ class PlannerNode(Node):
             self._path_pub.publish(path)
         header = self._types.Header(stamp=header_stamp, frame_id=base_frame)
         with contextlib.suppress(Exception):
-            self._chains_pub.publish(chain_markers(self._types, result, header))
+            self._chains_pub.publish(chain_markers(self._types, result, header, unsafe))
 
     def _input_status(self, label: str, topic: str, received: float | None,
                       source: Source, ages: tuple[float, float]) -> dict[str, Any]:
@@ -390,10 +467,22 @@ class PlannerNode(Node):
                                       Source.ODOMETRY, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
                                        Source.IMAGE, ages)
+            guard_level, guard_message, guard_values = self._guard_tally.status()
+            labels_age = (time.monotonic() - self._labels_rx) if self._labels_rx else None
         planner_status = stats.planner_status(f'{self.get_name()}: planner', planner, busy)
         planner_status['values'].update({'max_in_flight': self._in_flight,
                                          'frames_in_flight': planning_now})
-        statuses = [planner_status, odom, image]
+        mode = planner.config.guard_mode
+        guard_status = {'name': f'{self.get_name()}: plan guard',
+                        'level': OK if mode == GuardMode.OFF.value else guard_level,
+                        'message': 'off' if mode == GuardMode.OFF.value else guard_message,
+                        'hardware_id': 'guard',
+                        'values': {'mode': mode, **guard_values,
+                                   'labels_topic': self.resolve_topic_name(
+                                       topics.SEGMENTATION_LABELS),
+                                   'labels_age_s': '' if labels_age is None
+                                   else f'{labels_age:.1f}'}}
+        statuses = [planner_status, odom, image, guard_status]
         pool = pool_of(planner.backend)
         if pool is not None:  # an openai backend: its servers' counters
             servers = pool.diagnostic_status(f'{self.get_name()}: model servers')
