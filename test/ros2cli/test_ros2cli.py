@@ -8,6 +8,8 @@ launch and Ctrl-C. See conftest.py for where `ros2` comes from.
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
 import time
 from collections.abc import Callable, Iterator
@@ -225,14 +227,26 @@ def test_ctrl_c_ends_the_launch_with_0_and_leaves_no_process(launched):
 
 
 def test_a_node_that_dies_ends_the_launch_non_zero_and_says_which(ros2: Ros2):
-    launch = ros2.start(*LAUNCH, 'backend:=telepathy')   # planner_node cannot start
+    launch = ros2.start(*LAUNCH, 'backend:=kinematic')
     try:
-        code = launch.wait(timeout=120)
+        launch.wait_for_line(SEGMENT_READY)
+        launch.wait_for_line(READY_MESSAGE)
+        os.kill(node_pids(launch)['planner_node'], signal.SIGKILL)
+        code = launch.wait(timeout=60)
         assert code != 0, launch.output()
-        launch.wait_for_line('planner_node exited with status 1: stopping the graph', 5)
-        segment = node_pids(launch).get('segment_node')
-        assert segment is not None, launch.output()   # it was started, and then stopped
+        launch.wait_for_line('planner_node was killed by signal 9: stopping the graph', 5)
+        launch.wait_for_line('process has finished cleanly', 5)   # segment_node, stopped
         assert launch.left_behind() == [], launch.output()
+    finally:
+        launch.kill()
+
+
+def test_a_parameter_no_node_can_take_ends_the_launch_before_any_node_starts(ros2: Ros2):
+    launch = ros2.start(*LAUNCH, 'backend:=telepathy')
+    try:
+        assert launch.wait(timeout=60) != 0, launch.output()
+        launch.wait_for_line("backend = 'telepathy' is not one of", 5)
+        assert node_pids(launch) == {}, launch.output()
     finally:
         launch.kill()
 
