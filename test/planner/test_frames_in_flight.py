@@ -105,3 +105,17 @@ def test_base_url_takes_a_list() -> None:
                                                       'openai.base_url': urls}))
     pool = pool_of(backend)
     assert pool is not None and pool.urls == tuple(f'{url}/chat/completions' for url in urls)
+
+
+def test_with_frames_in_flight_a_frame_waits_for_odometry_past_its_stamp() -> None:
+    """Odometry up to 0.05 s before the stamp covers it (tolerance) for the vehicle's slot;
+    with frames in flight the slot waits (up to wait_s) for the sample after the stamp."""
+    for capacity, waits in ((1, False), (4, True)):
+        odometry = OdometryBuffer(30.0)
+        odometry.extend(state(0.1 * i) for i in range(20))  # up to 1.9 s
+        slot = FrameSlot(odometry, capacity=capacity)
+        with slot.cond:
+            slot.put(frame(1.95))
+            started = time.monotonic()
+            assert slot.take(lambda: 0.3) is not None
+        assert (time.monotonic() - started >= 0.25) is waits, capacity

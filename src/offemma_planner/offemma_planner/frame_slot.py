@@ -2,7 +2,8 @@
 
 By default one slot: a newer frame supersedes the one waiting (the node plans the newest
 frame). With max_in_flight K > 1 (an evaluation keeping a model server busy) up to K frames
-wait, oldest first, for the K workers; only a frame beyond K supersedes the oldest. A worker
+wait, oldest first, for the K workers; only a frame beyond K supersedes the oldest, and a
+frame waits for odometry past its stamp, not merely near it. A worker
 takes a frame once odometry covers its stamp, or once the frame has waited history.wait_s,
 so that a frame is planned on the history it needs or skipped for want of it, never held
 forever. The slot's condition is the node's one lock: callers hold it.
@@ -81,8 +82,13 @@ class FrameSlot:
                 return None
             frame = self._waiting[0]
             deadline = frame.received + wait_s()
+            # With frames in flight the odometry after a frame is sent before the next frames,
+            # so wait for the sample past the stamp (interpolation, not the last state held):
+            # the history is then the one a frame planned alone gets, however late DDS
+            # delivers odometry behind a burst of images.
+            tolerance = None if self.capacity == 1 else 0.0
             while (not self.stopping and self.pending is frame
-                   and not self.odometry.covers(frame.stamp)):
+                   and not self._covered(frame.stamp, tolerance)):
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     break
@@ -94,6 +100,11 @@ class FrameSlot:
                 self.cond.notify_all()  # the next frame, for another worker
                 return frame
             # superseded, dropped or taken by another worker while it waited: the next one
+
+    def _covered(self, stamp: float, tolerance_s: float | None) -> bool:
+        if tolerance_s is None:
+            return self.odometry.covers(stamp)
+        return self.odometry.covers(stamp, tolerance_s)
 
     def history(self, stamp: float, cfg: PlannerConfig) -> FrameHistory:
         """The ego history at a taken frame's stamp from the buffered odometry (only the
