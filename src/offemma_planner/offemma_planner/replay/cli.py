@@ -140,6 +140,10 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         shard=parse_shard(args.shard, os.environ) if args.shard else None)
 
 
+#: planner_node's history.wait_s with frames in flight (its largest value).
+IN_FLIGHT_HISTORY_WAIT_S = 10.0
+
+
 def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
     """The planner setting --in-flight K needs (a graph the replay starts plans K at once)."""
     if args.in_flight == 1:
@@ -151,7 +155,12 @@ def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple
               'the running graph plans as many frames at once as its own max_in_flight says',
               file=sys.stderr)
         return ()
-    return (f'planner_node:max_in_flight={args.in_flight}',)
+    own = [f'planner_node:max_in_flight={args.in_flight}']
+    if not any(item.startswith('planner_node:history.wait_s=') for item in args.sets):
+        # frames sent ahead travel beside their odometry: let each wait for it (the replay
+        # has sent it before the frame), rather than skip a frame whose odometry is late
+        own.append(f'planner_node:history.wait_s={IN_FLIGHT_HISTORY_WAIT_S}')
+    return tuple(own)
 
 
 def _merge(args: argparse.Namespace, settings: ReplaySettings) -> int:
