@@ -103,12 +103,14 @@ def test_a_killed_replay_leaves_nothing_running_and_resume_finishes_it(
         raw_bag_with_bad_frames: Path, tmp_path: Path) -> None:
     out = tmp_path / 'out'
     cmd = _replay_cmd([raw_bag_with_bad_frames], out)
-    replay = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = tmp_path / 'killed-replay.log'
+    with open(log, 'wb') as stream:
+        replay = subprocess.Popen(cmd, stdout=stream, stderr=subprocess.STDOUT)
     started: list[int] = []
     try:
         assert _wait(lambda: (out / 'frames.jsonl').exists() and
                      (out / 'frames.jsonl').read_bytes().count(b'\n') >= 2, 120), \
-            'the replay never got going'
+            log.read_text()[-3000:]
         started = _children(replay.pid) + _node_pids(out / 'graph.log')
         assert len(started) >= 3, started   # the graph and its two nodes
         replay.kill()
@@ -143,7 +145,7 @@ def test_undecodable_and_empty_jpegs_are_bad_images_and_the_rest_is_scored(
     bag = break_frames(good, tmp_path / 'bad', {0: garbage_jpeg, 3: empty_jpeg})
     out = tmp_path / 'out'
     started = time.monotonic()
-    result = _run(_replay_cmd([bag], out))
+    result = _run(_replay_cmd([bag], out, '--vp', 'off'))   # the planner reads the frames
     assert result.returncode == 0, result.stderr[-3000:]
     report = json.loads((out / 'report.json').read_text())
     assert report['failure_kinds'] == {'bad_image': 2}, report['failure_reasons']
@@ -151,3 +153,25 @@ def test_undecodable_and_empty_jpegs_are_bad_images_and_the_rest_is_scored(
     reasons = ' '.join(report['failure_reasons'])
     assert 'does not decode' in reasons and 'no data' in reasons
     assert time.monotonic() - started < 90   # no frame waited for its timeout
+
+
+def test_a_replay_refuses_to_start_beside_a_graph_already_running(tmp_path: Path) -> None:
+    from offemma_planner.replay.runner import GraphProcess
+
+    repo = Path(__file__).resolve().parents[2]
+    stray = GraphProcess(['--params', str(repo / 'config' / 'offemma.params.yaml'),
+                          '--use-sim-time', '--backend', 'kinematic', '--no-segment',
+                          '--set', 'planner_node:visual_prompt=raw'], tmp_path / 'stray.log')
+    stray.start()
+    try:
+        stray.wait_ready(120)
+        bag = make_bag(tmp_path / 'bag', BagSpec(fmt='mcap', frames=2, **SMALL)).path
+        out = tmp_path / 'out'
+        result = _run(_replay_cmd([bag], out))
+        assert result.returncode == 2, result.stderr[-3000:]
+        line, = [ln for ln in result.stderr.splitlines() if 'error' in ln]
+        assert 'an OFF-EMMA graph already runs' in line
+        assert stray.proc is not None and f'pid {stray.proc.pid} (offemma-graph)' in line
+        assert 'planner_node' in line and not out.exists()
+    finally:
+        stray.stop()

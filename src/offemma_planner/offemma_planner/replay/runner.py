@@ -104,11 +104,17 @@ def _key(stamp_sec: float) -> int:
 
 
 class GraphProcess:
-    """offemma-graph as a child process, its output copied to a log file."""
+    """offemma-graph as a child process, its output copied to a log file.
+
+    The graph is told this process's pid (--parent-pid): it stops its nodes and exits when
+    this process dies, even by SIGKILL or the OOM killer, instead of answering the next
+    replay in the domain. Start it from a thread that outlives it (the main thread).
+    """
 
     def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None
                  ) -> None:
-        self.args = [sys.executable, '-m', 'offemma_planner.graph', *args]
+        self.args = [sys.executable, '-m', 'offemma_planner.graph', *args,
+                     '--parent-pid', str(os.getpid())]
         self.log_path = Path(log_path)
         self.env = env
         self.ready = threading.Event()
@@ -168,6 +174,59 @@ class GraphProcess:
             self._log.close()
             self._log = None
         return proc.returncode
+
+
+_GRAPH_MODULES = {'offemma_planner.graph': 'offemma-graph',
+                  'offemma_planner.planner_node': 'planner_node',
+                  'offemma_segment.segment_node': 'segment_node'}
+_GRAPH_SCRIPTS = {'offemma-graph': 'offemma-graph', 'planner_node': 'planner_node',
+                  'segment_node': 'segment_node'}
+
+
+def _graph_program(argv: Sequence[str]) -> str | None:
+    """Which OFF-EMMA program a command line runs (python -m MODULE or a console script)."""
+    for i, arg in enumerate(argv[:3]):
+        if arg == '-m' and i + 1 < len(argv) and argv[i + 1] in _GRAPH_MODULES:
+            return _GRAPH_MODULES[argv[i + 1]]
+        if Path(arg).name in _GRAPH_SCRIPTS:
+            return _GRAPH_SCRIPTS[Path(arg).name]
+    return None
+
+
+def _namespace_of(argv: Sequence[str]) -> str:
+    """The namespace a graph (--namespace NS) or node (-r __ns:=/NS) command line runs in."""
+    for i, arg in enumerate(argv):
+        if arg == '--namespace' and i + 1 < len(argv):
+            return '/' + argv[i + 1].strip('/')
+        if arg.startswith('__ns:='):
+            return '/' + arg[len('__ns:='):].strip('/')
+    return '/'
+
+
+def graphs_running(namespace: str, environ: dict[str, str] | None = None) -> list[str]:
+    """The OFF-EMMA graph processes (offemma-graph, its nodes) already running on this host
+    in this ROS domain and namespace, as 'pid N (program)': they would answer a replay's
+    frames too. Read from /proc (Linux; processes of other users are not seen)."""
+    env = os.environ if environ is None else environ
+    domain = env.get('ROS_DOMAIN_ID', '').strip() or '0'
+    wanted = '/' + namespace.strip('/')
+    found: list[str] = []
+    for proc in sorted(Path('/proc').glob('[0-9]*'), key=lambda p: int(p.name)):
+        if int(proc.name) == os.getpid():
+            continue
+        try:
+            argv = [a.decode('utf-8', 'replace')
+                    for a in (proc / 'cmdline').read_bytes().split(b'\0') if a]
+            program = _graph_program(argv)
+            if program is None or _namespace_of(argv) != wanted:
+                continue
+            their = dict(item.decode('utf-8', 'replace').partition('=')[::2]
+                         for item in (proc / 'environ').read_bytes().split(b'\0') if item)
+        except OSError:   # gone meanwhile, or not ours to read
+            continue
+        if (their.get('ROS_DOMAIN_ID', '').strip() or '0') == domain:
+            found.append(f'pid {proc.name} ({program})')
+    return found
 
 
 # -- rosbags messages -> rclpy messages -------------------------------------------------------
@@ -480,6 +539,12 @@ class ReplayNode:
                                   + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
             time.sleep(0.1)
         time.sleep(0.5)  # the other side of each pair, and the graph's own inner pairs
+
+    def answering_nodes(self) -> list[str]:
+        """The nodes publishing reasoning records to this replay (one graph: one)."""
+        topic = self.resolved(topic_names.PLANNER_REASONING)
+        return sorted(f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                      for info in self.node.get_publishers_info_by_topic(topic))
 
     def take(self, stamp: float, deadline: float) -> tuple[dict[str, Any] | None, Any | None]:
         """The reasoning record (and Path) of a frame, waiting until the wall deadline.

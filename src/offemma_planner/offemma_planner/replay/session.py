@@ -9,6 +9,7 @@ each.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections import Counter
@@ -31,6 +32,7 @@ from .runner import (
     GraphProcess,
     ReplayError,
     ReplayNode,
+    graphs_running,
     run_frames,
     use_graph_transport,
 )
@@ -157,10 +159,24 @@ def row_of(name: str, records: list[dict[str, Any]], summary: dict[str, Any],
 
 # -- the steps ----------------------------------------------------------------------------
 
+def refuse_other_graphs(namespace: str) -> None:
+    """A graph already running in this domain and namespace would answer this replay's
+    frames too (a killed replay's, say): refuse, naming its processes."""
+    running = graphs_running(namespace)
+    if running:
+        raise UsageError(
+            f'an OFF-EMMA graph already runs in ROS_DOMAIN_ID '
+            f'{os.environ.get("ROS_DOMAIN_ID", "").strip() or 0}, namespace '
+            f'/{namespace.strip("/")}: {", ".join(running)}; it would answer this replay too. '
+            'Stop it, or replay into it with --external-graph')
+
+
 def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex
             ) -> Prepared:
     """Check the output directory, resolve the planner's parameters, pick the frames (and
     those whose camera image gets the plan drawn in); writes run.json."""
+    if not settings.external_graph:
+        refuse_other_graphs(settings.namespace)
     identity = check_out(settings, out, run_spec, index)
     planner = run_spec.planner_params(settings.namespace)
     selected = select_frames(index.frames, settings.stride, settings.max_frames)
@@ -246,6 +262,11 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             if graph is not None:
                 node.abort_check = graph.death
             node.wait_for_graph(settings.startup_timeout_s)
+            answering = node.answering_nodes()
+            if graph is not None and len(answering) > 1:
+                raise ReplayError(f'another graph answers in this ROS domain besides the one '
+                                  f'this replay started: reasoning records from '
+                                  f'{", ".join(answering)}; stop it or use --external-graph')
             progress = tqdm(total=len(job.selected), initial=len(job.selected) - len(todo),
                             unit='frame', desc=job.run.name, disable=not settings.progress,
                             file=sys.stderr, dynamic_ncols=True)
