@@ -6,6 +6,7 @@
                    [--out DIR] [--resume] [--external-graph] [--namespace NS] [--timeout S]
                    [--matrix FILE] [--in-flight K] [--shard I/N|auto|auto/N]
     offemma-replay --merge OUT SHARD_DIR...
+    offemma-replay --suite SUITE/manifest.yaml [the same options]
 
 Exit status: 0 done, 1 the replay failed (graph did not start), 2 bad input (bag, options;
 nothing written), 130 interrupted (the frames done so far are kept and reported).
@@ -42,6 +43,7 @@ from .settings import (
     vp_to_visual_prompt,
 )
 from .shards import parse_shard
+from .suite import load_suite, run_suite
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -91,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'JOB_COMPLETION_INDEX (an indexed Kubernetes Job)')
     p.add_argument('--merge', nargs='+', type=Path, metavar=('OUT', 'SHARD_DIR'),
                    help="write one report to OUT from the shards' output directories")
+    p.add_argument('--suite', type=Path, metavar='MANIFEST',
+                   help='replay every case of an offemma-scenario suite instead of BAG... '
+                        'and score obstacle avoidance (Table 2; docs/scenarios.md)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
     return p
 
@@ -195,10 +200,10 @@ def _interrupt_on_sigterm(signum: int, frame: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.merge and args.bags:
-        parser.error('--merge OUT SHARD_DIR... takes no BAG')
-    if not args.bags and not args.merge:
-        parser.error('give BAG... or --merge')
+    if args.merge and (args.bags or args.suite is not None):
+        parser.error('--merge OUT SHARD_DIR... takes no BAG or --suite')
+    if not args.bags and not args.merge and args.suite is None:
+        parser.error('give BAG..., --suite or --merge')
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
     os.environ.setdefault('HF_HUB_OFFLINE', '1')
@@ -219,15 +224,22 @@ def main(argv: list[str] | None = None) -> int:
             print('offemma-replay: warning: with --external-graph the running graph keeps its '
                   'own parameters; the report takes method, backend and model from its '
                   'reasoning records', file=sys.stderr)
-        index = index_bags(settings.bags, settings.topics)
-        if not index.frames:
-            raise UsageError('no frames')
+        if args.suite is not None and args.bags:
+            raise UsageError('give BAG... or --suite, not both')
+        suite = load_suite(args.suite, settings) if args.suite is not None else None
+        if suite is None:
+            index = index_bags(settings.bags, settings.topics)
+            if not index.frames:
+                raise UsageError('no frames')
     except (BagError, UsageError, FileNotFoundError, ValueError) as exc:
         print(f'offemma-replay: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     try:
+        if suite is not None:
+            return run_suite(settings, rows or [replace(base, name=settings.out.name)], suite,
+                             matrix=rows is not None)
         if rows is not None:
             return run_matrix(settings, rows, index)
         status, row, report = replay_one(settings, replace(base, name=settings.out.name),

@@ -98,10 +98,11 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
     return status, row, report
 
 
-def run_suite(settings: ReplaySettings, specs: list[RunSpec], manifest_path: Path,
-              matrix: bool) -> int:
-    """The suite once (specs has one run) or once per matrix row; prints Table 2."""
-    manifest, indexes = load_suite(manifest_path, settings)
+def run_suite(settings: ReplaySettings, specs: list[RunSpec],
+              suite: tuple[Manifest, dict[str, BagIndex]], *, matrix: bool) -> int:
+    """The suite (load_suite) once, or once per matrix row; prints Table 2."""
+    manifest, indexes = suite
+    manifest_path = manifest.root / 'manifest.yaml'
     results: list[tuple[str, list[dict[str, Any]]]] = []
     reports: dict[str, Any] = {}
     status = EXIT_OK
