@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -401,3 +402,67 @@ def test_graph_does_not_start_for_a_parent_that_is_gone() -> None:
                             timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     assert 'is gone; not starting' in result.stderr
+
+
+# -- items 5, 9, 11: the replay's command line, refused before any graph starts ---------
+
+@pytest.fixture
+def replay_main() -> Iterator[Callable[..., tuple[int, str]]]:
+    """offemma-replay's main in this process (it installs a SIGTERM handler: restored)."""
+    import contextlib
+    import io
+    import signal
+
+    from offemma_planner.replay.cli import main
+
+    previous = signal.getsignal(signal.SIGTERM)
+
+    def run(*argv: str) -> tuple[int, str]:
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err):
+            status = main([*argv, '--backend', 'kinematic', '--no-progress'])
+        return status, err.getvalue()
+
+    try:
+        yield run
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@pytest.fixture(scope='module')
+def tiny_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _odometry_bag(tmp_path_factory.mktemp('tiny') / 'bag',
+                         [(i / 10, i / 5) for i in range(60)], [1.0, 2.0])
+
+
+def test_an_unusable_out_is_one_line_and_exit_2(tiny_bag: Path, tmp_path: Path,
+                                               replay_main: Callable[..., tuple[int, str]]
+                                               ) -> None:
+    a_file = tmp_path / 'a_file'
+    a_file.write_text('x')
+    for out, expected in ((a_file, 'exists and is not a directory'),
+                          (a_file / 'below', 'is not a directory')):
+        status, err = replay_main(str(tiny_bag), '--out', str(out))
+        assert status == 2, err
+        assert expected in err and 'Traceback' not in err and err.count('\n') == 1, err
+
+
+def test_a_corrupt_run_json_on_resume_is_one_line_and_exit_2(
+        tiny_bag: Path, tmp_path: Path, replay_main: Callable[..., tuple[int, str]]) -> None:
+    out = tmp_path / 'out'
+    out.mkdir()
+    (out / 'frames.jsonl').write_text('')
+    (out / 'run.json').write_bytes(b'{"identity": {"bags": [\xff')
+    status, err = replay_main(str(tiny_bag), '--out', str(out), '--resume')
+    assert status == 2, err
+    assert 'run.json: not a run file' in err and 'Traceback' not in err, err
+
+
+def test_a_kinematic_row_never_names_the_configured_model() -> None:
+    from offemma_planner.replay.session import Prepared
+
+    job = Prepared(run=None, out=Path('.'), planner={'backend': 'kinematic',  # type: ignore[arg-type]
+                                                     'model': 'Qwen/Qwen2.5-VL-7B-Instruct'},
+                   identity={}, selected=[], previous=[], keep_rgb=set(),
+                   camera=None)  # type: ignore[arg-type]
+    assert job.run_info['model'] == KinematicBackend.model

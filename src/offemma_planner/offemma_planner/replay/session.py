@@ -8,11 +8,15 @@ each.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
 import sys
+import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -22,6 +26,7 @@ from tqdm import tqdm
 
 from offemma_msgs_py.config import config_path
 
+from ..backends.kinematic import KinematicBackend
 from ..camera import CameraModel
 from . import report as rep
 from .bags import BagIndex, FrameRef, camera_info_field, select_frames
@@ -73,7 +78,10 @@ class Prepared:
     @property
     def run_info(self) -> dict[str, Any]:
         """What the records say when the graph's own reasoning record does not."""
-        return {key: self.planner.get(key) for key in ('backend', 'model', 'method', 'samples')}
+        info = {key: self.planner.get(key) for key in ('backend', 'model', 'method', 'samples')}
+        if info['backend'] == KinematicBackend.name:   # it runs no model, whatever `model` says
+            info['model'] = KinematicBackend.model
+        return info
 
 
 @dataclass
@@ -99,16 +107,33 @@ def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
                                 'frames_in_bags': len(index.frames)}
     if settings.shard is not None:
         identity['shard'] = settings.shard.to_json()
+    check_writable(out)
     frames_file = out / rep.FRAMES_FILE
     if frames_file.exists() and not settings.resume:
         raise UsageError(f'{out} already holds a replay ({rep.FRAMES_FILE}); use --resume to '
                          'continue it or another --out')
     if settings.resume and (out / RUN_FILE).exists():
-        previous = json.loads((out / RUN_FILE).read_text(encoding='utf-8'))
-        if previous.get('identity') != identity:
+        try:
+            previous = json.loads((out / RUN_FILE).read_text(encoding='utf-8'))
+        except (OSError, ValueError) as exc:
+            raise UsageError(f'{out / RUN_FILE}: not a run file this replay can check --resume '
+                             f'against ({exc}); remove it to resume anyway') from None
+        if not isinstance(previous, dict) or previous.get('identity') != identity:
             raise UsageError(f'{out}: --resume with other bags or settings than the run it '
                              f'holds ({out / RUN_FILE})')
     return identity
+
+
+def check_writable(out: Path) -> None:
+    """--out must be a directory this process can write in (or one it can create): refused
+    in one line before anything starts, not a traceback after the graph did."""
+    if out.exists() and not out.is_dir():
+        raise UsageError(f'--out {out}: exists and is not a directory')
+    existing = next((p for p in (out, *out.parents) if p.exists()), None)
+    if existing is None or not existing.is_dir():
+        raise UsageError(f'--out {out}: {existing} is not a directory')
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f'--out {out}: {existing} is not writable')
 
 
 def frame_record(outcome: FrameOutcome, index: BagIndex, run_info: dict[str, Any],
@@ -128,6 +153,7 @@ def frame_record(outcome: FrameOutcome, index: BagIndex, run_info: dict[str, Any
     return {
         'index': outcome.ref.index, 'stamp': outcome.stamp,
         't_rel': outcome.stamp - t_first, 'status': score['status'],
+        'no_gt_reason': score['no_gt_reason'],
         'failure': score['failure'], 'parse_failure': is_parse_failure(score['failure']),
         'l2': score['l2'], 'l2_mean': score['l2_mean'], 'l2_avg': score['l2_avg'],
         'l2_mean_avg': score['l2_mean_avg'],
@@ -183,7 +209,13 @@ def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIn
     if settings.shard is not None:
         selected = settings.shard.block(selected)
     out.mkdir(parents=True, exist_ok=True)
-    previous = rep.read_frames(out / rep.FRAMES_FILE, repair=True) if settings.resume else []
+    skipped: list[int] = []
+    previous = rep.read_frames(out / rep.FRAMES_FILE, repair=True, skipped=skipped) \
+        if settings.resume else []
+    if skipped:
+        print(f'offemma-replay: warning: {out / rep.FRAMES_FILE}: line(s) '
+              f'{", ".join(map(str, skipped))} are no frame record and are skipped; their '
+              'frames are replayed again', file=sys.stderr)
     rep.write_json(out / RUN_FILE, {'identity': identity, 'name': run_spec.name,
                                     'started': time.strftime('%Y-%m-%dT%H:%M:%SZ',
                                                              time.gmtime())})
@@ -287,24 +319,57 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
         result.error = str(exc)
         result.status = EXIT_FAILED
         print(f'offemma-replay: error: {exc}', file=sys.stderr)
+    except OSError as exc:   # the output filled the disk, or went away
+        result.error = f'cannot write in {job.out}: {exc.strerror or exc}'
+        result.status = EXIT_FAILED
+        print(f'offemma-replay: error: {result.error}; the frames done are kept in '
+              f'{rep.FRAMES_FILE}', file=sys.stderr)
     finally:
-        if progress is not None:
-            progress.close()
-        if node is not None:
-            node.close()
-        if graph is not None:
-            graph.stop()
-        result.recording = recorder.close() if recorder is not None else None
+        with signals_deferred(result):
+            if progress is not None:
+                progress.close()
+            if node is not None:
+                node.close()
+            if graph is not None:
+                graph.stop()
+            try:
+                result.recording = recorder.close() if recorder is not None else None
+            except OSError as exc:
+                print(f'offemma-replay: error: replay.mcap not finished: '
+                      f'{exc.strerror or exc}', file=sys.stderr)
     return result
+
+
+@contextlib.contextmanager
+def signals_deferred(result: RunResult) -> Iterator[None]:
+    """While the replay stops the graph and writes its report, a further SIGINT or SIGTERM
+    (a second Ctrl-C, a CI timeout) is noted, not obeyed: the run ends as interrupted, with
+    its report. SIGKILL cannot be deferred; --resume then writes the report."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def note(signum: int, frame: object) -> None:
+        result.interrupted = True
+        result.status = EXIT_INTERRUPTED
+
+    previous = {sig: signal.signal(sig, note) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, result: RunResult,
                  wall_s: float) -> tuple[rep.TableRow, dict[str, Any]]:
-    """Score every frame in frames.jsonl (this run's and a resumed one's) into report.json,
-    report.md, frames.csv and the plots; returns the table row and the report."""
+    """Score the selected frames in frames.jsonl (this run's and a resumed one's) into
+    report.json, report.md, frames.csv and the plots; returns the table row and the report.
+    Output that cannot be written (a full disk) is one error line, the run failed."""
     out, run_spec = job.out, job.run
-    records = sorted({int(r['index']): r for r in
-                      rep.read_frames(out / rep.FRAMES_FILE)}.values(), key=lambda r: r['index'])
+    chosen = {f.index for f in job.selected}
+    records = sorted({int(r['index']): r for r in rep.read_frames(out / rep.FRAMES_FILE)
+                      if int(r['index']) in chosen}.values(), key=lambda r: r['index'])
     summary = aggregate(records, settings.scoring)
     row = row_of(run_spec.name, records, summary, job.planner)
     new = result.new_records
@@ -337,15 +402,22 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
         'versions': rep.versions(),
         'recording': str(result.recording) if result.recording else None,
     }
-    rep.write_json(out / rep.REPORT_JSON, report)
-    rep.write_atomic(out / rep.REPORT_MD, rep.render_markdown(
-        [row], settings.scoring.horizons, f'offemma-replay: {run_spec.name}',
-        notes=[f'Bags: {", ".join(str(p) for p in settings.bags)}',
-               f'Mode: {settings.runner.mode.value}; frames: {summary["frames_total"]} of '
-               f'{len(index.frames)} in the bags (stride {settings.stride}).']))
-    rep.write_atomic(out / rep.FRAMES_CSV, rep.frames_csv(records, settings.scoring.horizons))
-    plot_birdseye(records, out / 'birdseye.png', settings.birdseye_frames)
-    plot_l2_over_time(records, out / 'l2_over_time.png', settings.scoring.horizons)
+    try:
+        rep.write_json(out / rep.REPORT_JSON, report)
+        rep.write_atomic(out / rep.REPORT_MD, rep.render_markdown(
+            [row], settings.scoring.horizons, f'offemma-replay: {run_spec.name}',
+            notes=[f'Bags: {", ".join(str(p) for p in settings.bags)}',
+                   f'Mode: {settings.runner.mode.value}; frames: {summary["frames_total"]} of '
+                   f'{len(index.frames)} in the bags (stride {settings.stride}).']))
+        rep.write_atomic(out / rep.FRAMES_CSV,
+                         rep.frames_csv(records, settings.scoring.horizons))
+        plot_birdseye(records, out / 'birdseye.png', settings.birdseye_frames)
+        plot_l2_over_time(records, out / 'l2_over_time.png', settings.scoring.horizons)
+    except OSError as exc:
+        result.status = EXIT_FAILED
+        print(f'offemma-replay: error: cannot write the report in {out}: '
+              f'{exc.strerror or exc}; --resume writes it from {rep.FRAMES_FILE}',
+              file=sys.stderr)
     return row, report
 
 
@@ -355,5 +427,6 @@ def replay_one(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: Ba
     job = prepare(settings, run_spec, out, index)
     started = time.monotonic()
     result = run(settings, job, index)
-    row, report = write_report(settings, job, index, result, time.monotonic() - started)
+    with signals_deferred(result):
+        row, report = write_report(settings, job, index, result, time.monotonic() - started)
     return result.status, row, report
