@@ -24,6 +24,8 @@ segment_node:
     overlay.min_region: 0.02        # smallest named region, fraction of the image
     diagnostics_period_s: 1.0
     warn_throttle_s: 5.0            # at most one bad-frame warning per this many seconds
+    oracle_labels_topic: ''         # ground-truth labels replacing stage 1 where given ('' = off)
+    oracle_wait_s: 1.0              # how long a frame waits for its oracle labels
 
 planner_node:
   ros__parameters:

@@ -13,6 +13,11 @@ planner answers that frame at once as `bad_image` instead of never.
 
 A parameter this node does not have (a typo in a params file or `-p`) is refused at start,
 as offemma-graph refuses the planner's.
+
+With `oracle_labels_topic` set, ground-truth labels of each frame's stamp (a scenario bag's
+obstacles, published by offemma-replay --oracle-labels) replace stage 1's classes where they
+name one; a frame whose oracle labels do not come within `oracle_wait_s` is segmented on
+its own and counted.
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from offemma_msgs_py.image import (
     ImageConversionError,
     bad_frame_image,
     compressed_to_rgb,
+    image_to_numpy,
     image_to_rgb,
     numpy_to_image,
 )
@@ -47,6 +53,8 @@ from .stage1 import Stage1Error
 
 NODE_NAME = 'segment_node'
 DIAGNOSTIC_NAME = 'segment_node: VP-Block'
+#: Oracle labels kept by stamp (the replay sends each just before its frame).
+ORACLE_KEEP = 16
 
 
 def _descriptor(name: str, param: Param) -> ParameterDescriptor:
@@ -85,6 +93,10 @@ class SegmentNode(Node):
         self.last_error = ''
         self._last_bad_time = float('-inf')
         self._last_warn_time = float('-inf')
+        self._oracle: dict[tuple[int, int], Any] = {}
+        self.oracle_used = 0
+        self.oracle_missing = 0
+        self.oracle_wait_s = float(params['oracle_wait_s'])
 
         self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, IMAGE_QOS)
         self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, IMAGE_QOS)
@@ -99,6 +111,9 @@ class SegmentNode(Node):
         else:
             self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS)
         self.transport = transport
+        oracle_topic = str(params['oracle_labels_topic'])
+        self.oracle_sub = self.create_subscription(
+            Image, oracle_topic, self._on_oracle, IMAGE_QOS) if oracle_topic else None
         self._decode = compressed_to_rgb if transport == 'compressed' else image_to_rgb
         self.diag_timer = self.create_timer(float(params['diagnostics_period_s']),
                                             self.publish_diagnostics)
@@ -107,6 +122,37 @@ class SegmentNode(Node):
         self.get_logger().info(
             f'segmenting {self.sub.topic_name} ({transport}); stage 1: '   # remapped name
             f'{self.pipeline.stage1_name}')
+
+    def _on_oracle(self, msg: Any) -> None:
+        with self._lock:
+            self._oracle[(int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))] = msg
+            while len(self._oracle) > ORACLE_KEEP:
+                self._oracle.pop(next(iter(self._oracle)))
+            self._lock.notify_all()
+
+    def _oracle_for(self, header: Any) -> Any:
+        """The oracle labels of this stamp (waiting up to oracle_wait_s), as HxW ids; None
+        without an oracle topic or when they do not come."""
+        if self.oracle_sub is None:
+            return None
+        key = (int(header.stamp.sec), int(header.stamp.nanosec))
+        deadline = time.monotonic() + self.oracle_wait_s
+        with self._lock:
+            while key not in self._oracle and not self._stopping:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    self.oracle_missing += 1
+                    return None
+                self._lock.wait(remaining)
+            msg = self._oracle.pop(key, None)
+        if msg is None:
+            return None
+        labels = image_to_numpy(msg)
+        if labels.ndim != 2:
+            raise ValueError(f'oracle labels must be mono8, got {msg.encoding}')
+        with self._lock:
+            self.oracle_used += 1
+        return labels
 
     def _on_image(self, msg: Any) -> None:
         with self._lock:
@@ -135,7 +181,9 @@ class SegmentNode(Node):
         except (ImageConversionError, ValueError, TypeError) as exc:
             self._report_bad(f'bad camera frame: {exc}', msg)
             return
-        result = self.pipeline.segment(rgb)
+        oracle = self._oracle_for(msg.header)
+        result = (self.pipeline.segment(rgb) if oracle is None
+                  else self.pipeline.segment(rgb, oracle_labels=oracle))
         header = msg.header
         # a full-size image costs milliseconds to serialise: only for topics someone reads
         for publisher, pixels, encoding in ((self.pub_mask, result.mask, 'rgb8'),
@@ -188,6 +236,10 @@ class SegmentNode(Node):
                 'last_latency_ms': latency,
                 'last_error': self.last_error,
             }
+            if self.oracle_sub is not None:
+                values.update({'oracle_topic': self.oracle_sub.topic_name,
+                               'oracle_frames': self.oracle_used,
+                               'oracle_missing': self.oracle_missing})
         if recent_bad:
             level, message = WARN, self.last_error
         else:

@@ -75,6 +75,12 @@ PARAMETERS: dict[str, Param] = {
                                'Draw label names on large regions (Set-of-Mark style).'),
     'overlay.min_region': _pipeline('overlay.min_region',
                                     'Smallest named region, fraction of the image.', (0.0, 1.0)),
+    'oracle_labels_topic': Param('', 'mono8 ground-truth labels (legend ids, such as a scenario '
+                                 "bag's /offemma/scenario/labels) that replace stage 1's "
+                                 'classes wherever their id has a group, paired with each camera '
+                                 "frame by stamp; '' = off (offemma-replay --oracle-labels)."),
+    'oracle_wait_s': Param(1.0, 'How long a frame waits for its oracle labels, seconds; '
+                           'without them stage 1 keeps its own classes (counted).', (0.0, 10.0)),
     'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
     'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
