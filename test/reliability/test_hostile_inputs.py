@@ -466,3 +466,38 @@ def test_a_kinematic_row_never_names_the_configured_model() -> None:
                    identity={}, selected=[], previous=[], keep_rgb=set(),
                    camera=None)  # type: ignore[arg-type]
     assert job.run_info['model'] == KinematicBackend.model
+
+
+@pytest.mark.parametrize(('argv', 'expected'), [
+    (('--timeout', '-5'), '--timeout must be more than 0 seconds'),
+    (('--timeout', '0'), '--timeout must be more than 0 seconds'),
+    (('--timeout', 'nan'), '--timeout must be more than 0 seconds'),
+    (('--rate-factor', '-1'), '--rate-factor must be more than 0 times real time'),
+    (('--startup-timeout', '0'), '--startup-timeout must be more than 0'),
+])
+def test_numeric_options_are_checked_up_front(
+        argv: tuple[str, ...], expected: str, tiny_bag: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'), *argv)
+    assert status == 2 and expected in err, err
+    assert not (tmp_path / 'out').exists()
+
+
+def test_empty_horizons_in_a_replay_config_are_refused_up_front(
+        tiny_bag: Path, tmp_path: Path, replay_main: Callable[..., tuple[int, str]]) -> None:
+    config = tmp_path / 'replay.yaml'
+    config.write_text('scoring:\n  horizons_s: []\n', encoding='utf-8')
+    status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'),
+                              '--replay-config', str(config))
+    assert status == 2 and 'horizons_s is empty' in err, err
+    assert not (tmp_path / 'out').exists()
+
+
+def test_odometry_jumps_are_warned_with_time_and_size(
+        tmp_path: Path, replay_main: Callable[..., tuple[int, str]]) -> None:
+    bag = _odometry_bag(tmp_path / 'jump', [(i / 10, i / 5) for i in range(60)]
+                        + [(2.0 + i / 10, 30 + i / 5) for i in range(60)], [1.0])
+    (tmp_path / 'blocker').write_text('')   # the warning comes before --out is refused
+    status, err = replay_main(str(bag), '--out', str(tmp_path / 'blocker'))
+    assert status == 2
+    assert 'stamps jump back 3.900 s (from 5.900 to 2.000)' in err, err

@@ -15,6 +15,7 @@ nothing written), 130 interrupted (the frames done so far are kept and reported)
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import signal
 import sys
@@ -115,7 +116,8 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         raise UsageError('--samples must be at least 1')
     if args.in_flight < 1:
         raise UsageError('--in-flight must be at least 1')
-    startup_timeout_s = float(args.startup_timeout or replay.get('startup_timeout_s', 180))
+    startup_timeout_s = _positive('--startup-timeout', args.startup_timeout,
+                                  replay.get('startup_timeout_s', 180.0))
     return ReplaySettings(
         bags=list(args.bags), out=args.out,
         topics=TopicSelection(
@@ -129,9 +131,11 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
                                else scoring.get('failure_l2_m', 10.0))),
         runner=RunnerConfig(
             mode=_pacing(args.mode or replay.get('mode', Pacing.LOCKSTEP.value)),
-            rate_factor=float(args.rate_factor or replay.get('rate_factor', 1.0)),
-            timeout_s=float(args.timeout or replay.get('timeout_s', 60.0)),
-            lookahead_s=float(replay.get('lookahead_s', 0.1)),
+            rate_factor=_positive('--rate-factor', args.rate_factor,
+                                  replay.get('rate_factor', 1.0)),
+            timeout_s=_positive('--timeout', args.timeout, replay.get('timeout_s', 60.0)),
+            lookahead_s=_positive('replay.lookahead_s', None, replay.get('lookahead_s', 0.1),
+                                  zero_ok=True),
             discovery_timeout_s=startup_timeout_s, namespace=args.namespace,
             in_flight=args.in_flight),
         startup_timeout_s=startup_timeout_s,
@@ -183,6 +187,22 @@ def _merge(args: argparse.Namespace, settings: ReplaySettings) -> int:
     return EXIT_OK
 
 
+def _positive(option: str, given: float | None, configured: object, *,
+              zero_ok: bool = False) -> float:
+    """An option's value, else the replay config's, as a finite number > 0 (>= 0 with
+    zero_ok): 0 is a value, not "unset", and a negative timeout or rate is refused."""
+    value = given if given is not None else configured
+    unit = 'times real time' if option == '--rate-factor' else 'seconds'
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise UsageError(f'{option} must be a number of {unit}, got {value!r}') from None
+    if not math.isfinite(number) or number < 0 or (number == 0 and not zero_ok):
+        least = 'at least 0' if zero_ok else 'more than 0'
+        raise UsageError(f'{option} must be {least} {unit}, got {value!r}')
+    return number
+
+
 def _pacing(name: str) -> Pacing:
     try:
         return Pacing(name)
@@ -231,6 +251,8 @@ def main(argv: list[str] | None = None) -> int:
             index = index_bags(settings.bags, settings.topics)
             if not index.frames:
                 raise UsageError('no frames')
+            for line in index.warnings():
+                print(f'offemma-replay: warning: {line}', file=sys.stderr)
     except (BagError, UsageError, FileNotFoundError, ValueError) as exc:
         print(f'offemma-replay: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
