@@ -197,19 +197,27 @@ def render_markdown(rows: Sequence[TableRow], horizons: Sequence[float], title: 
              table1(rows, horizons, prefix='l2_mean'), '',
              '## Frames', '',
              '| Row | Backend | Total | Scored | No 3 s ground truth | Failures | Parse failures '
-             '| Timeouts | Failure reasons |', '|---|---|---|---|---|---|---|---|---|']
+             '| Timeouts | Failure reasons | Guard unsafe | Guard stopped |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for row in rows:
         s = row.summary
         reasons = ', '.join(f'{k} x{v}' for k, v in (s.get('failure_reasons') or {}).items())
         parts.append(f'| {row.name} | {row.backend} | {s.get("frames_total")} | '
                      f'{s.get("frames_scored")} | {s.get("frames_no_gt")} | {s.get("failures")} '
-                     f'| {s.get("parse_failures")} | {s.get("timeouts")} | {reasons or "-"} |')
+                     f'| {s.get("parse_failures")} | {s.get("timeouts")} | {reasons or "-"} '
+                     f'| {_guard_count(s, "guard_unsafe")} | {_guard_count(s, "guard_stopped")} |')
     parts.extend(['', *notes])
     return '\n'.join(parts).rstrip() + '\n'
 
 
+def _guard_count(summary: dict[str, Any], key: str) -> str:
+    """A plan-guard count of the frames table; '-' where the planner ran without the guard."""
+    return str(summary.get(key, 0)) if summary.get('guard_frames') else '-'
+
+
 CSV_FIELDS = ('index', 'stamp', 'status', 'failure', 'parse_failure', 'latency_s', 'backend',
               'model', 'method')
+GUARD_CSV_FIELDS = ('guard_verdict', 'guard_action')
 
 
 def frames_csv(records: Sequence[dict[str, Any]], horizons: Sequence[float]) -> str:
@@ -217,13 +225,15 @@ def frames_csv(records: Sequence[dict[str, Any]], horizons: Sequence[float]) -> 
         [horizon_key('l2_mean', h) for h in horizons] + ['l2_mean_avg']
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator='\n')
-    writer.writerow([*CSV_FIELDS, *l2_fields])
+    writer.writerow([*CSV_FIELDS, *GUARD_CSV_FIELDS, *l2_fields])
     for r in records:
         point = r.get('l2') or {}
         mean = r.get('l2_mean') or {}
         values = [point.get(k) for k in l2_fields[:len(horizons)]] + [r.get('l2_avg')] + \
             [mean.get(k) for k in l2_fields[len(horizons) + 1:-1]] + [r.get('l2_mean_avg')]
+        guard = r.get('guard') or {}
         writer.writerow([r.get(f) for f in CSV_FIELDS]
+                        + [guard.get('verdict', ''), guard.get('action', '')]
                         + ['' if v is None else f'{v:.4f}' for v in values])
     return buffer.getvalue()
 

@@ -205,6 +205,20 @@ def no_gt_reason(track: OdometryTrack, stamp: float, horizon: float) -> str | No
     return None
 
 
+def guard_of(reasoning: dict[str, Any] | None) -> dict[str, Any] | None:
+    """A frame's plan-guard outcome from its reasoning record (its `guard` field): mode,
+    verdict, action, dropped chains, labels state and the reason; None where the planner
+    ran without the guard (or the frame had no record)."""
+    guard = (reasoning or {}).get('guard')
+    if not isinstance(guard, dict) or guard.get('mode') in (None, 'off'):
+        return None
+    fused = guard.get('fused') or {}
+    return {'mode': guard.get('mode'), 'verdict': guard.get('verdict'),
+            'action': guard.get('action'), 'dropped_chains': guard.get('dropped_chains'),
+            'labels': guard.get('labels'), 'reason': fused.get('reason'),
+            'first_unsafe_t_s': fused.get('first_unsafe_t_s')}
+
+
 def failure_kind(failure: str | None) -> str:
     """The kind of a failure reason: its text before the first ':' ("bad_image: ..." ->
     "bad_image"), so that reasons differing only in detail count together."""
@@ -263,6 +277,11 @@ def aggregate(records: Iterable[dict[str, Any]], config: ScoringConfig | None = 
             key = horizon_key(prefix, h)
             values = [r[field_name][key] for r in ok]
             out[key] = float(np.mean(values)) if values else None
+    guarded = [r['guard'] for r in frames if r.get('guard')]
+    out['guard_frames'] = len(guarded)
+    out['guard_unsafe'] = sum(g.get('verdict') == 'unsafe' for g in guarded)
+    out['guard_unseen'] = sum(g.get('verdict') == 'unseen' for g in guarded)
+    out['guard_stopped'] = sum(g.get('action') == 'stop' for g in guarded)
     out['l2_avg'] = _mean(r['l2_avg'] for r in ok)
     out['l2_mean_avg'] = _mean(r['l2_mean_avg'] for r in ok)
     out['l2_all_plans_avg'] = _mean(r['l2_avg'] for r in with_plan)

@@ -41,7 +41,14 @@ from .runner import (
     run_frames,
     use_graph_transport,
 )
-from .scoring import ScoringConfig, aggregate, ego_ground_truth, is_parse_failure, score_frame
+from .scoring import (
+    ScoringConfig,
+    aggregate,
+    ego_ground_truth,
+    guard_of,
+    is_parse_failure,
+    score_frame,
+)
 from .settings import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -166,6 +173,7 @@ def frame_record(outcome: FrameOutcome, index: BagIndex, run_info: dict[str, Any
         'method': reasoning.get('method', run_info.get('method')),
         'samples': reasoning.get('samples', run_info.get('samples')),
         'timings_ms': reasoning.get('timings_ms'),
+        'guard': guard_of(outcome.reasoning),
     }
 
 
