@@ -3,7 +3,12 @@ columns, and --oracle-labels on a bag without ground truth. No ROS."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import pytest
+
 from offemma_planner.planner_config import PlannerConfig
+from offemma_planner.replay import cli
 from offemma_planner.replay import report as rep
 from offemma_planner.replay.scoring import aggregate, guard_of
 
@@ -56,3 +61,13 @@ def test_guard_mode_off_survives_yaml_reading_it_as_false() -> None:
     assert PlannerConfig.from_params({'guard.mode': 'chains'}).guard_mode == 'chains'
 
 
+
+
+def test_oracle_labels_need_a_bag_with_ground_truth(repo_root: Path, tmp_path: Path,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    status = cli.main([str(repo_root / 'bags' / 'rellis_like_arc.bag'), '--oracle-labels',
+                       '--backend', 'kinematic', '--out', str(tmp_path / 'out')])
+    err = capsys.readouterr().err.strip()
+    assert status == 2
+    assert len(err.splitlines()) == 1 and '/offemma/scenario/labels' in err
+    assert not (tmp_path / 'out').exists()

@@ -311,6 +311,28 @@ def iter_frames(index: BagIndex, wanted: set[int]) -> Iterator[tuple[FrameRef, A
                 yield ref, reader.deserialize(raw, conn.msgtype)
 
 
+def bag_topics(paths: Sequence[Path]) -> set[str]:
+    """The topics the bags hold (connections only, no message is read)."""
+    topics: set[str] = set()
+    for path in paths:
+        with AnyReader([Path(path)]) as reader:
+            topics.update(c.topic for c in reader.connections)
+    return topics
+
+
+def messages_by_stamp(index: BagIndex, topic: str) -> dict[int, Any]:
+    """Every message of a topic with a header, deserialised, by its header stamp (ns)."""
+    found: dict[int, Any] = {}
+    with AnyReader(index.paths) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise BagError(f'{_names(index.paths)}: topic {topic} not found')
+        for conn, log_ns, raw in reader.messages(connections=conns):
+            msg: Any = reader.deserialize(raw, conn.msgtype)
+            found[stamp_to_ns(msg.header.stamp) or log_ns] = msg
+    return found
+
+
 def select_frames(frames: Sequence[FrameRef], stride: int = 1, max_frames: int | None = None
                   ) -> list[FrameRef]:
     """Every stride-th frame, at most max_frames of them."""

@@ -26,7 +26,7 @@ from pathlib import Path
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
 
 from . import report as rep
-from .bags import BagError, TopicSelection, index_bags
+from .bags import BagError, TopicSelection, bag_topics, index_bags
 from .matrix import load_matrix, run_matrix
 from .merge import merge
 from .scoring import ScoringConfig
@@ -45,6 +45,9 @@ from .settings import (
 )
 from .shards import parse_shard
 from .suite import load_suite, run_suite
+
+#: The ground-truth labels topic of offemma-scenario's case bags (--oracle-labels).
+ORACLE_LABELS_TOPIC = '/offemma/scenario/labels'
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help='replay every case of an offemma-scenario suite instead of BAG... '
                         'and score obstacle avoidance (Table 2; docs/scenarios.md)')
     p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.add_argument('--oracle-labels', action='store_true',
+                   help="feed segment_node's stage 1 the bag's ground-truth labels "
+                        f'({ORACLE_LABELS_TOPIC}, from offemma-scenario) instead of its own '
+                        'classes where they name one: the plan guard then sees the obstacles '
+                        'exactly')
     return p
 
 
@@ -137,7 +145,8 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
             lookahead_s=_positive('replay.lookahead_s', None, replay.get('lookahead_s', 0.1),
                                   zero_ok=True),
             discovery_timeout_s=startup_timeout_s, namespace=args.namespace,
-            in_flight=args.in_flight),
+            in_flight=args.in_flight,
+            oracle_labels_topic=ORACLE_LABELS_TOPIC if args.oracle_labels else ''),
         startup_timeout_s=startup_timeout_s,
         stride=args.stride, max_frames=args.max_frames, resume=args.resume,
         external_graph=args.external_graph,
@@ -232,10 +241,19 @@ def main(argv: list[str] | None = None) -> int:
         if args.merge:
             return _merge(args, settings)
         config_path(args.config)
+        sets = tuple(args.sets)
+        if args.oracle_labels:
+            sets += (f'segment_node:oracle_labels_topic={ORACLE_LABELS_TOPIC}',)
+            missing = [str(p) for p in settings.bags
+                       if ORACLE_LABELS_TOPIC not in bag_topics([p])]
+            if missing:
+                raise UsageError(f'--oracle-labels: {", ".join(missing)} has no '
+                                 f'{ORACLE_LABELS_TOPIC} (build scenario bags with '
+                                 'offemma-scenario)')
         base = RunSpec(params_file=args.config, method=args.method, samples=args.samples,
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
                        backend=args.backend, model=args.model,
-                       sets=(*args.sets, *_in_flight_sets(args, settings)))
+                       sets=(*sets, *_in_flight_sets(args, settings)))
         rows = load_matrix(args.matrix, base) if args.matrix else None
         for spec in rows or [base]:
             spec.planner_params(settings.namespace)   # a bad --set fails before any row runs

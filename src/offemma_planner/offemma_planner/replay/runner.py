@@ -73,7 +73,7 @@ from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_Q
 
 from ..child_processes import READY_LINE, stop_ladder
 from ..graph import transport_environment
-from .bags import BagIndex, FrameRef, camera_info_field, iter_frames
+from .bags import BagIndex, FrameRef, camera_info_field, iter_frames, messages_by_stamp
 from .prefetch import Prefetcher
 from .recorder import McapRecorder
 from .scoring import Prediction
@@ -352,6 +352,8 @@ class ReplayNode:
         self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,
                                            CAMERA_INFO_QOS)
         self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS)
+        self.oracle_pub = n.create_publisher(Image, config.oracle_labels_topic, image_qos) \
+            if config.oracle_labels_topic else None
         self._cond = threading.Condition()
         self.reasoning: dict[int, tuple[dict[str, Any], float]] = {}
         self.paths: dict[int, Any] = {}
@@ -488,7 +490,12 @@ class ReplayNode:
             if paced and (i + 1) % 20 == 0:
                 time.sleep(0.01)
 
-    def publish_frame(self, image: Any, info: Any | None) -> None:
+    def publish_frame(self, image: Any, info: Any | None, oracle: Any | None = None) -> None:
+        """The frame, after its camera_info and (--oracle-labels) its ground-truth labels."""
+        if oracle is not None and self.oracle_pub is not None:
+            self.oracle_pub.publish(oracle)
+            self._record(self.config.oracle_labels_topic, oracle,
+                         stamp_to_ns(oracle.header.stamp))
         if info is not None:
             self.info_pub.publish(info)
             self._record(topic_names.CAMERA_INFO, info, stamp_to_ns(info.header.stamp))
@@ -655,6 +662,9 @@ class FrameFeeder:
         self.pointer = 0       # the next odometry sample to send
         self.clock_ns = 0
         self.lookahead_ns = round(config.lookahead_s * 1e9)
+        # --oracle-labels: the bag's ground-truth labels, sent with the frame of their stamp
+        self.oracle = (messages_by_stamp(index, config.oracle_labels_topic)
+                       if config.oracle_labels_topic else {})
 
     def clock_to(self, ns: int) -> None:
         if ns > self.clock_ns:
@@ -707,7 +717,9 @@ class FrameFeeder:
         image = rclpy_image(msg, self.index.compressed, ref.stamp_ns)
         info_msg = self.index.camera_info
         info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
-        self.node.publish_frame(image, info)
+        oracle = self.oracle.get(ref.stamp_ns)
+        self.node.publish_frame(image, info, rclpy_image(oracle, False, ref.stamp_ns)
+                                if oracle is not None else None)
         return image
 
 

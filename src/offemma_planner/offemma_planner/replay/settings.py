@@ -58,10 +58,13 @@ class RunSpec:
 
     def planner_params(self, namespace: str = '') -> dict[str, Any]:
         """The planner parameters the graph starts with, resolved by offemma-graph's own
-        code (params file, --backend, then the sets); a bad name or value is a UsageError."""
+        code (params file, --backend, then the sets); a bad name or value is a UsageError,
+        for segment_node's (resolved and checked too, not returned) as well as the planner's."""
         try:
             sets = [launcher.parse_set(item) for item in self.planner_sets()]
-            return launcher.build_node_params('planner_node', config_path(self.params_file),
+            params_file = config_path(self.params_file)
+            launcher.build_node_params('segment_node', params_file, namespace, sets=sets)
+            return launcher.build_node_params('planner_node', params_file,
                                               namespace, sets=sets, backend=self.backend)
         except (UsageError, FileNotFoundError) as exc:
             raise UsageError(f'{self.name}: {exc}') from exc
@@ -95,6 +98,7 @@ class RunnerConfig:
     prefetch_frames: int = 16          # frames read from the bag ahead of the loop
     # odometry sent before the first frame: the planner keeps history.buffer_s of it at most
     odometry_lead_s: float = 30.0
+    oracle_labels_topic: str = ''      # a bag topic published with each frame (--oracle-labels)
 
 
 @dataclass
