@@ -501,3 +501,16 @@ def test_odometry_jumps_are_warned_with_time_and_size(
     status, err = replay_main(str(bag), '--out', str(tmp_path / 'blocker'))
     assert status == 2
     assert 'stamps jump back 3.900 s (from 5.900 to 2.000)' in err, err
+
+
+@pytest.mark.parametrize(('argv', 'expected'), [
+    (('--set', 'planner_node:method=telepathy'), "method = 'telepathy' is not one of"),
+    (('--set', 'planner_node:generation.temperature=-2'), 'generation.temperature'),
+    (('--set', 'segment_node:overlay.alpha=7'), 'overlay.alpha = 7'),
+])
+def test_replay_checks_set_values_before_anything_runs(
+        argv: tuple[str, ...], expected: str, tiny_bag: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'), *argv)
+    assert status == 2 and expected in err and err.count('\n') == 1, err
+    assert not (tmp_path / 'out').exists()
