@@ -7,6 +7,7 @@ launch and Ctrl-C. See conftest.py for where `ros2` comes from.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -224,6 +225,27 @@ def test_ctrl_c_ends_the_launch_with_0_and_leaves_no_process(launched):
     for name in pids:
         assert 'process has finished cleanly' in '\n'.join(
             line for line in launched.lines if f'[{name}-' in line), name
+
+
+def test_a_node_survives_signals_repeated_while_it_exits(ros2: Ros2):
+    """Ctrl-C under ros2 launch reaches a node twice (terminal, then launch): the second
+    SIGINT, landing while the interpreter exits, must not kill it (status -2)."""
+    node = ros2.start('run', 'offemma_planner', 'planner_node', '--ros-args',
+                      '-p', 'backend:=kinematic')
+    try:
+        line = node.wait_for_line(READY_MESSAGE)
+        assert line
+        pid = next(p for p in node.left_behind() if p != node.process.pid
+                   and 'planner_node' in Path(f'/proc/{p}/cmdline').read_text())
+        deadline = time.monotonic() + 30
+        while node.process.poll() is None and time.monotonic() < deadline:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGINT)   # the node itself, again and again
+            time.sleep(0.01)
+        assert node.wait() == 0, node.output()
+        assert 'process has died' not in node.output() and 'failure -2' not in node.output()
+    finally:
+        node.kill()
 
 
 def test_a_node_that_dies_ends_the_launch_non_zero_and_says_which(ros2: Ros2):

@@ -4,7 +4,8 @@ rclpy's own signal handlers shut the context down from another thread while the 
 may be taking a message, which now and then ends the process with a traceback and a
 non-zero status. Here a signal only sets a flag (or, while the node is still being built,
 abandons the build), the executor spins in short slices, and the clean-up runs afterwards
-in this thread: exit status 0 however the signal falls.
+in this thread: exit status 0 however the signal falls, a second signal while exiting
+included.
 
 A `--params-file` that cannot be read, or ROS arguments rcl refuses, end the node with one
 line and exit status 2 before rcl starts, instead of rcl's RCLError traceback.
@@ -146,5 +147,9 @@ def spin_until_signalled(args: list[str] | None, node_name: str, make_node: Call
                 node.destroy_node()
         rclpy.try_shutdown()
         for sig, handler in previous.items():
-            signal.signal(sig, handler)
+            # Stopped by a signal, the process is on its way out: a second one (Ctrl-C
+            # reaches the node from the terminal and again from ros2 launch) is ignored.
+            # Restored to Python's handler, the interpreter would reset it to the default
+            # while exiting, and that second SIGINT would kill the process (status -2).
+            signal.signal(sig, signal.SIG_IGN if stop.is_set() else handler)
     return code
