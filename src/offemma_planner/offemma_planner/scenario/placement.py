@@ -69,6 +69,8 @@ def candidate_starts(frames: Sequence[FrameRef], track: OdometryTrack,
         # is) to tail_s after the last (the ground truth of the horizon)
         if not track.covers(first, last + settings.tail_s):
             continue
+        if track.unreliable_in(first - settings.lead_in_s, last + settings.tail_s):
+            continue   # the odometry's stamps jump back there: two timelines mixed
         end = last + settings.horizon_s
         driven = float(np.interp(end, track.t, s) - np.interp(first, track.t, s))
         if driven >= settings.min_speed_mps * (end - first):
