@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import bisect
 import collections
+import contextlib
 import copy
 import math
 import os
@@ -143,9 +144,7 @@ class GraphProcess:
     def _pump(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         for line in self.proc.stdout:
-            if self._log is not None:
-                self._log.write(line)
-                self._log.flush()
+            self._write_log(line)
             self.tail.append(line.rstrip())
             if READY_LINE in line:
                 self.ready.set()
@@ -169,11 +168,26 @@ class GraphProcess:
         stop_ladder([proc], (grace_s, 5.0), send=lambda p, sig: os.killpg(p.pid, sig))
         if self._reader is not None:
             self._reader.join(2.0)
-        if self._log is not None:
-            self._log.write(f'# offemma-graph exited with status {proc.returncode}\n')
-            self._log.close()
-            self._log = None
+        self._write_log(f'# offemma-graph exited with status {proc.returncode}\n')
+        self._close_log()
         return proc.returncode
+
+    def _write_log(self, text: str) -> None:
+        """Append to graph.log; a log that cannot be written (a full disk) is closed and the
+        graph's output only kept in `tail`: it must not stop the replay or its shutdown."""
+        if self._log is None:
+            return
+        try:
+            self._log.write(text)
+            self._log.flush()
+        except OSError:
+            self._close_log()
+
+    def _close_log(self) -> None:
+        log, self._log = self._log, None
+        if log is not None:
+            with contextlib.suppress(OSError):
+                log.close()
 
 
 _GRAPH_MODULES = {'offemma_planner.graph': 'offemma-graph',
