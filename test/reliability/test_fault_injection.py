@@ -8,16 +8,19 @@ from __future__ import annotations
 
 import json
 import os
+import resource
 import signal
 import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.replay.runner import GraphProcess, graphs_running
 
 from .faults import break_frames, empty_jpeg, garbage_jpeg, short_data, zero_size
 
@@ -92,50 +95,103 @@ def _wait(predicate: Callable[[], bool], timeout: float) -> bool:
 
 @pytest.fixture(scope='module')
 def raw_bag_with_bad_frames(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """8 raw frames, the 3rd of them 0x0 and the 6th short of data; the 3rd is also one the
-    replay draws its plan into (camera_NNNNN.png)."""
+    """8 raw frames, the 3rd of them 0x0 (and one the replay draws its plan into,
+    camera_NNNNN.png) and the 6th short of data."""
     folder = tmp_path_factory.mktemp('bad_raw')
     good = make_bag(folder / 'good', BagSpec(fmt='mcap', frames=8, **SMALL)).path
     return break_frames(good, folder / 'bad', {2: zero_size, 5: short_data})
 
 
-def test_a_killed_replay_leaves_nothing_running_and_resume_finishes_it(
-        raw_bag_with_bad_frames: Path, tmp_path: Path) -> None:
-    out = tmp_path / 'out'
-    cmd = _replay_cmd([raw_bag_with_bad_frames], out)
-    log = tmp_path / 'killed-replay.log'
-    with open(log, 'wb') as stream:
-        replay = subprocess.Popen(cmd, stdout=stream, stderr=subprocess.STDOUT)
-    started: list[int] = []
+def _lines(path: Path) -> int:
+    return path.read_bytes().count(b'\n') if path.exists() else 0
+
+
+def _start(cmd: list[str], log: Path, **kwargs: Any) -> subprocess.Popen[bytes]:
+    with open(log, 'ab') as stream:
+        return subprocess.Popen(cmd, stdout=stream, stderr=subprocess.STDOUT, **kwargs)
+
+
+def _no_graph_left(started: list[int]) -> None:
+    """Every process the replay started is gone within a few seconds, and no OFF-EMMA graph
+    is left in this test's domain."""
     try:
-        assert _wait(lambda: (out / 'frames.jsonl').exists() and
-                     (out / 'frames.jsonl').read_bytes().count(b'\n') >= 2, 120), \
-            log.read_text()[-3000:]
-        started = _children(replay.pid) + _node_pids(out / 'graph.log')
-        assert len(started) >= 3, started   # the graph and its two nodes
-        replay.kill()
-        replay.wait(10)
         assert _wait(lambda: not any(_alive(pid) for pid in started), 10), \
             [pid for pid in started if _alive(pid)]
+        assert graphs_running('') == []
     finally:
-        if replay.poll() is None:
-            replay.kill()
         for pid in started:   # what a failed check left: never into the next test
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-    # --resume completes it: every frame once, the two bad ones bad_image, the rest scored
-    result = _run([*cmd, '--resume'])
-    assert result.returncode == 0, result.stderr[-3000:]
+
+
+def test_killed_interrupted_and_disk_full_replays_lose_nothing(
+        raw_bag_with_bad_frames: Path, tmp_path: Path) -> None:
+    """One replay, stopped four ways and resumed each time, ends with every frame once: the
+    two broken ones bad_image at once, the other six scored."""
+    out = tmp_path / 'out'
+    frames = out / 'frames.jsonl'
+    log = tmp_path / 'replays.log'
+    cmd = _replay_cmd([raw_bag_with_bad_frames], out)
+
+    def started_and_running(proc: subprocess.Popen[bytes], lines: int) -> list[int]:
+        assert _wait(lambda: _lines(frames) >= lines or proc.poll() is not None, 120)
+        assert proc.poll() is None, log.read_text()[-3000:]
+        return _children(proc.pid) + _node_pids(out / 'graph.log')
+
+    # 1. SIGTERM, and a second one while it stops: the report is still written
+    first = _start(cmd, log)
+    started = started_and_running(first, 2)
+    first.send_signal(signal.SIGTERM)
+    time.sleep(0.3)
+    first.send_signal(signal.SIGTERM)
+    assert first.wait(60) == 130, log.read_text()[-3000:]
+    assert json.loads((out / 'report.json').read_text())['interrupted'] is True
+    _no_graph_left(started)
+
+    # 2. SIGKILL (as the OOM killer does): the graph and its nodes go too
+    done = _lines(frames)
+    second = _start([*cmd, '--resume'], log)
+    started = started_and_running(second, done + 1)
+    second.kill()
+    second.wait(10)
+    _no_graph_left(started)
+    assert list(out.glob(f'.replay-mcap.{second.pid}.*')), 'the killed recorder left no dir'
+
+    # 3. the disk fills up (a file size limit): one error line, the frames kept
+    done = _lines(frames)
+    limit = frames.stat().st_size + 200
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    third = subprocess.run([*cmd, '--resume'], capture_output=True, text=True, timeout=150,
+                           preexec_fn=small_files, check=False)
+    assert third.returncode == 1, third.stderr[-3000:]
+    assert 'cannot write in' in third.stderr and 'Traceback' not in third.stderr, third.stderr
+    assert _lines(frames) == done
+    assert graphs_running('') == []
+
+    # 4. resumed to the end: each frame once, the killed run's recording dir cleared
+    fourth = _run([*cmd, '--resume'])
+    assert fourth.returncode == 0, fourth.stderr[-3000:]
     report = json.loads((out / 'report.json').read_text())
-    assert report['frames_total'] == 8 and report['frames_this_run'] < 8
+    assert report['frames_total'] == 8 and report['frames_ok'] == 6
     assert report['failure_kinds'] == {'bad_image': 2}, report['failure_reasons']
-    assert report['frames_ok'] == 6
-    records = [json.loads(line) for line in (out / 'frames.jsonl').read_text().splitlines()]
+    records = [json.loads(line) for line in frames.read_text().splitlines()
+               if line.endswith('}')]
     assert sorted(r['index'] for r in records) == list(range(8))
-    bad = {r['index']: r['failure'] for r in records if r['status'] == 'failure'}
+    bad = {r['index']: r for r in records if r['status'] == 'failure'}
     assert set(bad) == {2, 5}
-    assert 'zero size' in bad[2] and 'truncated' in bad[5]
-    assert max(r['latency_s'] or 0.0 for r in records) < 10.0   # at once, not a timeout
+    assert 'zero size' in bad[2]['failure'] and 'truncated' in bad[5]['failure']
+    assert all((r['latency_s'] or 0.0) < 10.0 for r in bad.values())   # not a timeout
+    assert not list(out.glob('.replay-mcap.*'))   # the killed one's cleared (its .mcap, if
+    # any bytes reached it, kept as replay.unfinished-PID.mcap: test_hostile_inputs)
+    assert not (out / 'camera_00002.png').exists() and (out / 'camera_00000.png').exists()
+
+    # 5. --resume --max-frames 3 on the finished run reports those 3, starting nothing
+    fifth = _run([*cmd, '--resume', '--max-frames', '3'])
+    assert fifth.returncode == 0, fifth.stderr[-3000:]
+    assert json.loads((out / 'report.json').read_text())['frames_total'] == 3
 
 
 def test_undecodable_and_empty_jpegs_are_bad_images_and_the_rest_is_scored(
@@ -156,8 +212,6 @@ def test_undecodable_and_empty_jpegs_are_bad_images_and_the_rest_is_scored(
 
 
 def test_a_replay_refuses_to_start_beside_a_graph_already_running(tmp_path: Path) -> None:
-    from offemma_planner.replay.runner import GraphProcess
-
     repo = Path(__file__).resolve().parents[2]
     stray = GraphProcess(['--params', str(repo / 'config' / 'offemma.params.yaml'),
                           '--use-sim-time', '--backend', 'kinematic', '--no-segment',
