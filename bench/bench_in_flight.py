@@ -115,7 +115,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f'\nReplay against {args.servers} stand-in server(s) answering after {args.delay:g} s, '
           f'{args.bag.name}, lockstep, COT-SC N = {args.samples}, '
           f'{"full graph" if args.vp == "on" else "planner only (--vp off)"}, median of '
-          f'{args.repeats} run(s) ({platform.machine()}, {os.cpu_count()} CPUs)\n')
+          f'{args.repeats} run(s) ({platform.machine()}, {os.cpu_count()} CPUs, load average '
+          f'{os.getloadavg()[1]:.1f} over 5 min)\n')
     print(f'| K in flight | frames | frames/s | x K = {ks[0]} | failures | requests |')
     print('| ---: | ---: | ---: | ---: | ---: | ---: |')
     for k, row in rows.items():
