@@ -5,9 +5,10 @@ Runs one `offemma-replay` in this process under cProfile (the loop runs on the m
 while a sampler reads the CPU time of this process and of every process the replay started
 (offemma-graph, segment_node, planner_node). Prints two tables: CPU seconds per frame by
 process, and the main thread's wall milliseconds per frame in each step of the lockstep
-loop (read the frame from the bag, publish odometry, publish the frame, wait for the
-answer, score and write it). What the replay's other threads do (the executor receiving
-the graph's outputs, recording replay.mcap) is its CPU minus the main thread's.
+loop (read the frame from the bag, which the prefetcher does on its own thread, publish
+odometry, publish the frame, wait for the answer, score and write it). What the replay's
+other threads do (reading ahead, the executor receiving the graph's outputs, recording
+replay.mcap) is its CPU minus the main thread's.
 
     .venv/bin/python bench/profile_replay.py [BAG] [-- REPLAY OPTIONS...]
 
@@ -42,6 +43,8 @@ STEPS = (
     ('read the frame from the bag (decompress, deserialise)', 'bags.py', 'iter_frames'),
     ('publish odometry and /clock', 'runner.py', 'odometry_until'),
     ('convert and publish the frame', 'runner.py', 'send_frame'),
+    ('wait for the segment node to pass the frame on (frames in flight)', 'runner.py',
+     'wait_passed_on'),
     ('wait for the answer', 'runner.py', 'take'),
     ('score, write frames.jsonl, draw overlays', 'session.py', '__call__'),
     ('the whole loop', 'runner.py', 'run_frames'),
@@ -118,7 +121,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'profile_replay: offemma-replay exited {status}', file=sys.stderr)
         return 1
     stats = pstats.Stats(profile)
-    frames = max(1, int(json.loads(report)['frames_total']))
+    summary = json.loads(report)
+    frames = max(1, int(summary['frames_total']))
     cumulative: dict[str, float] = {}
     for (path, _line, function), row in stats.stats.items():  # type: ignore[attr-defined]
         for step, file, name in STEPS:
@@ -126,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                 cumulative[step] = row[3]
     load = os.getloadavg()
     print(f'\n{args.bag.name}, {frames} frames, options {" ".join(replay_options)}; '
-          f'{wall:.1f} s wall in all; {os.cpu_count()} CPUs, load average {load[0]:.1f}\n')
+          f'{summary["throughput_fps"]:.2f} frames/s in the loop, {wall:.1f} s wall in all; '
+          f'{os.cpu_count()} CPUs, load average {load[0]:.1f}\n')
     print('| process | CPU s | CPU ms per frame |')
     print('| --- | ---: | ---: |')
     for name, seconds in sampler.by_name().most_common():
