@@ -61,7 +61,10 @@ class GuardedPlan:
     @property
     def unsafe_chains(self) -> frozenset[int]:
         """The indices of the chains the guard found unsafe (none with the guard off)."""
-        return frozenset(chain.index for chain, result in zip(self.plan.chains, self.chains)
+        if not self.chains:
+            return frozenset()
+        return frozenset(chain.index for chain, result
+                         in zip(self.plan.chains, self.chains, strict=True)
                          if result is not None and result.verdict is Verdict.UNSAFE)
 
     def to_record(self) -> dict[str, Any]:
