@@ -242,6 +242,7 @@ def test_chains_mode_drops_exactly_the_unsafe_chains_and_fuses_the_rest(
     report = run(plan, guard, 'report', block_right, camera)
     assert [c.verdict for c in report.chains] == [Verdict.OK, Verdict.UNSAFE] * 2 + [Verdict.OK]
     assert report.plan.trajectory is plan.trajectory
+    assert report.unsafe_chains == {1, 3}
     guarded = run(plan, guard, 'chains', block_right, camera)
     assert guarded.dropped == (1, 3)
     assert guarded.action == 'chains_dropped'
@@ -303,6 +304,7 @@ def test_off_mode_checks_nothing(guard: PlanGuard, camera: CameraModel,
     plan = plan_of([RIGHT] * 5)
     guarded = run(plan, guard, GuardMode.OFF, block_right, camera)
     assert guarded.verdict is None and guarded.chains == () and guarded.plan is plan
+    assert guarded.unsafe_chains == frozenset()
 
 
 def test_a_failed_plan_stays_failed(guard: PlanGuard, camera: CameraModel,
