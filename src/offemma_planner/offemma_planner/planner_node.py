@@ -48,7 +48,6 @@ from visualization_msgs.msg import MarkerArray
 
 from offemma_msgs_py import (
     encode_reasoning,
-    image_to_numpy,
     image_to_rgb,
     odometry_to_ego_state,
     rclpy_types,
@@ -56,7 +55,7 @@ from offemma_msgs_py import (
     topics,
     trajectory_to_path,
 )
-from offemma_msgs_py.diagnostics import OK, make_diagnostic_array
+from offemma_msgs_py.diagnostics import make_diagnostic_array
 from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
@@ -66,10 +65,10 @@ from .backends import make_backend
 from .backends.server_pool import pool_of
 from .chain_markers import chain_markers
 from .frame_slot import Frame, FrameHistory, FrameSlot
-from .guard import GuardMode, PlanGuard, load_guard_config
-from .guarded_plan import GuardedPlan, GuardTally, guard_plan
+from .guard import PlanGuard, load_guard_config
+from .guarded_plan import GuardedPlan
 from .history import OdometryBuffer
-from .labels_buffer import LabelsBuffer
+from .node_guard import NodeGuard
 from .node_params import READ_ONLY_PARAMETERS, planner_node_parameters
 from .node_stats import NodeStats, input_status
 from .planner import Planner, PlanResult
@@ -92,13 +91,6 @@ CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 _PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
 
 
-def labels_of(msg: Image) -> Any:
-    """The label ids of a segment node's labels image; ValueError unless it is mono8."""
-    if str(msg.encoding) not in ('mono8', '8UC1'):
-        raise ValueError(f'labels image encoding {msg.encoding!r}, expected mono8')
-    return image_to_numpy(msg)
-
-
 def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
     read_only = spec.name in READ_ONLY_PARAMETERS
     return parameter_descriptor(
@@ -118,19 +110,15 @@ class PlannerNode(Node):
         self._retired: list[Planner] = []
         self._switch = PlannerSwitch()
 
-        self._guard = PlanGuard(load_guard_config(config.guard_file),
-                                load_legend(config.legend_file))
-        self._guard_tally = GuardTally()
-
         self._odometry = OdometryBuffer(config.history_buffer_s)
         # max_in_flight workers plan side by side; as many frames may wait for them.
         self._in_flight = int(self.get_parameter('max_in_flight').value)
         self._slot = FrameSlot(self._odometry, capacity=self._in_flight)
         # One lock, the slot's, for everything the callbacks and the worker share.
         self._cond = self._slot.cond
-        self._labels = LabelsBuffer(self._cond, capacity=max(8, 2 * self._in_flight))
-        self._camera_info: CameraInfo | None = None
-        self._labels_rx: float | None = None
+        self._guard = NodeGuard(PlanGuard(load_guard_config(config.guard_file),
+                                          load_legend(config.legend_file)),
+                                self._cond, capacity=max(8, 2 * self._in_flight))
         self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
         self._stats = NodeStats()
         self._odom_rx: float | None = None
@@ -222,7 +210,7 @@ class PlannerNode(Node):
     def _reset_locked(self, why: str) -> None:
         """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
-        self._labels.reset()
+        self._guard.labels.reset()
         self._planner.reset()  # what a method carries across frames (openemma's intent)
         if self._slot.drop():
             self._stats.skipped('time_jump')
@@ -264,12 +252,11 @@ class PlannerNode(Node):
 
     def _on_labels(self, msg: Image) -> None:
         with self._cond:
-            self._labels_rx = time.monotonic()
-            self._labels.put(stamp_to_sec(msg.header.stamp), msg)
+            self._guard.on_labels(stamp_to_sec(msg.header.stamp), msg)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         with self._cond:
-            self._camera_info = msg
+            self._guard.camera_info = msg
 
     def _on_image(self, msg: Image) -> None:
         stamp = stamp_to_sec(msg.header.stamp)
@@ -358,7 +345,7 @@ class PlannerNode(Node):
                 if result.ok:
                     self._timeline.published(frame.stamp)
                 self._stats.planned(result, latency_ms)
-                self._guard_tally.add(guarded)
+                self._guard.tally.add(guarded)
         if stale:
             record['trajectory'] = None
             record['failure'] = 'stale: a plan for a newer frame was already published'
@@ -378,29 +365,12 @@ class PlannerNode(Node):
         """guard.mode applied to the plan, with the labels of the frame's stamp (waiting up to
         guard.labels_wait_s for them while a labels publisher exists; without them every
         verdict is unseen)."""
-        if cfg.guard_mode == GuardMode.OFF.value:
-            return guard_plan(result, self._guard, GuardMode.OFF, labels=None, camera=None,
-                              config=cfg)
         # Wait only while something publishes labels: with no segment node there is
         # nothing to wait for, and every frame would be held for nothing.
         wait_s = cfg.guard_labels_wait_s if self.count_publishers(
             topics.SEGMENTATION_LABELS) else 0.0
-        with self._cond:
-            msg = self._labels.wait_for(frame.stamp, wait_s, lambda: self._slot.stopping)
-            info = self._camera_info
-        labels, error, camera = None, None, None
-        if msg is not None:
-            try:
-                labels = labels_of(msg)
-            except ValueError as exc:
-                error = str(exc)
-        if labels is not None:
-            camera = self._guard.camera_for(labels)
-            if info is not None and (int(info.width), int(info.height)) == \
-                    (camera.width, camera.height):
-                camera = camera.with_intrinsics(list(info.k), camera.width, camera.height)
-        guarded = guard_plan(result, self._guard, cfg.guard_mode, labels=labels, camera=camera,
-                             config=cfg, labels_error=error)
+        guarded = self._guard.apply(frame.stamp, result, cfg, wait_s,
+                                    lambda: self._slot.stopping)
         if guarded.labels_error:
             self.get_logger().warning(f'frame {frame.stamp:.3f}: plan guard: '
                                       f'{guarded.labels_error}', throttle_duration_sec=5.0)
@@ -467,21 +437,12 @@ class PlannerNode(Node):
                                       Source.ODOMETRY, ages)
             image = self._input_status('image', self._image_topic, self._image_rx,
                                        Source.IMAGE, ages)
-            guard_level, guard_message, guard_values = self._guard_tally.status()
-            labels_age = (time.monotonic() - self._labels_rx) if self._labels_rx else None
+            guard_status = self._guard.status(f'{self.get_name()}: plan guard',
+                                              planner.config.guard_mode,
+                                              self.resolve_topic_name(topics.SEGMENTATION_LABELS))
         planner_status = stats.planner_status(f'{self.get_name()}: planner', planner, busy)
         planner_status['values'].update({'max_in_flight': self._in_flight,
                                          'frames_in_flight': planning_now})
-        mode = planner.config.guard_mode
-        guard_status = {'name': f'{self.get_name()}: plan guard',
-                        'level': OK if mode == GuardMode.OFF.value else guard_level,
-                        'message': 'off' if mode == GuardMode.OFF.value else guard_message,
-                        'hardware_id': 'guard',
-                        'values': {'mode': mode, **guard_values,
-                                   'labels_topic': self.resolve_topic_name(
-                                       topics.SEGMENTATION_LABELS),
-                                   'labels_age_s': '' if labels_age is None
-                                   else f'{labels_age:.1f}'}}
         statuses = [planner_status, odom, image, guard_status]
         pool = pool_of(planner.backend)
         if pool is not None:  # an openai backend: its servers' counters
