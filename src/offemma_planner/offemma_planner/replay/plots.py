@@ -42,17 +42,24 @@ def sample_records(records: Sequence[dict[str, Any]], count: int) -> list[dict[s
     return [records[i] for i in sorted(set(picks.tolist()))]
 
 
+def _panel_grid(count: int) -> tuple[Any, list[Any]]:
+    """A figure of `count` bird's-eye panels, three a row; the unused cells blank."""
+    cols = min(3, count)
+    rows = (count + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+    cells = list(axes.ravel())
+    for ax in cells[count:]:
+        ax.axis('off')
+    return fig, cells[:count]
+
+
 def plot_birdseye(records: Sequence[dict[str, Any]], path: Path, count: int = 6) -> Path | None:
     """Ground truth, fused path and chains of sampled frames, x forward up, y left to the left."""
     chosen = sample_records([r for r in records if r.get('gt_path')], count)
     if not chosen:
         return None
-    cols = min(3, len(chosen))
-    rows = (len(chosen) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
-    for ax in axes.ravel()[len(chosen):]:
-        ax.axis('off')
-    for ax, rec in zip(axes.ravel(), chosen, strict=False):
+    fig, axes = _panel_grid(len(chosen))
+    for ax, rec in zip(axes, chosen, strict=False):
         gt = _xy(rec.get('gt_path'))
         if gt is not None:
             g = _with_origin(gt)
@@ -77,7 +84,7 @@ def plot_birdseye(records: Sequence[dict[str, Any]], path: Path, count: int = 6)
         ax.grid(True, alpha=0.3)
         ax.set_xlabel('-y (m, right)')
         ax.set_ylabel('x (m, forward)')
-    axes.ravel()[0].legend(fontsize=8, loc='upper left')
+    axes[0].legend(fontsize=8, loc='upper left')
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -164,12 +171,8 @@ def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path
     horizon (darker when later). Panels come from scenario.success.birdseye_panel."""
     if not panels:
         return None
-    cols = min(3, len(panels))
-    rows = (len(panels) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
-    for ax in axes.ravel()[len(panels):]:
-        ax.axis('off')
-    for ax, panel in zip(axes.ravel(), panels, strict=False):
+    fig, axes = _panel_grid(len(panels))
+    for ax, panel in zip(axes, panels, strict=False):
         recorded = _xy(panel.get('recorded'))
         if recorded is not None:
             ax.plot(-recorded[:, 1], recorded[:, 0], color='tab:green', lw=2,
@@ -194,7 +197,7 @@ def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path
         ax.grid(True, alpha=0.3)
         ax.set_xlabel('-y (m, right)')
         ax.set_ylabel('x (m, forward)')
-    axes.ravel()[0].legend(fontsize=8, loc='upper left')
+    axes[0].legend(fontsize=8, loc='upper left')
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
