@@ -88,16 +88,19 @@ def test_frames_in_flight_score_as_a_serial_run(bag: Path, serial: Path, raw_gra
     assert [s['index'] for s in baseline] == list(range(FRAMES))
     assert all(s['status'] == 'ok' for s in baseline)
     assert len({round(s['l2_avg'], 6) for s in baseline}) > FRAMES // 2  # frames differ
+    # the kinematic backend at K = 8 (raw image, no segment node): each frame's history
+    # from the odometry up to its own stamp, although later odometry was already sent.
+    # First, while the shared graph has heard no other run's /clock: a replay that starts
+    # its own graph publishes /clock in this domain too, and the shared graph would take
+    # this run's first frames for stragglers of that run.
+    replay(bag, tmp_path / 'k8-kinematic', *EXTERNAL, '--in-flight', '8')
+    assert scores(tmp_path / 'k8-kinematic') == baseline
     # the recorded replies at K = 8: same frames.jsonl scores, in frame order
     recorded = replay(bag, tmp_path / 'k8-recorded', '--backend', 'recorded', '--vp', 'on',
                       '--in-flight', '8',
                       '--set', f'planner_node:recorded.path={serial.parent / "replies.jsonl"}')
     assert recorded['backend'] == 'recorded'
     assert scores(tmp_path / 'k8-recorded') == baseline
-    # the kinematic backend at K = 8 (raw image, no segment node): each frame's history
-    # from the odometry up to its own stamp, although later odometry was already sent
-    replay(bag, tmp_path / 'k8-kinematic', *EXTERNAL, '--in-flight', '8')
-    assert scores(tmp_path / 'k8-kinematic') == baseline
 
 
 def test_three_shards_merged_report_as_one_run(bag: Path, serial: Path, tmp_path: Path) -> None:
