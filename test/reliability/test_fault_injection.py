@@ -19,6 +19,7 @@ from typing import Any
 
 import pytest
 
+from offemma_planner.graph import STOP_GRACE_S
 from offemma_planner.replay.make_bag import BagSpec, make_bag
 from offemma_planner.replay.runner import GraphProcess, graphs_running
 
@@ -112,10 +113,11 @@ def _start(cmd: list[str], log: Path, **kwargs: Any) -> subprocess.Popen[bytes]:
 
 
 def _no_graph_left(started: list[int]) -> None:
-    """Every process the replay started is gone within a few seconds, and no OFF-EMMA graph
-    is left in this test's domain."""
+    """Every process the replay started is gone within the graph's own stop ladder (SIGINT,
+    then SIGTERM after OFFEMMA_GRAPH_STOP_GRACE_S, then SIGKILL), and no OFF-EMMA graph is
+    left in this test's domain."""
     try:
-        assert _wait(lambda: not any(_alive(pid) for pid in started), 10), \
+        assert _wait(lambda: not any(_alive(pid) for pid in started), 2 * STOP_GRACE_S + 10), \
             [pid for pid in started if _alive(pid)]
         assert graphs_running('') == []
     finally:
