@@ -53,6 +53,20 @@ def _panel_grid(count: int) -> tuple[Any, list[Any]]:
     return fig, cells[:count]
 
 
+def _save_panels(fig: Any, axes: list[Any], path: Path) -> Path:
+    """Bird's-eye panels finished alike (equal axes, grid, labels, one legend) and saved."""
+    for ax in axes:
+        ax.set_aspect('equal', adjustable='datalim')
+        ax.grid(True, alpha=0.3)
+        ax.set_xlabel('-y (m, right)')
+        ax.set_ylabel('x (m, forward)')
+    axes[0].legend(fontsize=8, loc='upper left')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
 def plot_birdseye(records: Sequence[dict[str, Any]], path: Path, count: int = 6) -> Path | None:
     """Ground truth, fused path and chains of sampled frames, x forward up, y left to the left."""
     chosen = sample_records([r for r in records if r.get('gt_path')], count)
@@ -80,15 +94,7 @@ def plot_birdseye(records: Sequence[dict[str, Any]], path: Path, count: int = 6)
         if l2 is not None:
             title += f' L2avg={l2:.2f}m'
         ax.set_title(title, fontsize=9)
-        ax.set_aspect('equal', adjustable='datalim')
-        ax.grid(True, alpha=0.3)
-        ax.set_xlabel('-y (m, right)')
-        ax.set_ylabel('x (m, forward)')
-    axes[0].legend(fontsize=8, loc='upper left')
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, axes, path)
 
 
 def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
@@ -193,15 +199,7 @@ def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path
         ax.plot([0], [0], marker='^', color='k', ms=8)
         ax.set_title(str(panel.get('title', '')), fontsize=9,
                      color='tab:green' if panel.get('success') else 'tab:red')
-        ax.set_aspect('equal', adjustable='datalim')
-        ax.grid(True, alpha=0.3)
-        ax.set_xlabel('-y (m, right)')
-        ax.set_ylabel('x (m, forward)')
-    axes[0].legend(fontsize=8, loc='upper left')
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return _save_panels(fig, axes, path)
 
 
 def save_obstacle_overlay(rgb: np.ndarray, camera: CameraModel, record: dict[str, Any],
