@@ -49,12 +49,12 @@ SUPPORTED_ENCODINGS = tuple(_ENCODINGS)
 
 #: The encoding of a bad-frame image (no pixels; its data is the reason, UTF-8).
 BAD_FRAME_ENCODING = 'offemma/bad_frame'
-_MAX_REASON_BYTES = 1000
+MAX_REASON_BYTES = 1000
 
 
 def bad_frame_image(types: MsgTypes, header: Any, reason: str) -> Any:
     """An Image that stands for a frame that could not be used, stamped like it."""
-    data = reason.encode('utf-8')[:_MAX_REASON_BYTES]
+    data = reason.encode('utf-8')[:MAX_REASON_BYTES]
     return types.Image(header=header, height=0, width=0, encoding=BAD_FRAME_ENCODING,
                        is_bigendian=0, step=0, data=byte_field(types, data))
 
@@ -138,6 +138,16 @@ def compressed_to_rgb(msg: Any) -> np.ndarray:
 
 def numpy_to_image(types: MsgTypes, pixels: np.ndarray, encoding: str, header: Any) -> Any:
     """An Image message holding `pixels` (HxW or HxWxC, in the layout `encoding` names)."""
+    contiguous, step = image_layout(pixels, encoding)
+    height, width = contiguous.shape[:2]
+    return types.Image(
+        header=header, height=height, width=width, encoding=encoding, is_bigendian=0,
+        step=step, data=byte_field(types, contiguous.tobytes()))
+
+
+def image_layout(pixels: np.ndarray, encoding: str) -> tuple[np.ndarray, int]:
+    """`pixels` as the contiguous little-endian array an Image of `encoding` holds, and its
+    row step in bytes; ImageConversionError when the shape does not fit the encoding."""
     if encoding not in _ENCODINGS:
         raise ImageConversionError(f'unsupported image encoding {encoding!r}')
     kind, channels = _ENCODINGS[encoding]
@@ -146,11 +156,7 @@ def numpy_to_image(types: MsgTypes, pixels: np.ndarray, encoding: str, header: A
         raise ImageConversionError(
             f'array of shape {pixels.shape} does not fit encoding {encoding!r}')
     contiguous = np.ascontiguousarray(pixels, dtype=np.dtype(kind).newbyteorder('<'))
-    height, width = contiguous.shape[:2]
-    return types.Image(
-        header=header, height=height, width=width, encoding=encoding, is_bigendian=0,
-        step=width * channels * contiguous.dtype.itemsize,
-        data=byte_field(types, contiguous.tobytes()))
+    return contiguous, contiguous.shape[1] * channels * contiguous.dtype.itemsize
 
 
 def rgb_to_compressed(types: MsgTypes, rgb: np.ndarray, header: Any, fmt: str = 'jpeg',

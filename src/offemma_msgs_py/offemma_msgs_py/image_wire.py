@@ -1,0 +1,111 @@
+"""Camera-size sensor_msgs/Image on the wire as CDR bytes, without rclpy's message classes.
+
+rclpy copies an Image's `data` between its Python and C forms slowly: a 1920x1200 rgb8 frame
+(6.9 MB) took about 30 ms to serialise and 5-25 ms to deserialise on a 2-core machine, and
+every frame crosses three nodes. rosbags' CDR code slices the buffer instead (about 3 ms
+and 0.05 ms). The bytes are the CDR rclpy itself writes (the tests compare them), so a
+publisher of these bytes and a raw subscription that decodes them interoperate with every
+ordinary subscriber and publisher of the topic (`ros2 topic echo`, RViz, a camera driver).
+
+- `encode_image(pixels, encoding, header)`: pixels -> bytes for `Publisher.publish`;
+- `encode_image_message(msg)`: any Image-shaped object (a bag's message, a bad-frame image);
+- `decode_image(raw, types)`: the bytes a `raw=True` subscription hands over -> a
+  `WireImage`, whose header is the node's own Header class and whose data is a read-only
+  view of the received buffer (no copy).
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
+
+from .image import BAD_FRAME_ENCODING, MAX_REASON_BYTES, ImageConversionError, image_layout
+from .types import MsgTypes
+
+IMAGE_TYPE = 'sensor_msgs/msg/Image'
+
+
+@lru_cache(maxsize=1)
+def _typestore() -> Any:
+    return get_typestore(Stores.ROS2_JAZZY)
+
+
+@dataclass(frozen=True)
+class WireImage:
+    """A received Image: the fields image_to_numpy and friends read, pixels not copied."""
+
+    header: Any
+    height: int
+    width: int
+    encoding: str
+    is_bigendian: int
+    step: int
+    data: np.ndarray
+
+
+def _wire_header(header: Any) -> Any:
+    types = _typestore().types
+    stamp = header.stamp
+    return types['std_msgs/msg/Header'](
+        stamp=types['builtin_interfaces/msg/Time'](sec=int(stamp.sec),
+                                                   nanosec=int(stamp.nanosec)),
+        frame_id=str(header.frame_id))
+
+
+def _encode(header: Any, *, height: int, width: int, encoding: str, is_bigendian: int,
+            step: int, data: np.ndarray) -> bytes:
+    store = _typestore()
+    message = store.types[IMAGE_TYPE](
+        header=_wire_header(header), height=height, width=width, encoding=encoding,
+        is_bigendian=is_bigendian, step=step, data=data)
+    return bytes(store.serialize_cdr(message, IMAGE_TYPE))
+
+
+def encode_image(pixels: np.ndarray, encoding: str, header: Any) -> bytes:
+    """The CDR of an Image holding `pixels` (HxW or HxWxC in the layout `encoding` names),
+    stamped with `header` (an rclpy or rosbags Header)."""
+    contiguous, step = image_layout(pixels, encoding)
+    height, width = contiguous.shape[:2]
+    return _encode(header, height=height, width=width, encoding=encoding, is_bigendian=0,
+                   step=step, data=contiguous.reshape(-1).view(np.uint8))
+
+
+def encode_image_message(msg: Any) -> bytes:
+    """The CDR of any Image-shaped message (rclpy, rosbags ROS 1 or ROS 2, WireImage)."""
+    data = np.frombuffer(memoryview(msg.data).cast('B'), dtype=np.uint8)
+    return _encode(msg.header, height=int(msg.height), width=int(msg.width),
+                   encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
+                   step=int(msg.step), data=data)
+
+
+def encode_bad_frame(header: Any, reason: str) -> bytes:
+    """The CDR of a bad-frame image (see offemma_msgs_py.image.bad_frame_image)."""
+    data = np.frombuffer(reason.encode('utf-8')[:MAX_REASON_BYTES], dtype=np.uint8)
+    return _encode(header, height=0, width=0, encoding=BAD_FRAME_ENCODING, is_bigendian=0,
+                   step=0, data=data)
+
+
+def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
+    """An Image from its CDR; ImageConversionError when the bytes are not one."""
+    try:
+        message = _typestore().deserialize_cdr(raw, IMAGE_TYPE)
+    except (SerdeError, ValueError, IndexError, struct.error) as exc:
+        raise ImageConversionError(
+            f'{len(raw)} bytes are not a serialised sensor_msgs/Image: '
+            f'{type(exc).__name__}: {exc}') from exc
+    stamp = message.header.stamp
+    header = types.Header(stamp=types.Time(sec=stamp.sec, nanosec=stamp.nanosec),
+                          frame_id=message.header.frame_id)
+    return WireImage(header=header, height=message.height, width=message.width,
+                     encoding=message.encoding, is_bigendian=message.is_bigendian,
+                     step=message.step, data=message.data)
+
+
+__all__ = ['IMAGE_TYPE', 'WireImage', 'decode_image', 'encode_bad_frame', 'encode_image',
+           'encode_image_message']
