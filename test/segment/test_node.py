@@ -18,6 +18,7 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CompressedImage, Image
 
 from offemma_msgs_py.config import load_node_params
@@ -333,8 +334,9 @@ def test_slow_frames_are_dropped_not_queued() -> None:
             return real_segment(rgb)
 
         node.pipeline.segment = slow_segment  # type: ignore[method-assign]
-        frames = [raw_image(40 + i, np.full((8, 8, 3), 10 * (i + 1), dtype=np.uint8))
-                  for i in range(5)]
+        frames = [serialize_message(raw_image(40 + i, np.full((8, 8, 3), 10 * (i + 1),
+                                                              dtype=np.uint8)))
+                  for i in range(5)]   # the camera subscription takes raw CDR bytes
         node._on_image(frames[0])
         deadline = time.monotonic() + 5.0
         while not seen and time.monotonic() < deadline:

@@ -8,7 +8,8 @@ publisher of these bytes and a raw subscription that decodes them interoperate w
 ordinary subscriber and publisher of the topic (`ros2 topic echo`, RViz, a camera driver).
 
 - `encode_image(pixels, encoding, header)`: pixels -> bytes for `Publisher.publish`;
-- `encode_image_message(msg)`: any Image-shaped object (a bag's message, a bad-frame image);
+- `encode_image_message(msg)`: any Image-shaped object (a bag's message, a WireImage made
+  by `wire_pixels` or `wire_bad_frame`);
 - `decode_image(raw, types)`: the bytes a `raw=True` subscription hands over -> a
   `WireImage`, whose header is the node's own Header class and whose data is a read-only
   view of the received buffer (no copy).
@@ -29,6 +30,7 @@ from .image import BAD_FRAME_ENCODING, MAX_REASON_BYTES, ImageConversionError, i
 from .types import MsgTypes
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
+_NO_PIXELS = np.zeros(0, dtype=np.uint8)
 
 
 @lru_cache(maxsize=1)
@@ -58,37 +60,45 @@ def _wire_header(header: Any) -> Any:
         frame_id=str(header.frame_id))
 
 
-def _encode(header: Any, *, height: int, width: int, encoding: str, is_bigendian: int,
-            step: int, data: np.ndarray) -> bytes:
-    store = _typestore()
-    message = store.types[IMAGE_TYPE](
-        header=_wire_header(header), height=height, width=width, encoding=encoding,
-        is_bigendian=is_bigendian, step=step, data=data)
-    return bytes(store.serialize_cdr(message, IMAGE_TYPE))
-
-
-def encode_image(pixels: np.ndarray, encoding: str, header: Any) -> bytes:
-    """The CDR of an Image holding `pixels` (HxW or HxWxC in the layout `encoding` names),
-    stamped with `header` (an rclpy or rosbags Header)."""
+def wire_pixels(pixels: np.ndarray, encoding: str, header: Any) -> WireImage:
+    """An Image of `pixels` (HxW or HxWxC in the layout `encoding` names), not copied
+    where they are already contiguous little-endian."""
     contiguous, step = image_layout(pixels, encoding)
     height, width = contiguous.shape[:2]
-    return _encode(header, height=height, width=width, encoding=encoding, is_bigendian=0,
-                   step=step, data=contiguous.reshape(-1).view(np.uint8))
+    return WireImage(header=header, height=height, width=width, encoding=encoding,
+                     is_bigendian=0, step=step, data=contiguous.reshape(-1).view(np.uint8))
+
+
+def wire_bad_frame(header: Any, reason: str) -> WireImage:
+    """A bad-frame image (see offemma_msgs_py.image.bad_frame_image)."""
+    data = np.frombuffer(reason.encode('utf-8')[:MAX_REASON_BYTES], dtype=np.uint8)
+    return WireImage(header=header, height=0, width=0, encoding=BAD_FRAME_ENCODING,
+                     is_bigendian=0, step=0, data=data)
 
 
 def encode_image_message(msg: Any) -> bytes:
-    """The CDR of any Image-shaped message (rclpy, rosbags ROS 1 or ROS 2, WireImage)."""
-    data = np.frombuffer(memoryview(msg.data).cast('B'), dtype=np.uint8)
-    return _encode(msg.header, height=int(msg.height), width=int(msg.width),
-                   encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
-                   step=int(msg.step), data=data)
+    """The CDR of any Image-shaped message (rclpy, rosbags ROS 1 or ROS 2, WireImage).
+
+    rosbags writes every field but the pixels (an Image with no data ends in the data's
+    uint32 length, and uint8 data needs no alignment); the real length and the pixels are
+    joined to it, so the frame is copied once, into the bytes rclpy publishes."""
+    store = _typestore()
+    data = memoryview(msg.data).cast('B')
+    fields = store.serialize_cdr(store.types[IMAGE_TYPE](
+        header=_wire_header(msg.header), height=int(msg.height), width=int(msg.width),
+        encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian), step=int(msg.step),
+        data=_NO_PIXELS), IMAGE_TYPE)
+    return b''.join((fields[:-4], struct.pack('<I', data.nbytes), data))
+
+
+def encode_image(pixels: np.ndarray, encoding: str, header: Any) -> bytes:
+    """The CDR of an Image holding `pixels`, stamped with `header` (rclpy or rosbags)."""
+    return encode_image_message(wire_pixels(pixels, encoding, header))
 
 
 def encode_bad_frame(header: Any, reason: str) -> bytes:
-    """The CDR of a bad-frame image (see offemma_msgs_py.image.bad_frame_image)."""
-    data = np.frombuffer(reason.encode('utf-8')[:MAX_REASON_BYTES], dtype=np.uint8)
-    return _encode(header, height=0, width=0, encoding=BAD_FRAME_ENCODING, is_bigendian=0,
-                   step=0, data=data)
+    """The CDR of a bad-frame image."""
+    return encode_image_message(wire_bad_frame(header, reason))
 
 
 def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
@@ -108,4 +118,4 @@ def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
 
 
 __all__ = ['IMAGE_TYPE', 'WireImage', 'decode_image', 'encode_bad_frame', 'encode_image',
-           'encode_image_message']
+           'encode_image_message', 'wire_bad_frame', 'wire_pixels']

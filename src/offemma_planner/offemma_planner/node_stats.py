@@ -28,6 +28,7 @@ COUNTER_KEYS = (
     ('discarded_after_time_jump', 'discarded_after_time_jump'),
     ('stragglers_dropped', 'stragglers_dropped'),
     ('odometry_rejected', 'odometry_rejected'),
+    ('images_undecodable', 'images_undecodable'),
 )
 
 

@@ -31,6 +31,7 @@ import contextlib
 import copy
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -47,6 +48,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 from offemma_msgs_py import (
+    ImageConversionError,
     encode_reasoning,
     image_to_rgb,
     odometry_to_ego_state,
@@ -56,6 +58,7 @@ from offemma_msgs_py import (
     trajectory_to_path,
 )
 from offemma_msgs_py.diagnostics import make_diagnostic_array
+from offemma_msgs_py.image_wire import WireImage, decode_image
 from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
@@ -150,8 +153,11 @@ class PlannerNode(Node):
         if self._in_flight > 1:  # K frames sent at once must all be kept until taken
             image_qos = copy.copy(IMAGE_QOS)
             image_qos.depth = max(IMAGE_QOS.depth, self._in_flight)
-        self.create_subscription(Image, self._image_topic, self._on_image, image_qos)
-        self.create_subscription(Image, topics.SEGMENTATION_LABELS, self._on_labels, image_qos)
+        # images as raw CDR bytes, decoded by image_wire: rclpy's copy of a frame costs more
+        self.create_subscription(Image, self._image_topic, self._decoded(self._on_image),
+                                 image_qos, raw=True)
+        self.create_subscription(Image, topics.SEGMENTATION_LABELS,
+                                 self._decoded(self._on_labels), image_qos, raw=True)
         self.create_subscription(CameraInfo, topics.CAMERA_INFO, self._on_camera_info,
                                  CAMERA_INFO_QOS)
         if self.get_parameter('use_sim_time').value:
@@ -250,7 +256,21 @@ class PlannerNode(Node):
                 self._stats.count('odometry_rejected')
             self._cond.notify_all()
 
-    def _on_labels(self, msg: Image) -> None:
+    def _decoded(self, handle: Callable[[WireImage], None]) -> Callable[[bytes], None]:
+        """A raw image subscription's callback: bytes that are no Image are counted, logged
+        and dropped (they carry no stamp to answer)."""
+        def callback(raw: bytes) -> None:
+            try:
+                msg = decode_image(raw, self._types)
+            except ImageConversionError as exc:
+                with self._cond:
+                    self._stats.count('images_undecodable')
+                self.get_logger().warning(str(exc), throttle_duration_sec=5.0)
+                return
+            handle(msg)
+        return callback
+
+    def _on_labels(self, msg: WireImage) -> None:
         with self._cond:
             self._guard.on_labels(stamp_to_sec(msg.header.stamp), msg)
 
@@ -258,7 +278,7 @@ class PlannerNode(Node):
         with self._cond:
             self._guard.camera_info = msg
 
-    def _on_image(self, msg: Image) -> None:
+    def _on_image(self, msg: WireImage) -> None:
         stamp = stamp_to_sec(msg.header.stamp)
         with self._cond:
             self._image_rx = time.monotonic()

@@ -36,12 +36,11 @@ from offemma_msgs_py import topics
 from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
 from offemma_msgs_py.image import (
     ImageConversionError,
-    bad_frame_image,
     compressed_to_rgb,
     image_to_numpy,
     image_to_rgb,
-    numpy_to_image,
 )
+from offemma_msgs_py.image_wire import decode_image, encode_bad_frame, encode_image
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import IMAGE_QOS
 from offemma_msgs_py.spin import spin_until_signalled
@@ -108,13 +107,14 @@ class SegmentNode(Node):
                 topic = topic.rstrip('/') + '/compressed'
             self.sub = self.create_subscription(CompressedImage, topic, self._on_image,
                                                 IMAGE_QOS)
-        else:
-            self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS)
+        else:   # raw bytes, decoded by image_wire in the worker: rclpy's copy costs more
+            self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS,
+                                                raw=True)
         self.transport = transport
         oracle_topic = str(params['oracle_labels_topic'])
         self.oracle_sub = self.create_subscription(
-            Image, oracle_topic, self._on_oracle, IMAGE_QOS) if oracle_topic else None
-        self._decode = compressed_to_rgb if transport == 'compressed' else image_to_rgb
+            Image, oracle_topic, self._on_oracle, IMAGE_QOS, raw=True) if oracle_topic else None
+        self._compressed = transport == 'compressed'
         self.diag_timer = self.create_timer(float(params['diagnostics_period_s']),
                                             self.publish_diagnostics)
         self.worker = threading.Thread(target=self._work, name='segment_worker', daemon=True)
@@ -123,7 +123,12 @@ class SegmentNode(Node):
             f'segmenting {self.sub.topic_name} ({transport}); stage 1: '   # remapped name
             f'{self.pipeline.stage1_name}')
 
-    def _on_oracle(self, msg: Any) -> None:
+    def _on_oracle(self, raw: bytes) -> None:
+        try:
+            msg = decode_image(raw, self.types)
+        except ImageConversionError as exc:
+            self.get_logger().warning(f'oracle labels: {exc}', throttle_duration_sec=5.0)
+            return
         with self._lock:
             self._oracle[(int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))] = msg
             while len(self._oracle) > ORACLE_KEEP:
@@ -174,10 +179,15 @@ class SegmentNode(Node):
             except Exception as exc:  # noqa: BLE001 - a bad frame must never stop the worker
                 self._report_bad(f'segmentation failed: {type(exc).__name__}: {exc}', msg)
 
-    def _process(self, msg: Any) -> None:
+    def _process(self, received: Any) -> None:
         start = time.perf_counter()
+        msg = received
         try:
-            rgb = self._decode(msg)
+            if self._compressed:
+                rgb = compressed_to_rgb(msg)
+            else:
+                msg = decode_image(received, self.types)
+                rgb = image_to_rgb(msg)
         except (ImageConversionError, ValueError, TypeError) as exc:
             self._report_bad(f'bad camera frame: {exc}', msg)
             return
@@ -190,7 +200,7 @@ class SegmentNode(Node):
                                             (self.pub_overlay, result.overlay, 'rgb8'),
                                             (self.pub_labels, result.labels, 'mono8')):
             if publisher.get_subscription_count() > 0:
-                publisher.publish(numpy_to_image(self.types, pixels, encoding, header))
+                publisher.publish(encode_image(pixels, encoding, header))
         with self._lock:
             self.processed += 1
             self.last_latency_ms = (time.perf_counter() - start) * 1000.0
@@ -215,7 +225,7 @@ class SegmentNode(Node):
         header = getattr(msg, 'header', None)
         if header is None:
             return
-        marker = bad_frame_image(self.types, header, f'{NODE_NAME}: {message}')
+        marker = encode_bad_frame(header, f'{NODE_NAME}: {message}')
         for publisher in (self.pub_mask, self.pub_overlay, self.pub_labels):
             if publisher.get_subscription_count() > 0:
                 publisher.publish(marker)

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from offemma_msgs_py.image import BAD_FRAME_ENCODING, ImageConversionError
+from offemma_msgs_py.image_wire import IMAGE_TYPE, WireImage, encode_image_message
 
 IMAGE_MODES = ('jpeg', 'raw', 'none')
 # single-channel images (segmentation label ids) are never JPEG-compressed, nor bad-frame
@@ -70,7 +71,9 @@ def clear_stale_workdirs(destination: Path) -> list[Path]:
 
 
 def msgtype_of(msg: Any) -> str:
-    """'sensor_msgs/msg/Image' of an rclpy message instance."""
+    """'sensor_msgs/msg/Image' of an rclpy message instance (or of a WireImage)."""
+    if isinstance(msg, WireImage):
+        return IMAGE_TYPE
     module = type(msg).__module__.split('.')
     return f'{module[0]}/msg/{type(msg).__name__}'
 
@@ -101,7 +104,7 @@ class McapRecorder:
         self.counts: dict[str, int] = {}
 
     def write(self, topic: str, msg: Any, log_ns: int) -> None:
-        """Record an rclpy message; colour images follow image_mode."""
+        """Record an rclpy message or a WireImage; colour images follow image_mode."""
         msgtype = msgtype_of(msg)
         if msgtype == 'sensor_msgs/msg/Image' and self.image_mode != 'raw':
             if self.image_mode == 'none':
@@ -119,7 +122,8 @@ class McapRecorder:
     def _write(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
         from rclpy.serialization import serialize_message
 
-        data = serialize_message(msg)
+        data = encode_image_message(msg) if isinstance(msg, WireImage) else \
+            serialize_message(msg)
         with self._lock:
             if self._closed:
                 return

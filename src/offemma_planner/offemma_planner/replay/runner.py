@@ -62,14 +62,20 @@ from offemma_msgs_py import (
     compressed_to_rgb,
     decode_reasoning,
     image_to_rgb,
-    numpy_to_image,
     rclpy_types,
     sec_to_sec_nanosec,
     stamp_to_ns,
     stamp_to_sec,
 )
 from offemma_msgs_py import topics as topic_names
-from offemma_msgs_py.image import ImageConversionError, bad_frame_image
+from offemma_msgs_py.image import ImageConversionError
+from offemma_msgs_py.image_wire import (
+    WireImage,
+    decode_image,
+    encode_image_message,
+    wire_bad_frame,
+    wire_pixels,
+)
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
 from ..child_processes import READY_LINE, stop_ladder
@@ -254,22 +260,23 @@ def _header_at(msg: Any, stamp_ns: int | None) -> Any:
                         frame_id=str(msg.header.frame_id))
 
 
-def rclpy_image(msg: Any, compressed: bool, stamp_ns: int | None = None) -> Any:
-    """The camera frame as an rclpy Image (a CompressedImage is decoded to rgb8), stamped
-    stamp_ns (the stamp the replay indexed it by) or its own header stamp.
+def wire_image(msg: Any, compressed: bool, stamp_ns: int | None = None) -> WireImage:
+    """The camera frame as the Image the replay sends (a CompressedImage is decoded to
+    rgb8), stamped stamp_ns (the stamp the replay indexed it by) or its own header stamp;
+    its pixels stay in the bag reader's buffer until image_wire serialises them.
 
     A CompressedImage that does not decode becomes a bad-frame image saying why, so that the
     graph answers it (bad_image) like any other bad frame and the replay goes on."""
-    types = rclpy_types()
     header = _header_at(msg, stamp_ns)
     if compressed:
         try:
-            return numpy_to_image(types, compressed_to_rgb(msg), 'rgb8', header)
+            return wire_pixels(compressed_to_rgb(msg), 'rgb8', header)
         except ImageConversionError as exc:
-            return bad_frame_image(types, header, f'offemma-replay: {exc}')
-    return types.Image(header=header, height=int(msg.height), width=int(msg.width),
-                       encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
-                       step=int(msg.step), data=bytes(memoryview(msg.data).cast('B')))
+            return wire_bad_frame(header, f'offemma-replay: {exc}')
+    return WireImage(header=header, height=int(msg.height), width=int(msg.width),
+                     encoding=str(msg.encoding), is_bigendian=int(msg.is_bigendian),
+                     step=int(msg.step),
+                     data=np.frombuffer(memoryview(msg.data).cast('B'), dtype=np.uint8))
 
 
 def frame_rgb(image: Any) -> np.ndarray | None:
@@ -383,10 +390,11 @@ class ReplayNode:
         n.create_subscription(PathMsg, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
         n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
                               self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
+        # raw bytes, decoded by image_wire: rclpy's copy of a camera-size image costs more
         self.segmentation_subs = [
-            n.create_subscription(Image, topic, self._on_segmentation(topic), IMAGE_QOS)
-            for topic in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY,
-                          topic_names.SEGMENTATION_LABELS)]
+            n.create_subscription(Image, topic, self._on_segmentation(topic), IMAGE_QOS,
+                                  raw=True)
+            for topic in config.segmentation_topics]
         n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
                               10)
         self.executor = SingleThreadedExecutor(context=self.context)
@@ -419,11 +427,16 @@ class ReplayNode:
             self._record(topic, msg, stamp_to_ns(stamp) if stamp is not None else 0)
         return callback
 
-    def _on_segmentation(self, topic: str) -> Callable[[Any], None]:
+    def _on_segmentation(self, topic: str) -> Callable[[bytes], None]:
         """Record a segmentation output and note its stamp (see wait_passed_on)."""
         record = self._recording(topic)
 
-        def callback(msg: Any) -> None:
+        def callback(raw: bytes) -> None:
+            try:
+                msg = decode_image(raw, rclpy_types())
+            except ImageConversionError as exc:
+                self.node.get_logger().warning(f'{topic}: {exc}', throttle_duration_sec=5.0)
+                return
             record(msg)
             with self._cond:
                 self.segmented.add(_key(stamp_to_sec(msg.header.stamp)))
@@ -507,13 +520,13 @@ class ReplayNode:
     def publish_frame(self, image: Any, info: Any | None, oracle: Any | None = None) -> None:
         """The frame, after its camera_info and (--oracle-labels) its ground-truth labels."""
         if oracle is not None and self.oracle_pub is not None:
-            self.oracle_pub.publish(oracle)
+            self.oracle_pub.publish(encode_image_message(oracle))
             self._record(self.config.oracle_labels_topic, oracle,
                          stamp_to_ns(oracle.header.stamp))
         if info is not None:
             self.info_pub.publish(info)
             self._record(topic_names.CAMERA_INFO, info, stamp_to_ns(info.header.stamp))
-        self.image_pub.publish(image)
+        self.image_pub.publish(encode_image_message(image))
         self._record(topic_names.CAMERA_IMAGE, image, stamp_to_ns(image.header.stamp))
 
     # -- waiting ------------------------------------------------------------------------
@@ -726,13 +739,13 @@ class FrameFeeder:
                   file=sys.stderr)
         self.pointer = i + 1
 
-    def send_frame(self, ref: FrameRef, msg: Any) -> Any:
-        """Publish a frame (and camera_info) at its stamp; returns the rclpy Image sent."""
-        image = rclpy_image(msg, self.index.compressed, ref.stamp_ns)
+    def send_frame(self, ref: FrameRef, msg: Any) -> WireImage:
+        """Publish a frame (and camera_info) at its stamp; returns the Image sent."""
+        image = wire_image(msg, self.index.compressed, ref.stamp_ns)
         info_msg = self.index.camera_info
         info = rclpy_camera_info(info_msg, ref.stamp_ns) if info_msg is not None else None
         oracle = self.oracle.get(ref.stamp_ns)
-        self.node.publish_frame(image, info, rclpy_image(oracle, False, ref.stamp_ns)
+        self.node.publish_frame(image, info, wire_image(oracle, False, ref.stamp_ns)
                                 if oracle is not None else None)
         return image
 

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from offemma_msgs_py import topics as topic_names
 from offemma_msgs_py.config import config_path
 
 from ..backends.kinematic import KinematicBackend
@@ -275,6 +276,15 @@ def _mcap_path(out: Path) -> Path:
     return out / f'replay.part{1 + len(list(out.glob("replay.part*")))}.mcap'
 
 
+def _segmentation_topics(planner: dict[str, Any]) -> tuple[str, ...]:
+    """The segment node's images worth recording: the visual prompt the planner is given
+    (the overlay unless it takes the mask) and the labels."""
+    prompt = topic_names.VISUAL_PROMPT_TOPICS.get(str(planner.get('visual_prompt', 'overlay')))
+    if prompt not in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY):
+        prompt = topic_names.SEGMENTATION_OVERLAY
+    return (prompt, topic_names.SEGMENTATION_LABELS)
+
+
 def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
     """Start the graph (unless external) and the replay node, feed the frames left, stop
     everything; Ctrl-C and a dead graph end it with the frames done kept."""
@@ -297,7 +307,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             # the planner holds history.buffer_s of odometry: more before the first frame
             # changes nothing
             config = replace(settings.runner, odometry_lead_s=float(
-                job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)))
+                job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)),
+                segmentation_topics=_segmentation_topics(job.planner))
             node = ReplayNode(config, recorder)
             if graph is not None:
                 node.abort_check = graph.death

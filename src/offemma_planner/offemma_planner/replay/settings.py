@@ -11,6 +11,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Any
 
+from offemma_msgs_py import topics as topic_names
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params
 
 from .. import graph as launcher
@@ -99,6 +100,10 @@ class RunnerConfig:
     # odometry sent before the first frame: the planner keeps history.buffer_s of it at most
     odometry_lead_s: float = 30.0
     oracle_labels_topic: str = ''      # a bag topic published with each frame (--oracle-labels)
+    # the segment node's outputs the replay records (and waits on with frames in flight): the
+    # visual prompt the planner is given and the labels; not the other colour image
+    segmentation_topics: tuple[str, ...] = (topic_names.SEGMENTATION_OVERLAY,
+                                            topic_names.SEGMENTATION_LABELS)
 
 
 @dataclass
