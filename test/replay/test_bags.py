@@ -227,3 +227,30 @@ def test_zero_header_stamps_fall_back_to_log_time(small_mcap_bag: Path, tmp_path
     odom = rclpy_odometry(index.odometry_msgs[5], index.odometry_stamps_ns[5])
     assert odom.header.stamp.sec * 10**9 + odom.header.stamp.nanosec == \
         index.odometry_stamps_ns[5] == original.odometry_stamps_ns[5]
+
+
+@pytest.mark.parametrize('compression', ['bz2', 'lz4', 'none'])
+def test_ros1_index_reads_what_the_bag_holds(bag_dir: Path, compression: str):
+    # the index pass decompresses ROS1 chunks only up to each frame's stamp; what it finds
+    # must be what rosbags' own reader deserialises from the whole bag
+    from rosbags.highlevel import AnyReader
+
+    path = make_bag(bag_dir / f'chunks_{compression}.bag',
+                    BagSpec(fmt='ros1', frames=5, compression=compression, **SMALL)).path
+    index = index_bags([path])
+    with AnyReader([path]) as reader:
+        decoded = {topic: [reader.deserialize(raw, conn.msgtype)
+                           for conn, _, raw in reader.messages(
+                               connections=[c for c in reader.connections if c.topic == topic])]
+                   for topic in {c.topic for c in reader.connections}}
+
+    def ns(msg: object) -> int:
+        stamp = msg.header.stamp  # type: ignore[attr-defined]
+        return int(stamp.sec) * 10**9 + int(stamp.nanosec)
+    assert [f.stamp_ns for f in index.frames] == \
+        [ns(m) for m in decoded['/pylon_camera_node/image_raw']]
+    odometry = decoded['/odometry/filtered']
+    assert index.odometry_stamps_ns == [ns(m) for m in odometry]
+    np.testing.assert_array_equal(index.odometry.x, [m.pose.pose.position.x for m in odometry])
+    assert index.camera_info.K.tolist() == decoded['/pylon_camera_node/camera_info'][0].K.tolist()
+    assert index.per_file[str(path)]['/pylon_camera_node/camera_info'] == 5

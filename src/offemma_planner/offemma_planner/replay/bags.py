@@ -3,7 +3,10 @@
 rosbags reads them all without a conversion step. A replay first indexes every bag on its own
 (so that an error can name the file), reading the whole file once: odometry is kept in memory
 (it is small and the lockstep runner publishes it ahead of each frame), camera frames are
-indexed by their header stamps read from the serialised bytes, without decoding the pixels.
+indexed by their header stamps read from the serialised bytes, without decoding the pixels
+(in a ROS1 bag, whose chunks are compressed whole, a chunk is decompressed only as far as
+the messages read from it: a frame's stamp is in its first bytes and a frame usually ends
+its chunk, so the index pass costs a fraction of reading the frames).
 Every problem (no such file, not a bag, truncated, a topic missing, empty or of the wrong
 type) is a BagError with one line that names the file and the topic, raised before the
 replay creates any output.
@@ -17,14 +20,20 @@ the track, so that no frame is scored across it.
 
 from __future__ import annotations
 
+import bz2
+import heapq
 import struct
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
+import lz4.frame
 import numpy as np
 from rosbags.highlevel import AnyReader
+from rosbags.rosbag1 import Reader as Ros1Reader
+from rosbags.rosbag1.reader import Header as Ros1Header
+from rosbags.rosbag1.reader import RecordType as Ros1RecordType
 
 from offemma_msgs_py import odometry_to_ego_state, stamp_to_ns
 from offemma_msgs_py import topics as topic_names
@@ -143,6 +152,93 @@ def _header_stamp_ns(raw: bytes | memoryview, ros1: bool) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
+# -- the index pass over a ROS1 bag, decompressing each chunk only as far as it is read ------
+
+_STAMP_BYTES = 12  # a serialised Image/CompressedImage's first bytes up to its header stamp
+_U32 = struct.Struct('<I')
+
+
+class _ChunkPrefix:
+    """A ROS1 chunk decompressed only as far as it has been read.
+
+    A camera frame is usually the last message of its chunk (a recorder closes a chunk once
+    it passes its size threshold, and one 1920x1200 frame does), so the index pass, which
+    needs only the first bytes of each frame, skips decompressing almost all of its pixels.
+    """
+
+    def __init__(self, data: bytes, compression: str) -> None:
+        self._input = data
+        self._buffer: bytes | bytearray = bytearray()
+        self._decompressor: Any = None
+        if compression == 'bz2':
+            self._decompressor = bz2.BZ2Decompressor()
+        elif compression == 'lz4':
+            self._decompressor = lz4.frame.LZ4FrameDecompressor()
+        elif compression == 'none':
+            self._buffer = data
+        else:
+            raise BagError(f'chunk compression {compression!r} is not supported')
+
+    def read(self, pos: int, size: int) -> bytes:
+        """size bytes from pos (uncompressed), decompressing what is still missing."""
+        end = pos + size
+        while len(self._buffer) < end and self._decompressor is not None:
+            piece = self._decompressor.decompress(self._input, max(end - len(self._buffer),
+                                                                   1 << 16))
+            self._input = b''
+            if not piece:
+                break
+            self._buffer += piece
+        if len(self._buffer) < end:
+            raise BagError('chunk ends inside a message')
+        return bytes(self._buffer[pos:end])
+
+
+def _record_header(chunk: _ChunkPrefix, pos: int) -> tuple[dict[str, bytes], int]:
+    """The fields of the record at pos and where its data length field is."""
+    (size,) = _U32.unpack(chunk.read(pos, 4))
+    raw = chunk.read(pos + 4, size)
+    fields: dict[str, bytes] = {}
+    at = 0
+    while at < size:
+        (length,) = _U32.unpack_from(raw, at)
+        name, _, value = raw[at + 4:at + 4 + length].partition(b'=')
+        fields[name.decode()] = value
+        at += 4 + length
+    return fields, pos + 4 + size
+
+
+def _ros1_index_messages(reader: Ros1Reader, connections: Sequence[Any], stamp_only: set[int]
+                         ) -> Iterator[tuple[Any, int, bytes]]:
+    """(connection, log time, raw) in log-time order like Reader.messages, but the messages
+    of the connections in stamp_only come as their first _STAMP_BYTES bytes only, and each
+    chunk is decompressed only up to the last byte read from it."""
+    assert reader.bio is not None
+    bio = reader.bio
+    by_id = {c.id: c for c in connections}
+    current: tuple[int, _ChunkPrefix] | None = None
+    for entry in heapq.merge(*(reader.indexes[c.id] for c in connections)):
+        if current is None or current[0] != entry.chunk_pos:
+            bio.seek(entry.chunk_pos)
+            compression = Ros1Header.read(bio, Ros1RecordType.CHUNK).get_string('compression')
+            chunk = reader.chunks[entry.chunk_pos]
+            bio.seek(chunk.datapos)
+            current = (entry.chunk_pos, _ChunkPrefix(bio.read(chunk.datasize), compression))
+        prefix = current[1]
+        pos = entry.offset
+        while True:   # connection records may come before a message in its chunk
+            fields, length_at = _record_header(prefix, pos)
+            (length,) = _U32.unpack(prefix.read(length_at, 4))
+            if fields.get('op') != bytes([Ros1RecordType.CONNECTION]):
+                break
+            pos = length_at + 4 + length
+        if fields.get('op') != bytes([Ros1RecordType.MSGDATA]):
+            raise BagError('expected message data')
+        conn = by_id[_U32.unpack(fields['conn'])[0]]
+        size = min(length, _STAMP_BYTES) if conn.id in stamp_only else length
+        yield conn, entry.time, prefix.read(length_at + 4, size)
+
+
 def _open_error(path: Path, exc: Exception) -> BagError:
     text = str(exc).strip() or type(exc).__name__
     return BagError(f'{path}: not a readable bag ({text})')
@@ -195,9 +291,14 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
             current = topics.camera
             odometry: list[tuple[int, Any]] = []
             odometry_parts.append((path, odometry))
+            read_conns = [c for cs in conns.values() for c in cs]
+            # ROS1: image chunks decompressed only up to each frame's stamp
+            messages: Iterator[tuple[Any, int, Any]] = (
+                _ros1_index_messages(cast(Ros1Reader, reader.readers[0]), read_conns,
+                                     {c.id for c in conns.get('camera', [])}) if ros1
+                else reader.messages(connections=read_conns))
             try:
-                for conn, log_ns, raw in reader.messages(
-                        connections=[c for cs in conns.values() for c in cs]):
+                for conn, log_ns, raw in messages:
                     role = by_id[conn.id]
                     current = conn.topic
                     counts[role] += 1
