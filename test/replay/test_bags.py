@@ -254,3 +254,26 @@ def test_ros1_index_reads_what_the_bag_holds(bag_dir: Path, compression: str):
     np.testing.assert_array_equal(index.odometry.x, [m.pose.pose.position.x for m in odometry])
     assert index.camera_info.K.tolist() == decoded['/pylon_camera_node/camera_info'][0].K.tolist()
     assert index.per_file[str(path)]['/pylon_camera_node/camera_info'] == 5
+    # the frame pass reads only the wanted frames, with the pixels rosbags decodes
+    frames = list(iter_frames(index, {1, 3}))
+    assert [ref.index for ref, _ in frames] == [1, 3]
+    for ref, msg in frames:
+        expected = decoded['/pylon_camera_node/image_raw'][ref.index]
+        assert ns(msg) == ref.stamp_ns
+        np.testing.assert_array_equal(image_to_rgb(msg), image_to_rgb(expected))
+
+
+@pytest.mark.parametrize('fmt', ['ros1', 'mcap'])
+def test_frames_of_split_bags_come_in_time_order(bag_dir: Path, fmt: str):
+    suffix = '.bag' if fmt == 'ros1' else ''
+    late = make_bag(bag_dir / f'late_{fmt}{suffix}',
+                    BagSpec(fmt=fmt, frames=3, lead_in_s=20.0, seed=1, **SMALL)).path
+    early = make_bag(bag_dir / f'early_{fmt}{suffix}', BagSpec(fmt=fmt, frames=3, **SMALL)).path
+    index = index_bags([late, early])
+    wanted = {1, 2, 4}   # across the two parts
+    frames = list(iter_frames(index, wanted))
+    assert [ref.index for ref, _ in frames] == sorted(wanted)
+    _, second_late = next(iter_frames(index_bags([late]), {1}))   # merged frame 4
+    np.testing.assert_array_equal(image_to_rgb(frames[2][1]), image_to_rgb(second_late))
+    assert [f.stamp_ns for f, _ in frames] == \
+        [index.frames[i].stamp_ns for i in sorted(wanted)]

@@ -23,7 +23,7 @@ from __future__ import annotations
 import bz2
 import heapq
 import struct
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -158,29 +158,33 @@ _STAMP_BYTES = 12  # a serialised Image/CompressedImage's first bytes up to its 
 _U32 = struct.Struct('<I')
 
 
-class _ChunkPrefix:
-    """A ROS1 chunk decompressed only as far as it has been read.
+class _Chunk:
+    """A ROS1 chunk, decompressed whole or only as far as it has been read.
 
     A camera frame is usually the last message of its chunk (a recorder closes a chunk once
     it passes its size threshold, and one 1920x1200 frame does), so the index pass, which
     needs only the first bytes of each frame, skips decompressing almost all of its pixels.
+    Read whole (the frame pass), a chunk hands out views of its buffer instead of copies.
     """
 
-    def __init__(self, data: bytes, compression: str) -> None:
+    def __init__(self, data: bytes, compression: str, whole: bool) -> None:
         self._input = data
         self._buffer: bytes | bytearray = bytearray()
         self._decompressor: Any = None
-        if compression == 'bz2':
-            self._decompressor = bz2.BZ2Decompressor()
-        elif compression == 'lz4':
-            self._decompressor = lz4.frame.LZ4FrameDecompressor()
-        elif compression == 'none':
-            self._buffer = data
-        else:
+        if compression not in ('bz2', 'lz4', 'none'):
             raise BagError(f'chunk compression {compression!r} is not supported')
+        if compression == 'none':
+            self._buffer = data
+        elif whole:
+            self._buffer = bz2.decompress(data) if compression == 'bz2' \
+                else lz4.frame.decompress(data)
+        else:
+            self._decompressor = bz2.BZ2Decompressor() if compression == 'bz2' \
+                else lz4.frame.LZ4FrameDecompressor()
 
-    def read(self, pos: int, size: int) -> bytes:
-        """size bytes from pos (uncompressed), decompressing what is still missing."""
+    def read(self, pos: int, size: int) -> bytes | memoryview:
+        """size bytes from pos (uncompressed), decompressing what is still missing: a view
+        of a buffer read whole, else a copy (the growing buffer cannot be viewed)."""
         end = pos + size
         while len(self._buffer) < end and self._decompressor is not None:
             piece = self._decompressor.decompress(self._input, max(end - len(self._buffer),
@@ -191,13 +195,15 @@ class _ChunkPrefix:
             self._buffer += piece
         if len(self._buffer) < end:
             raise BagError('chunk ends inside a message')
+        if isinstance(self._buffer, bytes):
+            return memoryview(self._buffer)[pos:end]
         return bytes(self._buffer[pos:end])
 
 
-def _record_header(chunk: _ChunkPrefix, pos: int) -> tuple[dict[str, bytes], int]:
+def _record_header(chunk: _Chunk, pos: int) -> tuple[dict[str, bytes], int]:
     """The fields of the record at pos and where its data length field is."""
     (size,) = _U32.unpack(chunk.read(pos, 4))
-    raw = chunk.read(pos + 4, size)
+    raw = bytes(chunk.read(pos + 4, size))
     fields: dict[str, bytes] = {}
     at = 0
     while at < size:
@@ -208,27 +214,32 @@ def _record_header(chunk: _ChunkPrefix, pos: int) -> tuple[dict[str, bytes], int
     return fields, pos + 4 + size
 
 
-def _ros1_index_messages(reader: Ros1Reader, connections: Sequence[Any], stamp_only: set[int]
-                         ) -> Iterator[tuple[Any, int, bytes]]:
-    """(connection, log time, raw) in log-time order like Reader.messages, but the messages
-    of the connections in stamp_only come as their first _STAMP_BYTES bytes only, and each
-    chunk is decompressed only up to the last byte read from it."""
+def _ros1_messages(reader: Ros1Reader, connections: Sequence[Any], *,
+                   stamp_only: Collection[int] = (), times: Collection[int] | None = None,
+                   whole: bool = False) -> Iterator[tuple[Any, int, bytes | memoryview]]:
+    """(connection, log time, raw) in log-time order like Reader.messages, reading only what
+    is asked for: messages logged at `times` (all when None; the others are skipped without
+    decompressing their chunks), of the connections in stamp_only only the first
+    _STAMP_BYTES bytes, each chunk decompressed only as far as it is read unless `whole`."""
     assert reader.bio is not None
     bio = reader.bio
     by_id = {c.id: c for c in connections}
-    current: tuple[int, _ChunkPrefix] | None = None
+    current: tuple[int, _Chunk] | None = None
     for entry in heapq.merge(*(reader.indexes[c.id] for c in connections)):
+        if times is not None and entry.time not in times:
+            continue
         if current is None or current[0] != entry.chunk_pos:
+            current = None   # the previous chunk's buffer goes before the next is read
             bio.seek(entry.chunk_pos)
             compression = Ros1Header.read(bio, Ros1RecordType.CHUNK).get_string('compression')
             chunk = reader.chunks[entry.chunk_pos]
             bio.seek(chunk.datapos)
-            current = (entry.chunk_pos, _ChunkPrefix(bio.read(chunk.datasize), compression))
-        prefix = current[1]
+            current = (entry.chunk_pos, _Chunk(bio.read(chunk.datasize), compression, whole))
+        data = current[1]
         pos = entry.offset
         while True:   # connection records may come before a message in its chunk
-            fields, length_at = _record_header(prefix, pos)
-            (length,) = _U32.unpack(prefix.read(length_at, 4))
+            fields, length_at = _record_header(data, pos)
+            (length,) = _U32.unpack(data.read(length_at, 4))
             if fields.get('op') != bytes([Ros1RecordType.CONNECTION]):
                 break
             pos = length_at + 4 + length
@@ -236,7 +247,7 @@ def _ros1_index_messages(reader: Ros1Reader, connections: Sequence[Any], stamp_o
             raise BagError('expected message data')
         conn = by_id[_U32.unpack(fields['conn'])[0]]
         size = min(length, _STAMP_BYTES) if conn.id in stamp_only else length
-        yield conn, entry.time, prefix.read(length_at + 4, size)
+        yield conn, entry.time, data.read(length_at + 4, size)
 
 
 def _open_error(path: Path, exc: Exception) -> BagError:
@@ -294,8 +305,8 @@ def index_bags(paths: Sequence[str | Path], topics: TopicSelection | None = None
             read_conns = [c for cs in conns.values() for c in cs]
             # ROS1: image chunks decompressed only up to each frame's stamp
             messages: Iterator[tuple[Any, int, Any]] = (
-                _ros1_index_messages(cast(Ros1Reader, reader.readers[0]), read_conns,
-                                     {c.id for c in conns.get('camera', [])}) if ros1
+                _ros1_messages(cast(Ros1Reader, reader.readers[0]), read_conns,
+                               stamp_only={c.id for c in conns.get('camera', [])}) if ros1
                 else reader.messages(connections=read_conns))
             try:
                 for conn, log_ns, raw in messages:
@@ -394,14 +405,31 @@ def _merged(windows: Iterable[tuple[float, float]]) -> tuple[tuple[float, float]
 
 
 def iter_frames(index: BagIndex, wanted: set[int]) -> Iterator[tuple[FrameRef, Any]]:
-    """The camera messages whose ordinal is in `wanted`, deserialised, in order."""
+    """The camera messages whose ordinal is in `wanted`, deserialised, in order.
+
+    Only the bag log times of wanted frames are read (a shard or a stride reads no other
+    frame from a ROS1 bag, and nothing outside the wanted span from a ROS 2 bag); a ROS1
+    frame's pixels stay in its decompressed chunk, not copied out.
+    """
     by_log: dict[int, list[FrameRef]] = {}
     for ref in index.frames:
         by_log.setdefault(ref.log_ns, []).append(ref)
+    times = {ref.log_ns for ref in index.frames if ref.index in wanted}
+    if not times:
+        return
     seen: dict[int, int] = {}
     with AnyReader(index.paths) as reader:
         conns = [c for c in reader.connections if c.topic == index.topics.camera]
-        for conn, log_ns, raw in reader.messages(connections=conns):
+        messages: Iterator[tuple[Any, int, Any]]
+        if reader.is2:
+            messages = reader.messages(connections=conns, start=min(times),
+                                       stop=max(times) + 1)
+        else:   # split bags merged in log time, as AnyReader.messages does
+            messages = heapq.merge(*(
+                _ros1_messages(cast(Ros1Reader, part), [c for c in conns if c.owner is part],
+                               times=times, whole=True)
+                for part in reader.readers), key=lambda message: message[1])
+        for conn, log_ns, raw in messages:
             refs = by_log.get(log_ns, [])
             k = seen.get(log_ns, 0)
             seen[log_ns] = k + 1
