@@ -4,8 +4,11 @@ Same topics, types and (by default) resolution as RELLIS-3D: rgb8 images on
 /pylon_camera_node/image_raw with their camera_info, nav_msgs/Odometry on /odometry/filtered
 (frame odom, child base_link, body-frame twist) at 50 Hz. The images are rendered from the
 odometry's own poses (scene.py), so what the camera sees and what the odometry says agree.
-Formats: ROS1 .bag (as RELLIS is distributed; bz2 or lz4 chunks), ROS 2 mcap (zstd chunks) or
-sqlite3. The bag is written beside its destination and moved there only when complete.
+Formats: ROS1 .bag (as RELLIS is distributed; lz4 chunks by default, bz2 or none on request),
+ROS 2 mcap (zstd chunks) or sqlite3. lz4 is the ROS1 default because a replay pays for
+decompression on every frame: a bz2 chunk of a 1920x1200 frame takes about 135 ms of CPU,
+an lz4 one about 6 ms, for a bag about 5x larger (bench/bench_bag_read.py). The bag is
+written beside its destination and moved there only when complete.
 """
 
 from __future__ import annotations
@@ -217,7 +220,7 @@ def _open_writer(path: Path, spec: BagSpec) -> Any:
         from rosbags.rosbag1 import Writer as Ros1Writer
 
         writer1 = Ros1Writer(path)
-        choice = 'bz2' if spec.compression == 'default' else spec.compression
+        choice = 'lz4' if spec.compression == 'default' else spec.compression
         if choice != 'none':
             writer1.set_compression(Ros1Writer.CompressionFormat[choice.upper()])
         writer1.open()
@@ -258,7 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--tail', type=float, default=3.5,
                    help='seconds of odometry after the last frame (ground truth)')
     p.add_argument('--compression', default='default',
-                   help='ros1: bz2 (default) | lz4 | none; mcap: zstd (default) | none')
+                   help='ros1: lz4 (default, cheap to read) | bz2 (smaller, about 20x the '
+                   'CPU to read) | none; mcap: zstd (default) | none')
     p.add_argument('--compressed-images', action='store_true',
                    help='write sensor_msgs/CompressedImage (jpeg) instead of rgb8 Image')
     p.add_argument('--camera-topic', default=topics.CAMERA_IMAGE)
