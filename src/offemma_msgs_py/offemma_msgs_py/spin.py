@@ -29,6 +29,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from .config import DEFAULT_PARAMS_FILE, config_dir
+from .memory import keep_large_buffers
 
 NodeT = TypeVar('NodeT', bound=Node)
 
@@ -104,6 +105,7 @@ def spin_until_signalled(args: list[str] | None, node_name: str, make_node: Call
     if problem is not None:
         print(f'{node_name}: cannot start: {problem}', file=sys.stderr)
         return EXIT_USAGE
+    keep_large_buffers()   # before the first frame-sized allocation
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as exc:   # rclpy's RCLError: arguments rcl refuses

@@ -76,6 +76,7 @@ from offemma_msgs_py.image_wire import (
     wire_bad_frame,
     wire_pixels,
 )
+from offemma_msgs_py.memory import keep_large_buffers
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 
 from ..child_processes import READY_LINE, stop_ladder
@@ -344,8 +345,10 @@ def use_graph_transport() -> str | None:
 
     With the builtin transports our 512 KB shared-memory segment fills with image fragments
     and small odometry samples wait for a repair (seconds); the planner then skips frames.
-    Must run before rclpy creates its first participant.
+    Must run before rclpy creates its first participant. Freed frame buffers stay in the
+    process for the next frame, as in the nodes (offemma_msgs_py.memory).
     """
+    keep_large_buffers()
     extra = transport_environment(os.environ)
     os.environ.update(extra)
     return extra.get('FASTRTPS_DEFAULT_PROFILES_FILE')
