@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
-from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -33,9 +32,12 @@ IMAGE_TYPE = 'sensor_msgs/msg/Image'
 _NO_PIXELS = np.zeros(0, dtype=np.uint8)
 
 
-@lru_cache(maxsize=1)
+# built at import (about half a second), so that a node's first frame does not wait for it
+_STORE = get_typestore(Stores.ROS2_JAZZY)
+
+
 def _typestore() -> Any:
-    return get_typestore(Stores.ROS2_JAZZY)
+    return _STORE
 
 
 @dataclass(frozen=True)
