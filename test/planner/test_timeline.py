@@ -38,6 +38,17 @@ def test_a_straggler_after_a_clock_jump_is_dropped_only_inside_the_window() -> N
     assert not guard.is_straggler(199.0, wall_now=12.5)   # the window has passed
 
 
+def test_the_new_runs_messages_ahead_of_its_clock_are_not_stragglers() -> None:
+    # a second replay on the same graph: /clock goes back from the old run's end to the new
+    # run's start, and the new run sends odometry up to its first frame ahead of /clock
+    guard = TimelineGuard(tolerance_s=0.5, straggler_window_s=2.0)
+    guard.observe(Source.CLOCK, 1600000009.4, wall_now=10.0)
+    guard.observe(Source.CLOCK, 1600000000.0, wall_now=10.0)
+    assert not guard.is_straggler(1600000002.1, wall_now=10.5)  # the new run's odometry
+    assert guard.is_straggler(1600000009.3, wall_now=10.5)      # the old run's, in flight
+    assert guard.is_straggler(1600000009.6, wall_now=10.5)      # sent just before the jump
+
+
 def test_a_plan_older_than_the_last_published_is_stale_until_a_jump() -> None:
     guard = TimelineGuard(tolerance_s=1.0)
     assert not guard.is_stale(3.0)

@@ -4,8 +4,11 @@ TimelineGuard watches the stamps of each input and of /clock. A stamp more than 
 tolerance behind the newest one of its source means time went back: the guard starts a new
 epoch and forgets every stamp seen, and the node drops what it buffered. After /clock jumps
 back, messages of the old run still in flight (other topics race /clock) carry stamps ahead
-of the new clock: for a short window they are stragglers to drop, not a second jump. A frame
-planned in an older epoch is not published, and a plan never replaces a newer one.
+of the new clock: for a short window they are stragglers to drop, not a second jump. The new
+run's own messages can be ahead of its clock too (a replay sends odometry a little ahead of
+/clock, for interpolation at the frame's stamp); a straggler is told from them by being
+nearer the clock before the jump than the clock after it. A frame planned in an older epoch
+is not published, and a plan never replaces a newer one.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ class TimelineGuard:
         self.epoch = 0
         self._newest: dict[Source, float] = {}
         self._stragglers_until = 0.0
+        self._clock_before_jump: float | None = None
         self._last_published: float | None = None
 
     def newest(self, source: Source) -> float | None:
@@ -43,8 +47,10 @@ class TimelineGuard:
     def is_straggler(self, stamp: float, wall_now: float) -> bool:
         """Whether an input stamp belongs to the run before /clock jumped back."""
         clock = self._newest.get(Source.CLOCK)
-        return (clock is not None and wall_now <= self._stragglers_until
-                and stamp > clock + self.tolerance_s)
+        before = self._clock_before_jump
+        return (clock is not None and before is not None and wall_now <= self._stragglers_until
+                and stamp > clock + self.tolerance_s
+                and abs(stamp - before) < abs(stamp - clock))
 
     def observe(self, source: Source, stamp: float, wall_now: float) -> str | None:
         """Take a stamp; when it jumped back, start a new epoch and return why (a log line)."""
@@ -56,6 +62,7 @@ class TimelineGuard:
             self._last_published = None
             if source is Source.CLOCK:
                 self._stragglers_until = wall_now + self.straggler_window_s
+                self._clock_before_jump = newest
         self._newest[source] = stamp if newest is None or jumped else max(stamp, newest)
         return f'{source.value} {newest:.3f} -> {stamp:.3f}' if jumped else None
 
