@@ -26,7 +26,7 @@ import struct
 from collections.abc import Collection, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, cast
+from typing import Any, BinaryIO, cast
 
 import lz4.frame
 import numpy as np
@@ -167,25 +167,39 @@ class _Chunk:
     Read whole (the frame pass), a chunk hands out views of its buffer instead of copies.
     """
 
-    def __init__(self, data: bytes, compression: str, whole: bool) -> None:
-        self._input = data
-        self._buffer: bytes | bytearray = bytearray()
-        self._decompressor: Any = None
+    def __init__(self, bio: BinaryIO, datapos: int, datasize: int, compression: str,
+                 whole: bool) -> None:
         if compression not in ('bz2', 'lz4', 'none'):
             raise BagError(f'chunk compression {compression!r} is not supported')
-        if compression == 'none':
+        self._bio, self._datapos, self._whole = bio, datapos, whole
+        self._plain = compression == 'none'
+        self._input = b''
+        self._buffer: bytes | bytearray = bytearray()
+        self._decompressor: Any = None
+        if self._plain and not whole:
+            return   # read from the file piece by piece
+        bio.seek(datapos)
+        data = bio.read(datasize)
+        if self._plain:
             self._buffer = data
         elif whole:
             self._buffer = bz2.decompress(data) if compression == 'bz2' \
                 else lz4.frame.decompress(data)
         else:
+            self._input = data
             self._decompressor = bz2.BZ2Decompressor() if compression == 'bz2' \
                 else lz4.frame.LZ4FrameDecompressor()
 
     def read(self, pos: int, size: int) -> bytes | memoryview:
         """size bytes from pos (uncompressed), decompressing what is still missing: a view
-        of a buffer read whole, else a copy (the growing buffer cannot be viewed)."""
+        of a chunk read whole, else a copy (so that no message keeps a chunk alive)."""
         end = pos + size
+        if self._plain and not self._whole:
+            self._bio.seek(self._datapos + pos)
+            piece = self._bio.read(size)
+            if len(piece) < size:
+                raise BagError('chunk ends inside a message')
+            return piece
         while len(self._buffer) < end and self._decompressor is not None:
             piece = self._decompressor.decompress(self._input, max(end - len(self._buffer),
                                                                    1 << 16))
@@ -195,7 +209,7 @@ class _Chunk:
             self._buffer += piece
         if len(self._buffer) < end:
             raise BagError('chunk ends inside a message')
-        if isinstance(self._buffer, bytes):
+        if self._whole:
             return memoryview(self._buffer)[pos:end]
         return bytes(self._buffer[pos:end])
 
@@ -233,8 +247,8 @@ def _ros1_messages(reader: Ros1Reader, connections: Sequence[Any], *,
             bio.seek(entry.chunk_pos)
             compression = Ros1Header.read(bio, Ros1RecordType.CHUNK).get_string('compression')
             chunk = reader.chunks[entry.chunk_pos]
-            bio.seek(chunk.datapos)
-            current = (entry.chunk_pos, _Chunk(bio.read(chunk.datasize), compression, whole))
+            current = (entry.chunk_pos, _Chunk(bio, chunk.datapos, chunk.datasize, compression,
+                                               whole))
         data = current[1]
         pos = entry.offset
         while True:   # connection records may come before a message in its chunk
