@@ -22,7 +22,9 @@ A thin ROS adapter around offemma_planner.planner.Planner:
 - rebuilds the planner when a parameter is set at run time (planner_switch.PlannerSwitch:
   values the planner rejects are refused; topic parameters are read-only).
 
-The bookkeeping is node_stats.NodeStats; the node feeds it under its lock.
+The bookkeeping is node_stats.NodeStats, the parameters' declaration declared_parameters,
+the records planned_record, the workers' planners planner_leases.PlannerLeases and the
+/diagnostics statuses node_diagnostics; the node feeds them under its lock.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.node import Node
@@ -60,28 +62,30 @@ from offemma_msgs_py import (
 from offemma_msgs_py.diagnostics import make_diagnostic_array
 from offemma_msgs_py.image_wire import WireImage, decode_image
 from offemma_msgs_py.legend import load_legend
-from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
-from .backends.server_pool import pool_of
 from .chain_markers import chain_markers
+from .declared_parameters import (
+    converted_overrides,
+    descriptor,
+    planner_changes,
+    planner_params,
+    unknown_overrides,
+)
 from .frame_slot import Frame, FrameHistory, FrameSlot
 from .guard import PlanGuard, load_guard_config
 from .guarded_plan import GuardedPlan
 from .history import OdometryBuffer
+from .node_diagnostics import planner_node_statuses
 from .node_guard import NodeGuard
-from .node_params import READ_ONLY_PARAMETERS, planner_node_parameters
+from .node_params import planner_node_parameters
 from .node_stats import NodeStats, input_status
+from .planned_record import mark_stale, not_planned_record, planned_record
 from .planner import Planner, PlanResult
-from .planner_config import (
-    PLANNER_PARAMETERS,
-    ROS_OWN_PARAMETERS,
-    ParameterSpec,
-    PlannerConfig,
-    declared_value,
-)
+from .planner_config import PlannerConfig
+from .planner_leases import PlannerLeases
 from .planner_switch import PlannerSwitch
 from .timeline import Source, TimelineGuard
 
@@ -90,15 +94,6 @@ READY_MESSAGE = 'planner_node ready'
 
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
-
-_PLANNER_PARAMETER_NAMES = frozenset(spec.name for spec in PLANNER_PARAMETERS)
-
-
-def _descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    read_only = spec.name in READ_ONLY_PARAMETERS
-    return parameter_descriptor(
-        spec.name, spec.default, spec.description, spec.range, read_only=read_only,
-        constraints='fixed at start-up (subscriptions depend on it)' if read_only else '')
 
 
 class PlannerNode(Node):
@@ -109,8 +104,7 @@ class PlannerNode(Node):
         self._types = rclpy_types()
         self._declare_parameters()
         config = PlannerConfig.from_params(self._planner_params())
-        self._planner = Planner(config, make_backend(config))
-        self._retired: list[Planner] = []
+        self._planners = PlannerLeases(Planner(config, make_backend(config)))
         self._switch = PlannerSwitch()
 
         self._odometry = OdometryBuffer(config.history_buffer_s)
@@ -126,9 +120,6 @@ class PlannerNode(Node):
         self._stats = NodeStats()
         self._odom_rx: float | None = None
         self._image_rx: float | None = None
-        # per worker planning now: since when, and with which planner (a retired planner
-        # is closed only once no worker still plans with it)
-        self._planning: dict[int, tuple[float, Planner]] = {}
 
         self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS)
         self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS)
@@ -166,10 +157,11 @@ class PlannerNode(Node):
         self._diag_timer = self.create_timer(
             float(self.get_parameter('diagnostics.period_s').value), self._publish_diagnostics,
             clock=RosClock(clock_type=ClockType.STEADY_TIME))
+        planner = self._planners.current
         self.get_logger().info(
-            f'{READY_MESSAGE}: backend {self._planner.backend.name} '
-            f'({self._planner.backend.model}), method {config.method}, '
-            f'{self._planner.samples} chain(s), image {self.resolve_topic_name(self._image_topic)}'
+            f'{READY_MESSAGE}: backend {planner.backend.name} '
+            f'({planner.backend.model}), method {config.method}, '
+            f'{planner.samples} chain(s), image {self.resolve_topic_name(self._image_topic)}'
             f' (visual_prompt {prompt}), odometry '
             f'{self.resolve_topic_name(config.odometry_topic)}')
 
@@ -177,25 +169,22 @@ class PlannerNode(Node):
 
     def _declare_parameters(self) -> None:
         overrides = getattr(self, '_parameter_overrides', {})
-        specs = planner_node_parameters()
-        for spec in specs:
-            override = overrides.get(spec.name)
-            if override is not None:
-                value = declared_value(spec.default, override.value)
-                if value is not override.value:
-                    overrides[spec.name] = Parameter(spec.name, value=value)
-            self.declare_parameter(spec.name, spec.default, _descriptor(spec))
-        unknown = sorted(set(overrides) - {spec.name for spec in specs} - ROS_OWN_PARAMETERS)
+        converted = converted_overrides({name: p.value for name, p in overrides.items()})
+        for name, value in converted.items():
+            overrides[name] = Parameter(name, value=value)
+        for spec in planner_node_parameters():
+            self.declare_parameter(spec.name, spec.default, descriptor(spec))
+        unknown = unknown_overrides(overrides)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
 
     def _planner_params(self) -> dict[str, Any]:
-        return {spec.name: self.get_parameter(spec.name).value for spec in PLANNER_PARAMETERS}
+        return planner_params(lambda name: self.get_parameter(name).value)
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """On-set: build the planner the new values describe, or refuse them with the reason."""
-        changes = {p.name: p.value for p in parameters if p.name in _PLANNER_PARAMETER_NAMES}
-        reason = self._switch.stage(self._planner, self._planner_params(), changes)
+        changes = planner_changes((p.name, p.value) for p in parameters)
+        reason = self._switch.stage(self._planners.current, self._planner_params(), changes)
         return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
@@ -205,9 +194,7 @@ class PlannerNode(Node):
             self._timeline.tolerance_s = float(self.get_parameter('time_jump.tolerance_s').value)
             if staged is None:
                 return
-            if staged.new_backend:
-                self._retired.append(self._planner)
-            self._planner = staged.planner
+            self._planners.replace(staged.planner, retire=staged.new_backend)
         self.get_logger().info(f'parameters {", ".join(sorted(staged.changed))} changed: planner '
                                f'rebuilt{" with a new backend" if staged.new_backend else ""}')
 
@@ -217,7 +204,7 @@ class PlannerNode(Node):
         """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
         self._odometry.reset()
         self._guard.labels.reset()
-        self._planner.reset()  # what a method carries across frames (openemma's intent)
+        self._planners.current.reset()  # what a method carries across frames (openemma's intent)
         if self._slot.drop():
             self._stats.skipped('time_jump')
         self._stats.count('time_jumps')
@@ -304,11 +291,11 @@ class PlannerNode(Node):
                     self._stats.count('plan_exceptions')
                 self.get_logger().error(f'planning frame {frame.stamp:.3f} failed: '
                                         f'{type(exc).__name__}: {exc}')
-                self._publish_record(self._empty_record(
-                    frame.stamp, planner, f'exception: {type(exc).__name__}: {exc}'))
+                self._publish_record(not_planned_record(
+                    planner, frame.stamp, f'exception: {type(exc).__name__}: {exc}'))
             finally:
                 with self._cond:
-                    self._planning.pop(worker, None)
+                    self._planners.release(worker)
 
     def _take_frame(self, worker: int
                     ) -> tuple[Frame, FrameHistory, Planner, list[Planner]] | None:
@@ -316,15 +303,12 @@ class PlannerNode(Node):
         odometry covers its stamp or history.wait_s passed, with its history, the planner to
         plan it and the retired planners no other worker still uses; None: stopping."""
         with self._cond:
-            frame = self._slot.take(lambda: self._planner.config.history_wait_s)
+            frame = self._slot.take(lambda: self._planners.current.config.history_wait_s)
             if frame is None:
                 return None
-            history = self._slot.history(frame.stamp, self._planner.config)
-            in_use = {id(planner) for _, planner in self._planning.values()}
-            retired = [p for p in self._retired if id(p) not in in_use]
-            self._retired = [p for p in self._retired if id(p) in in_use]
-            self._planning[worker] = (time.monotonic(), self._planner)
-            return frame, history, self._planner, retired
+            history = self._slot.history(frame.stamp, self._planners.current.config)
+            planner, retired = self._planners.lease(worker, time.monotonic())
+            return frame, history, planner, retired
 
     def _plan(self, frame: Frame, history: FrameHistory, planner: Planner) -> None:
         cfg = planner.config
@@ -343,14 +327,8 @@ class PlannerNode(Node):
         latency_ms = (time.perf_counter() - started) * 1e3
         guarded = self._guard_plan(frame, result, cfg)
         result = guarded.plan
-        record = result.to_record(cfg.base_frame)
-        record['guard'] = guarded.to_record()
-        record['history'] = {'times': list(history.times), 'speeds': list(history.speeds),
-                             'curvatures': list(history.curvatures),
-                             'complete': history.complete}
-        record['node'] = {'latency_ms': latency_ms,
-                          'wait_ms': (time.monotonic() - frame.received) * 1e3 - latency_ms,
-                          'visual_prompt': cfg.visual_prompt}
+        record = planned_record(guarded, history, cfg, latency_ms=latency_ms,
+                                waited_ms=(time.monotonic() - frame.received) * 1e3)
         with self._cond:
             if not self._timeline.is_current(frame.epoch):
                 # Planned on a timeline that has since restarted: its stamp may be reused by
@@ -367,8 +345,7 @@ class PlannerNode(Node):
                 self._stats.planned(result, latency_ms)
                 self._guard.tally.add(guarded)
         if stale:
-            record['trajectory'] = None
-            record['failure'] = 'stale: a plan for a newer frame was already published'
+            mark_stale(record)
         else:
             if not result.ok:
                 self.get_logger().warning(f'frame {result.stamp:.3f}: {result.failure}',
@@ -396,28 +373,21 @@ class PlannerNode(Node):
                                       f'{guarded.labels_error}', throttle_duration_sec=5.0)
         return guarded
 
-    def _empty_record(self, stamp: float, planner: Planner | None,
-                      failure: str) -> dict[str, Any]:
-        planner = planner or self._planner
-        record = planner.not_planned(stamp, failure).to_record(planner.config.base_frame)
-        record['node'] = {'visual_prompt': planner.config.visual_prompt}
-        return record
-
     def _skip(self, frame: Frame, reason: str, detail: str, *,
               planner: Planner | None = None) -> None:
         with self._cond:
             if not self._timeline.is_current(frame.epoch):
                 return
             self._stats.skipped(reason)
-        self._publish_record(self._empty_record(frame.stamp, planner,
-                                                f'skipped_{reason}: {detail}'))
+        self._publish_record(not_planned_record(planner or self._planners.current,
+                                                frame.stamp, f'skipped_{reason}: {detail}'))
 
     def _fail(self, frame: Frame, planner: Planner, failure: str) -> None:
         with self._cond:
             self._stats.failed(failure)
         self.get_logger().warning(f'frame {frame.stamp:.3f}: {failure}',
                                   throttle_duration_sec=2.0)
-        self._publish_record(self._empty_record(frame.stamp, planner, failure))
+        self._publish_record(not_planned_record(planner, frame.stamp, failure))
 
     # -- outputs ----------------------------------------------------------------------
 
@@ -447,28 +417,20 @@ class PlannerNode(Node):
     def _publish_diagnostics(self) -> None:
         ages = (float(self.get_parameter('diagnostics.warn_age_s').value),
                 float(self.get_parameter('diagnostics.stale_age_s').value))
+        name = self.get_name()
         with self._cond:
             stats = self._stats.snapshot()
-            planner = self._planner
-            starts = [since for since, _ in self._planning.values()]
-            busy = time.monotonic() - min(starts) if starts else 0.0
-            planning_now = len(starts)
-            odom = self._input_status('odometry', planner.config.odometry_topic, self._odom_rx,
-                                      Source.ODOMETRY, ages)
-            image = self._input_status('image', self._image_topic, self._image_rx,
-                                       Source.IMAGE, ages)
-            guard_status = self._guard.status(f'{self.get_name()}: plan guard',
-                                              planner.config.guard_mode,
-                                              self.resolve_topic_name(topics.SEGMENTATION_LABELS))
-        planner_status = stats.planner_status(f'{self.get_name()}: planner', planner, busy)
-        planner_status['values'].update({'max_in_flight': self._in_flight,
-                                         'frames_in_flight': planning_now})
-        statuses = [planner_status, odom, image, guard_status]
-        pool = pool_of(planner.backend)
-        if pool is not None:  # an openai backend: its servers' counters
-            servers = pool.diagnostic_status(f'{self.get_name()}: model servers')
-            planner_status['values'].update(servers['values'])
-            statuses.append(servers)
+            planner = self._planners.current
+            busy_s, in_flight = self._planners.busy_s(time.monotonic()), self._planners.in_flight
+            inputs = [self._input_status('odometry', planner.config.odometry_topic,
+                                         self._odom_rx, Source.ODOMETRY, ages),
+                      self._input_status('image', self._image_topic, self._image_rx,
+                                         Source.IMAGE, ages)]
+            guard = self._guard.status(f'{name}: plan guard', planner.config.guard_mode,
+                                       self.resolve_topic_name(topics.SEGMENTATION_LABELS))
+        statuses = planner_node_statuses(name, stats, planner, busy_s=busy_s,
+                                         max_in_flight=self._in_flight,
+                                         frames_in_flight=in_flight, inputs=inputs, guard=guard)
         array = make_diagnostic_array(self.get_clock().now().to_msg(), statuses)
         with contextlib.suppress(Exception):
             self._diag_pub.publish(array)
@@ -490,7 +452,7 @@ class PlannerNode(Node):
         for thread in self._workers:
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
         if not any(thread.is_alive() for thread in self._workers):
-            for planner in [*self._retired, self._planner]:
+            for planner in self._planners.to_close():
                 self._close_planner(planner)
 
 
