@@ -82,6 +82,7 @@ from .node_diagnostics import planner_node_statuses
 from .node_guard import NodeGuard
 from .node_params import planner_node_parameters
 from .node_stats import NodeStats, input_status
+from .plan_outcome import Outcome, settle
 from .planned_record import mark_stale, not_planned_record, planned_record
 from .planner import Planner, PlanResult
 from .planner_config import PlannerConfig
@@ -330,21 +331,12 @@ class PlannerNode(Node):
         record = planned_record(guarded, history, cfg, latency_ms=latency_ms,
                                 waited_ms=(time.monotonic() - frame.received) * 1e3)
         with self._cond:
-            if not self._timeline.is_current(frame.epoch):
-                # Planned on a timeline that has since restarted: its stamp may be reused by
-                # the new one, so nothing about it is published.
-                self._stats.count('discarded_after_time_jump')
-                return
-            # With frames in flight plans finish out of stamp order, and each is wanted.
-            stale = self._in_flight == 1 and self._timeline.is_stale(frame.stamp)
-            if stale:
-                self._stats.count('stale')
-            else:
-                if result.ok:
-                    self._timeline.published(frame.stamp)
-                self._stats.planned(result, latency_ms)
-                self._guard.tally.add(guarded)
-        if stale:
+            outcome = settle(frame, guarded, latency_ms, timeline=self._timeline,
+                             stats=self._stats, tally=self._guard.tally,
+                             in_order=self._in_flight == 1)
+        if outcome is Outcome.DISCARDED:
+            return
+        if outcome is Outcome.STALE:
             mark_stale(record)
         else:
             if not result.ok:
