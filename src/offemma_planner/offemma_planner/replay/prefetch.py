@@ -1,10 +1,11 @@
 """Reading the bag's frames ahead of the replay loop, on a thread of their own, ROS-free.
 
-Reading a frame is the replay loop's largest cost after waiting for the graph: a bz2 chunk
-of a 1920x1200 frame takes about 0.15 s of CPU to decompress (the sample bag), and RELLIS
-frames are 6.9 MB each to read and deserialise. The decompressors release the GIL, so a
-reader thread does this while the loop waits for the graph's answers (and while the graph
-starts up), and the loop takes frames that are already in memory. At most `depth` frames
+Reading a frame can be the replay loop's largest cost after waiting for the graph: a 1920x1200
+frame's chunk takes about 5 ms of CPU to decompress with lz4 (the sample bag) but about 135 ms
+with bz2, and RELLIS frames are 6.9 MB each to read (bench/bench_bag_read.py). The
+decompressors release the GIL, so a reader thread does this while the loop waits for the
+graph's answers (and while the graph starts up), and the loop takes frames that are already
+in memory. At most `depth` frames
 are held, so memory stays bounded on a bag of any length.
 """
 
