@@ -6,8 +6,8 @@ Same topics, types and (by default) resolution as RELLIS-3D: rgb8 images on
 odometry's own poses (scene.py), so what the camera sees and what the odometry says agree.
 Formats: ROS1 .bag (as RELLIS is distributed; lz4 chunks by default, bz2 or none on request),
 ROS 2 mcap (zstd chunks) or sqlite3. lz4 is the ROS1 default because a replay pays for
-decompression on every frame: a bz2 chunk of a 1920x1200 frame takes about 135 ms of CPU,
-an lz4 one about 6 ms, for a bag about 5x larger (bench/bench_bag_read.py). The bag is
+decompression on every frame: a bz2 chunk of a 1920x1200 frame takes about 130 ms of CPU,
+an lz4 one about 5 ms, for a bag about 5x larger (bench/bench_bag_read.py). The bag is
 written beside its destination and moved there only when complete.
 """
 
@@ -261,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--tail', type=float, default=3.5,
                    help='seconds of odometry after the last frame (ground truth)')
     p.add_argument('--compression', default='default',
-                   help='ros1: lz4 (default, cheap to read) | bz2 (smaller, about 20x the '
+                   help='ros1: lz4 (default, cheap to read) | bz2 (smaller, about 25x the '
                    'CPU to read) | none; mcap: zstd (default) | none')
     p.add_argument('--compressed-images', action='store_true',
                    help='write sensor_msgs/CompressedImage (jpeg) instead of rgb8 Image')
