@@ -1,11 +1,13 @@
 """Camera-size sensor_msgs/Image on the wire as CDR bytes, without rclpy's message classes.
 
-rclpy copies an Image's `data` between its Python and C forms slowly: a 1920x1200 rgb8 frame
-(6.9 MB) took about 30 ms to serialise and 5-25 ms to deserialise on a 2-core machine, and
-every frame crosses three nodes. rosbags' CDR code slices the buffer instead (about 3 ms
-and 0.05 ms). The bytes are the CDR rclpy itself writes (the tests compare them), so a
-publisher of these bytes and a raw subscription that decodes them interoperate with every
-ordinary subscriber and publisher of the topic (`ros2 topic echo`, RViz, a camera driver).
+rclpy copies an Image's `data` between its Python and C forms through its message classes:
+about 5 ms each way for a 1920x1200 rgb8 frame (6.9 MB) on a 2-core machine, more while
+glibc hands it fresh pages (see offemma_msgs_py.memory), and every frame crosses three
+processes. rosbags' CDR code writes the fields and joins the pixels once, and reads them
+as a view (about 1.2 and 1.5 ms; bench/bench_image_wire.py). The bytes are the CDR rclpy
+itself writes (the tests compare them), so a publisher of these bytes and a raw
+subscription that decodes them interoperate with every ordinary subscriber and publisher
+of the topic (`ros2 topic echo`, RViz, a camera driver).
 
 - `encode_image(pixels, encoding, header)`: pixels -> bytes for `Publisher.publish`;
 - `encode_image_message(msg)`: any Image-shaped object (a bag's message, a WireImage made

@@ -4,10 +4,10 @@ Every 1920x1200 frame a process takes or publishes is a few fresh 6.9 MB allocat
 DDS sample, the serialised message, the Python bytes). glibc serves an allocation above
 M_MMAP_THRESHOLD with its own mmap and unmaps it on free, and trims a heap whose free top
 exceeds M_TRIM_THRESHOLD, so the next frame's buffers start as untouched pages: a page
-fault and a zeroed page per 4 KiB. On a 2-core machine a process taking 1920x1200 rgb8
-frames at 10 Hz from a raw subscription (shared-memory profile) spent about 30 ms of CPU
-per frame, and about 10 ms with the thresholds below. Raising both lets the heap keep and
-reuse that memory.
+fault and a zeroed page per 4 KiB. On a 2-core machine, 1920x1200 rgb8 frames at 10 Hz
+over the shared-memory profile cost the process taking them from a raw subscription about
+33 ms of CPU per frame and the publisher about 26 ms; with the thresholds below, 11 and
+12 ms (bench/bench_image_wire.py). Raising both lets the heap keep and reuse that memory.
 
 The dynamic threshold glibc adjusts by itself stops at 32 MiB and would reach it too, but
 only after it has freed such a block and never past a trim; setting them fixes both.
