@@ -80,8 +80,9 @@ from .guarded_plan import GuardedPlan
 from .history import OdometryBuffer
 from .node_diagnostics import planner_node_statuses
 from .node_guard import NodeGuard
+from .node_inputs import NodeInputs
 from .node_params import planner_node_parameters
-from .node_stats import NodeStats, input_status
+from .node_stats import NodeStats
 from .plan_outcome import Outcome, settle
 from .planned_record import mark_stale, not_planned_record, planned_record
 from .planner import Planner, PlanResult
@@ -119,8 +120,10 @@ class PlannerNode(Node):
                                 self._cond, capacity=max(8, 2 * self._in_flight))
         self._timeline = TimelineGuard(float(self.get_parameter('time_jump.tolerance_s').value))
         self._stats = NodeStats()
-        self._odom_rx: float | None = None
-        self._image_rx: float | None = None
+        self._inputs = NodeInputs(timeline=self._timeline, stats=self._stats,
+                                  odometry=self._odometry, slot=self._slot,
+                                  labels=self._guard.labels, planners=self._planners,
+                                  on_time_jump=self._log_time_jump)
 
         self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS)
         self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS)
@@ -201,32 +204,13 @@ class PlannerNode(Node):
 
     # -- inputs -----------------------------------------------------------------------
 
-    def _reset_locked(self, why: str) -> None:
-        """Time went back: forget odometry and the pending frame (the guard forgot stamps)."""
-        self._odometry.reset()
-        self._guard.labels.reset()
-        self._planners.current.reset()  # what a method carries across frames (openemma's intent)
-        if self._slot.drop():
-            self._stats.skipped('time_jump')
-        self._stats.count('time_jumps')
+    def _log_time_jump(self, why: str) -> None:
         self.get_logger().warning(f'time jumped back ({why}): odometry buffer and pending '
                                   'frame dropped')
 
-    def _admit_locked(self, source: Source, stamp: float) -> bool:
-        """Whether an input stamp belongs to the timeline (resetting it when time went back);
-        a straggler of the run before a /clock jump is dropped and counted."""
-        now = time.monotonic()
-        if source is not Source.CLOCK and self._timeline.is_straggler(stamp, now):
-            self._stats.count('stragglers_dropped')
-            return False
-        why = self._timeline.observe(source, stamp, now)
-        if why is not None:
-            self._reset_locked(why)
-        return True
-
     def _on_clock(self, msg: Clock) -> None:
         with self._cond:
-            self._admit_locked(Source.CLOCK, stamp_to_sec(msg.clock))
+            self._inputs.admit(Source.CLOCK, stamp_to_sec(msg.clock), time.monotonic())
 
     def _on_odometry(self, msg: Odometry) -> None:
         try:
@@ -237,12 +221,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f'odometry rejected: {exc}', throttle_duration_sec=5.0)
             return
         with self._cond:
-            self._odom_rx = time.monotonic()
-            if not self._admit_locked(Source.ODOMETRY, state.stamp):
-                return
-            if not self._odometry.add(state):
-                self._stats.count('odometry_rejected')
-            self._cond.notify_all()
+            self._inputs.on_odometry(state, time.monotonic())
 
     def _decoded(self, handle: Callable[[WireImage], None]) -> Callable[[bytes], None]:
         """A raw image subscription's callback: bytes that are no Image are counted, logged
@@ -269,12 +248,7 @@ class PlannerNode(Node):
     def _on_image(self, msg: WireImage) -> None:
         stamp = stamp_to_sec(msg.header.stamp)
         with self._cond:
-            self._image_rx = time.monotonic()
-            self._stats.count('frames_received')
-            if not self._admit_locked(Source.IMAGE, stamp):
-                return
-            superseded = self._slot.put(Frame(msg, stamp, time.monotonic(),
-                                              self._timeline.epoch))
+            superseded = self._inputs.on_image(msg, stamp, time.monotonic())
         if superseded is not None:
             self._skip(superseded, 'superseded', 'a newer frame arrived before it was planned')
 
@@ -368,9 +342,8 @@ class PlannerNode(Node):
     def _skip(self, frame: Frame, reason: str, detail: str, *,
               planner: Planner | None = None) -> None:
         with self._cond:
-            if not self._timeline.is_current(frame.epoch):
+            if not self._inputs.skipped(frame, reason):
                 return
-            self._stats.skipped(reason)
         self._publish_record(not_planned_record(planner or self._planners.current,
                                                 frame.stamp, f'skipped_{reason}: {detail}'))
 
@@ -399,13 +372,6 @@ class PlannerNode(Node):
         with contextlib.suppress(Exception):
             self._chains_pub.publish(chain_markers(self._types, result, header, unsafe))
 
-    def _input_status(self, label: str, topic: str, received: float | None,
-                      source: Source, ages: tuple[float, float]) -> dict[str, Any]:
-        age = None if received is None else time.monotonic() - received
-        return input_status(f'{self.get_name()}: {label} input',
-                            self.resolve_topic_name(topic), age,
-                            self._timeline.newest(source), ages)
-
     def _publish_diagnostics(self) -> None:
         ages = (float(self.get_parameter('diagnostics.warn_age_s').value),
                 float(self.get_parameter('diagnostics.stale_age_s').value))
@@ -413,11 +379,13 @@ class PlannerNode(Node):
         with self._cond:
             stats = self._stats.snapshot()
             planner = self._planners.current
-            busy_s, in_flight = self._planners.busy_s(time.monotonic()), self._planners.in_flight
-            inputs = [self._input_status('odometry', planner.config.odometry_topic,
-                                         self._odom_rx, Source.ODOMETRY, ages),
-                      self._input_status('image', self._image_topic, self._image_rx,
-                                         Source.IMAGE, ages)]
+            now = time.monotonic()
+            busy_s, in_flight = self._planners.busy_s(now), self._planners.in_flight
+            inputs = [self._inputs.status(source, f'{name}: {label} input',
+                                          self.resolve_topic_name(topic), ages, now)
+                      for source, label, topic in
+                      ((Source.ODOMETRY, 'odometry', planner.config.odometry_topic),
+                       (Source.IMAGE, 'image', self._image_topic))]
             guard = self._guard.status(f'{name}: plan guard', planner.config.guard_mode,
                                        self.resolve_topic_name(topics.SEGMENTATION_LABELS))
         statuses = planner_node_statuses(name, stats, planner, busy_s=busy_s,

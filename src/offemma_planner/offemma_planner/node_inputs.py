@@ -1,0 +1,92 @@
+"""What planner_node's input callbacks do under its lock, ROS-free.
+
+Every input stamp goes through the timeline first: a straggler of the run before a /clock
+jump is dropped, a jump back starts a new epoch and drops what the old one left (odometry,
+labels, the frames waiting, what a method carries across frames). Then odometry goes into
+its buffer and an image becomes a waiting frame. The wall time of each input's last message
+is kept for /diagnostics. Every method expects the node's lock (the frame slot's condition)
+held.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from offemma_msgs_py import EgoState
+
+from .frame_slot import Frame, FrameSlot
+from .history import OdometryBuffer
+from .labels_buffer import LabelsBuffer
+from .node_stats import NodeStats, input_status
+from .planner_leases import PlannerLeases
+from .timeline import Source, TimelineGuard
+
+
+class NodeInputs:
+    """The timeline the inputs' stamps make and the buffers they fill; see the module doc."""
+
+    def __init__(self, *, timeline: TimelineGuard, stats: NodeStats, odometry: OdometryBuffer,
+                 slot: FrameSlot, labels: LabelsBuffer, planners: PlannerLeases,
+                 on_time_jump: Callable[[str], None]) -> None:
+        self.timeline = timeline
+        self.stats = stats
+        self.odometry = odometry
+        self.slot = slot
+        self.labels = labels
+        self.planners = planners
+        self._on_time_jump = on_time_jump   # told why, after the reset (the node logs it)
+        self._received: dict[Source, float] = {}
+
+    def admit(self, source: Source, stamp: float, now: float) -> bool:
+        """Whether a stamp belongs to the timeline (resetting it when time went back); a
+        straggler of the run before a /clock jump is dropped and counted."""
+        if source is not Source.CLOCK and self.timeline.is_straggler(stamp, now):
+            self.stats.count('stragglers_dropped')
+            return False
+        why = self.timeline.observe(source, stamp, now)
+        if why is not None:
+            self._reset(why)
+        return True
+
+    def _reset(self, why: str) -> None:
+        """Time went back: forget odometry, labels and the waiting frames."""
+        self.odometry.reset()
+        self.labels.reset()
+        self.planners.current.reset()  # what a method carries across frames (openemma's intent)
+        if self.slot.drop():
+            self.stats.skipped('time_jump')
+        self.stats.count('time_jumps')
+        self._on_time_jump(why)
+
+    def on_odometry(self, state: EgoState, now: float) -> None:
+        """An odometry sample: into the buffer, and the waiting workers woken."""
+        self._received[Source.ODOMETRY] = now
+        if not self.admit(Source.ODOMETRY, state.stamp, now):
+            return
+        if not self.odometry.add(state):
+            self.stats.count('odometry_rejected')
+        self.slot.cond.notify_all()
+
+    def on_image(self, msg: Any, stamp: float, now: float) -> Frame | None:
+        """An image: a frame waiting to be planned; returns the frame it superseded."""
+        self._received[Source.IMAGE] = now
+        self.stats.count('frames_received')
+        if not self.admit(Source.IMAGE, stamp, now):
+            return None
+        return self.slot.put(Frame(msg, stamp, now, self.timeline.epoch))
+
+    def skipped(self, frame: Frame, reason: str) -> bool:
+        """Count a frame skipped for reason; False (nothing counted) when it belongs to a
+        timeline since restarted, whose frames are not accounted for."""
+        if not self.timeline.is_current(frame.epoch):
+            return False
+        self.stats.skipped(reason)
+        return True
+
+    def status(self, source: Source, name: str, topic: str, ages: tuple[float, float],
+               now: float) -> dict[str, Any]:
+        """An input's /diagnostics status (ages: the WARN and STALE ages, s)."""
+        received = self._received.get(source)
+        age = None if received is None else now - received
+        return input_status(name, topic, age, self.timeline.newest(source), ages)
