@@ -13,6 +13,7 @@ replay:
   lookahead_s: 0.1             # odometry published this far past a frame's stamp before it
   startup_timeout_s: 180.0     # offemma-graph start and discovery
   record_images: jpeg          # replay.mcap images: jpeg (CompressedImage) | raw | none
+  record_jpeg_width: 960       # a JPEG is scaled down to this width, aspect kept (0: full)
 camera_mount:                  # camera on base_link, for drawing paths into the image
   x: 0.3
   y: 0.0

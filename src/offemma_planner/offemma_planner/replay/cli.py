@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--failure-l2', type=float, help='failure threshold on average L2, m')
     p.add_argument('--record-images', choices=('jpeg', 'raw', 'none', 'off'),
                    help='images in replay.mcap (off: no replay.mcap at all)')
+    p.add_argument('--record-jpeg-width', type=int, metavar='PX',
+                   help='JPEG images in replay.mcap are scaled down to this width, aspect '
+                        'kept (replay.yaml: 960; 0: full width)')
     p.add_argument('--matrix', type=Path, help='YAML of configurations, one table row each')
     p.add_argument('--in-flight', type=int, default=1, metavar='K',
                    help='lockstep: keep K frames waiting for their plans at once (the planner '
@@ -151,6 +154,8 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
         stride=args.stride, max_frames=args.max_frames, resume=args.resume,
         external_graph=args.external_graph,
         record_images=args.record_images or replay.get('record_images', 'jpeg'),
+        record_jpeg_width=_jpeg_width(args.record_jpeg_width,
+                                      replay.get('record_jpeg_width', 960)),
         mount={k: float(v) for k, v in (defaults.get('camera_mount') or {}).items()},
         birdseye_frames=int(plots.get('birdseye_frames', 6)),
         overlay_frames=int(plots.get('overlay_frames', 4)),
@@ -210,6 +215,15 @@ def _positive(option: str, given: float | None, configured: object, *,
         least = 'at least 0' if zero_ok else 'more than 0'
         raise UsageError(f'{option} must be {least} {unit}, got {value!r}')
     return number
+
+
+def _jpeg_width(given: int | None, configured: object) -> int:
+    """--record-jpeg-width, else the replay config's, as a whole number of pixels >= 0."""
+    value = given if given is not None else configured
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise UsageError(f'--record-jpeg-width must be a whole number of pixels >= 0 '
+                         f'(0: full width), got {value!r}')
+    return value
 
 
 def _pacing(name: str) -> Pacing:

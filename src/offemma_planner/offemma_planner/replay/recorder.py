@@ -6,6 +6,9 @@ rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). C
 can be kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200
 rgb8 frame is 6.9 MB), or left out; single-channel label images stay raw, their ids exact,
 and so do frames that cannot be converted (a broken camera frame is recorded as it came).
+A JPEG is at most `jpeg_width` pixels wide (aspect kept; 0: as wide as the image): encoding
+the camera frame and the overlay at 1920x1200 was about a quarter of the replay's CPU per
+frame, and a view in Foxglove needs no more; `raw` keeps every pixel.
 Log times are the messages' own (sim) stamps, so inputs and the outputs computed from them
 line up.
 
@@ -23,6 +26,8 @@ import tempfile
 import threading
 from pathlib import Path
 from typing import Any
+
+import cv2
 
 from offemma_msgs_py.image import BAD_FRAME_ENCODING, ImageConversionError
 from offemma_msgs_py.image_wire import IMAGE_TYPE, WireImage, encode_image_message
@@ -81,7 +86,7 @@ def msgtype_of(msg: Any) -> str:
 class McapRecorder:
     """Thread-safe recorder; write() from any callback, close() once at the end."""
 
-    def __init__(self, path: Path, image_mode: str = 'jpeg') -> None:
+    def __init__(self, path: Path, image_mode: str = 'jpeg', jpeg_width: int = 0) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
         from rosbags.typesys import Stores, get_typestore
@@ -90,6 +95,9 @@ class McapRecorder:
             raise ValueError(f'image mode {image_mode!r} (one of {", ".join(IMAGE_MODES)})')
         self.path = Path(path)
         self.image_mode = image_mode
+        if jpeg_width < 0:
+            raise ValueError(f'JPEG width {jpeg_width} must be >= 0 (0: full width)')
+        self.jpeg_width = jpeg_width
         self._typestore = get_typestore(Stores.ROS2_JAZZY)
         self.salvaged = clear_stale_workdirs(self.path)
         self._workdir = Path(tempfile.mkdtemp(prefix=f'{WORKDIR_PREFIX}{os.getpid()}.',
@@ -111,7 +119,7 @@ class McapRecorder:
                 return
             if str(msg.encoding) not in KEEP_RAW:   # label ids must stay exact
                 try:
-                    msg = _to_jpeg(msg)
+                    msg = _to_jpeg(msg, self.jpeg_width)
                 except ImageConversionError:
                     pass   # a broken frame is recorded as it came: that is the evidence
                 else:
@@ -152,8 +160,11 @@ class McapRecorder:
             shutil.rmtree(self._workdir, ignore_errors=True)
 
 
-def _to_jpeg(msg: Any) -> Any:
+def _to_jpeg(msg: Any, width: int) -> Any:
     from offemma_msgs_py import image_to_rgb, rclpy_types, rgb_to_compressed
 
-    return rgb_to_compressed(rclpy_types(), image_to_rgb(msg), msg.header, fmt='jpeg',
-                             quality=85)
+    rgb = image_to_rgb(msg)
+    if 0 < width < rgb.shape[1]:
+        height = max(1, round(rgb.shape[0] * width / rgb.shape[1]))
+        rgb = cv2.resize(rgb, (width, height), interpolation=cv2.INTER_AREA)
+    return rgb_to_compressed(rclpy_types(), rgb, msg.header, fmt='jpeg', quality=85)

@@ -297,7 +297,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
     try:
         if todo:
             use_graph_transport()
-            recorder = McapRecorder(_mcap_path(job.out), settings.record_images) \
+            recorder = McapRecorder(_mcap_path(job.out), settings.record_images,
+                                    settings.record_jpeg_width) \
                 if settings.record_images != 'off' else None
             if not settings.external_graph:
                 graph = GraphProcess(job.run.graph_args(settings.namespace),

@@ -121,6 +121,7 @@ class ReplaySettings:
     resume: bool = False
     external_graph: bool = False
     record_images: str = 'jpeg'
+    record_jpeg_width: int = 960       # replay.mcap JPEGs at most this wide (0: full width)
     mount: dict[str, float] = field(default_factory=dict)
     birdseye_frames: int = 6
     overlay_frames: int = 4
