@@ -65,6 +65,8 @@ planner_node:
     transformers.device_map: auto   # auto | cpu | cuda | cuda:0 ...
     transformers.attn_implementation: sdpa
     transformers.max_image_pixels: 1003520   # images are resized to at most this many pixels
+    transformers.batch_frames: 1    # frames in one generate call (set to max_in_flight to batch)
+    transformers.batch_window_ms: 50.0   # a call waits this long for frames to join it
     openai.base_url: http://127.0.0.1:8000/v1   # or a list of servers of the model: [url, url]
     openai.api_key_env: OPENAI_API_KEY   # the name of the variable, never the key
     openai.timeout_s: 60.0

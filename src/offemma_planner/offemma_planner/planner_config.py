@@ -77,6 +77,8 @@ class PlannerConfig:
     transformers_device_map: str = 'auto'
     transformers_attn_implementation: str = 'sdpa'
     transformers_max_image_pixels: int = 1003520
+    transformers_batch_frames: int = 1
+    transformers_batch_window_ms: float = 50.0
     openai_base_url: str = 'http://127.0.0.1:8000/v1'
     openai_api_key_env: str = 'OPENAI_API_KEY'
     openai_timeout_s: float = 60.0
@@ -191,6 +193,10 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
           'Attention implementation (sdpa | eager | flash_attention_2)'),
     _spec('transformers.max_image_pixels', 'Images are resized to at most this many pixels',
           (3136, 100_000_000)),
+    _spec('transformers.batch_frames', 'Frames whose chains may share one generate call when '
+          'several are planned at once (max_in_flight > 1); 1 = one call per frame', (1, 64)),
+    _spec('transformers.batch_window_ms', 'How long a generate call waits for other frames to '
+          'join it, while fewer than batch_frames are waiting (ms)', (0.0, 10000.0)),
     _spec('openai.base_url', 'OpenAI-compatible server base URL, or several servers of the '
           'model (a list, or URLs separated by commas): each request goes to the least busy'),
     _spec('openai.api_key_env',
