@@ -110,9 +110,25 @@ def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -
 
 
 def assign(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
-    """Index of the nearest centre for every point (squared Euclidean distance)."""
-    distances = (centres ** 2).sum(axis=1)[None, :] - 2.0 * (points @ centres.T)
-    return distances.argmin(axis=1)
+    """Index of the nearest centre for every point (squared Euclidean distance; the first
+    centre wins a tie).
+
+    One coordinate column at a time against one centre at a time: with 3 coordinates and a
+    few centres this is about twice as fast as a matrix product and an argmin over rows."""
+    columns = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
+    nearest = np.zeros(columns.shape[1], dtype=np.intp)
+    best: np.ndarray | None = None
+    for index, centre in enumerate(np.asarray(centres, dtype=np.float32)):
+        distance = (columns[0] - centre[0]) ** 2
+        for dim in range(1, len(columns)):
+            distance += (columns[dim] - centre[dim]) ** 2
+        if best is None:
+            best = distance
+            continue
+        closer = distance < best
+        nearest[closer] = index
+        np.minimum(best, distance, out=best)
+    return nearest
 
 
 @dataclass(frozen=True)
