@@ -5,6 +5,23 @@ Any image-text-to-text checkpoint loads through the library's own code paths
 directory. The N chains of one frame are sampled in ONE batched generate call
 (num_return_sequences=N): the prompt and image are encoded once and the N sequences decode
 side by side, which is what makes COT-SC affordable (see bench/bench_batched_sampling.py).
+
+With batch_frames F > 1, frames planned at once (planner_node max_in_flight > 1) also share
+calls: a FrameBatcher gathers the requests that arrive while a call runs, or within
+batch_window_ms of the first, up to F, and runs them as ONE generate call, their prompts
+left-padded into one batch and N sequences each (one call for F frames costs much less than
+F calls: bench/bench_gpu_latency.py --frames). Only requests with the same sampling
+settings, N and image count share a call; the call generates the longest max_new_tokens
+among them and each request's rows are cut to its own. Each caller gets its own N texts,
+in order. If the batched call fails (one bad image, an out-of-memory of the bigger batch),
+every request of it runs alone, so an error reaches only the caller whose request causes it.
+
+Seeding: torch's RNG draws for a whole call, so a batched call cannot reproduce what each
+frame would have sampled alone. It is seeded with its first request's seed; the texts then
+depend on which frames shared the call and in what order, which depends on timing, so a run
+with batching is not reproducible text for text. A request served alone (batch_frames 1,
+one frame at a time, or a batch of one) is the unbatched call, bit for bit: the same
+generate call, seeded with its own seed.
 """
 
 from __future__ import annotations
@@ -13,10 +30,12 @@ import gc
 import logging
 import os
 import threading
+from collections.abc import Hashable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from .base import BackendError, GenerationRequest
+from .frame_batcher import FrameBatcher
 from .images import DEFAULT_MAX_PIXELS, to_pil
 
 LOGGER = logging.getLogger(__name__)
@@ -42,6 +61,20 @@ def _offline() -> bool:
 
 def _one_line(exc: BaseException) -> str:
     return ' '.join(str(exc).split())
+
+
+class _Prepared(NamedTuple):
+    """A request with its images already converted (in the caller's thread)."""
+
+    request: GenerationRequest
+    images: list[Any]
+
+
+def _batch_key(prepared: _Prepared) -> Hashable:
+    """What must be equal for requests to share one generate call."""
+    request = prepared.request
+    return (request.samples, request.temperature, request.top_p,
+            request.extra.get('top_k', 0), len(prepared.images))
 
 
 def _looks_like_path(model: str) -> bool:
@@ -72,11 +105,16 @@ class TransformersBackend:
         attn_implementation: str = 'sdpa',
         max_image_pixels: int = DEFAULT_MAX_PIXELS,
         trust_remote_code: bool = False,
+        batch_frames: int = 1,
+        batch_window_ms: float = 50.0,
     ) -> None:
         if not model:
             raise BackendError('transformers backend: `model` is empty (hub id or directory)')
         if max_image_pixels <= 0:
             raise BackendError(f'max_image_pixels must be positive, got {max_image_pixels}')
+        if batch_frames < 1 or batch_window_ms < 0:
+            raise BackendError(f'batch_frames must be >= 1 and batch_window_ms >= 0, got '
+                               f'{batch_frames} and {batch_window_ms}')
         self.model = model
         self.max_image_pixels = int(max_image_pixels)
         self._lock = threading.Lock()
@@ -127,6 +165,15 @@ class TransformersBackend:
         tokenizer = getattr(self._processor, 'tokenizer', None)
         self._tokenizer = tokenizer if tokenizer is not None else self._processor
         self._pad_token_id = self._find_pad_token_id()
+        if batch_frames > 1 and getattr(self._tokenizer, 'pad_token', None) is None \
+                and self._pad_token_id is not None:
+            # Padding several prompts into one batch needs a pad token; a checkpoint without
+            # one pads with the id generate pads with (its eos).
+            self._tokenizer.pad_token_id = self._pad_token_id
+        #: Gathers concurrent requests into batched calls (batch_frames 1: each alone).
+        self.batcher: FrameBatcher[_Prepared, list[str]] = FrameBatcher(
+            self._generate_one, self._generate_many, max_items=batch_frames,
+            window_s=batch_window_ms / 1e3, key=_batch_key)
 
     # -- loading -------------------------------------------------------------------------------
 
@@ -238,15 +285,22 @@ class TransformersBackend:
         return chat
 
     def generate(self, request: GenerationRequest) -> list[str]:
-        """request.samples replies from one batched generate call (one call, N sequences)."""
+        """request.samples replies from one batched generate call (one call, N sequences),
+        which it may share with other frames' requests (batch_frames > 1)."""
         if request.samples < 1:
             raise BackendError(f'samples must be >= 1, got {request.samples}')
+        if self._closed:
+            raise BackendError(f'transformers backend for {self.model} is closed')
+        images = [to_pil(image, self.max_image_pixels) for image in request.images]
+        return self.batcher.submit(_Prepared(request, images))
+
+    def _generate_one(self, prepared: _Prepared) -> list[str]:
+        """One request alone: the unbatched call, its errors as BackendError."""
         with self._lock:
             if self._closed:
                 raise BackendError(f'transformers backend for {self.model} is closed')
-            images = [to_pil(image, self.max_image_pixels) for image in request.images]
             try:
-                return self._generate(request, images)
+                return self._generate(prepared.request, prepared.images)
             except BackendError:
                 raise
             except Exception as exc:
@@ -256,44 +310,58 @@ class TransformersBackend:
                     f'generation with {self.model} failed: {type(exc).__name__}: {_one_line(exc)}'
                 ) from exc
 
-    def _generate(self, request: GenerationRequest, images: list[Any]) -> list[str]:
-        torch = self._torch
+    def _generate_many(self, batch: list[_Prepared]) -> list[list[str]]:
+        """Several requests in one generate call; any error makes the batcher run each alone."""
+        with self._lock:
+            if self._closed:
+                raise BackendError(f'transformers backend for {self.model} is closed')
+            try:
+                return self._generate_batch(batch)
+            except Exception as exc:
+                if self._torch.cuda.is_available():
+                    self._torch.cuda.empty_cache()
+                LOGGER.warning('one generate call for %d frames failed (%s: %s); each frame '
+                               'runs alone', len(batch), type(exc).__name__, _one_line(exc))
+                raise
+
+    def _prompt(self, request: GenerationRequest) -> str:
         prompt = self._processor.apply_chat_template(
             self.messages(request), add_generation_prompt=True, tokenize=False
         )
-        if isinstance(prompt, list):
-            prompt = prompt[0]
-        inputs = self._processor(
-            text=[prompt],
-            images=images or None,
-            return_tensors='pt',
-            add_special_tokens=False,  # the chat template already wrote BOS where the model has one
-        )
-        inputs = inputs.to(self._model.device, dtype=self._model.dtype)
+        return prompt[0] if isinstance(prompt, list) else prompt  # type: ignore[no-any-return]
+
+    def _sampling_kwargs(self, request: GenerationRequest) -> dict[str, Any]:
+        """generate's arguments besides the inputs and max_new_tokens."""
         sampling = request.temperature > 0
-        generate_kwargs: dict[str, Any] = {
-            'max_new_tokens': int(request.max_new_tokens),
+        kwargs: dict[str, Any] = {
             'num_return_sequences': int(request.samples) if sampling else 1,
             'do_sample': sampling,
         }
         if sampling:
-            generate_kwargs['temperature'] = float(request.temperature)
-            generate_kwargs['top_p'] = float(request.top_p)
+            kwargs['temperature'] = float(request.temperature)
+            kwargs['top_p'] = float(request.top_p)
             # A checkpoint's own generation_config may be near-greedy (Qwen2.5-VL ships
             # top_k 1): left alone, the N chains would be one chain N times. 0 turns top-k
             # off; request.extra['top_k'] sets it.
-            generate_kwargs['top_k'] = int(request.extra.get('top_k', 0))  # type: ignore[call-overload]
+            kwargs['top_k'] = int(request.extra.get('top_k', 0))  # type: ignore[call-overload]
         if self._pad_token_id is not None:
-            generate_kwargs['pad_token_id'] = self._pad_token_id
+            kwargs['pad_token_id'] = self._pad_token_id
+        return kwargs
+
+    def _seeded_generate(self, seed: int, inputs: Any, kwargs: dict[str, Any]) -> Any:
+        """model.generate under `seed`, leaving the process's own RNG state as it was."""
+        torch = self._torch
         devices = list(range(torch.cuda.device_count())) if torch.cuda.is_available() else []
         with torch.random.fork_rng(devices=devices), torch.inference_mode():
-            torch.manual_seed(int(request.seed))
-            output = self._model.generate(**inputs, **generate_kwargs)
-        sequences = getattr(output, 'sequences', output)
-        new_tokens = sequences[:, inputs['input_ids'].shape[1] :]
-        texts = self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)
-        texts = [str(text) for text in texts]
-        if not sampling:
+            torch.manual_seed(int(seed))
+            output = self._model.generate(**inputs, **kwargs)
+        return getattr(output, 'sequences', output)
+
+    def _texts(self, request: GenerationRequest, new_tokens: Any) -> list[str]:
+        """The request's replies from its rows of new tokens."""
+        texts = [str(text) for text in
+                 self._tokenizer.batch_decode(new_tokens, skip_special_tokens=True)]
+        if request.temperature <= 0:
             # Greedy decoding has one answer; the N chains are that answer N times.
             texts = texts[:1] * int(request.samples)
         if len(texts) != request.samples:
@@ -301,6 +369,45 @@ class TransformersBackend:
                 f'{self.model} returned {len(texts)} sequences, expected {request.samples}'
             )
         return texts
+
+    def _generate(self, request: GenerationRequest, images: list[Any]) -> list[str]:
+        inputs = self._processor(
+            text=[self._prompt(request)],
+            images=images or None,
+            return_tensors='pt',
+            add_special_tokens=False,  # the chat template already wrote BOS where the model has one
+        )
+        inputs = inputs.to(self._model.device, dtype=self._model.dtype)
+        kwargs = {'max_new_tokens': int(request.max_new_tokens), **self._sampling_kwargs(request)}
+        sequences = self._seeded_generate(request.seed, inputs, kwargs)
+        return self._texts(request, sequences[:, inputs['input_ids'].shape[1] :])
+
+    def _generate_batch(self, batch: list[_Prepared]) -> list[list[str]]:
+        """Requests of one _batch_key in one call: prompts left-padded (generation appends on
+        the right), images as one list per prompt, N rows per request in request order."""
+        requests = [prepared.request for prepared in batch]
+        any_image = any(prepared.images for prepared in batch)
+        inputs = self._processor(
+            text=[self._prompt(request) for request in requests],
+            images=[prepared.images for prepared in batch] if any_image else None,
+            return_tensors='pt',
+            padding=True,
+            padding_side='left',
+            add_special_tokens=False,
+        )
+        inputs = inputs.to(self._model.device, dtype=self._model.dtype)
+        first = requests[0]
+        longest = max(int(request.max_new_tokens) for request in requests)
+        kwargs = {'max_new_tokens': longest, **self._sampling_kwargs(first)}
+        sequences = self._seeded_generate(first.seed, inputs, kwargs)
+        new_tokens = sequences[:, inputs['input_ids'].shape[1] :]
+        rows = int(kwargs['num_return_sequences'])
+        if new_tokens.shape[0] != rows * len(requests):
+            raise BackendError(f'{self.model} returned {new_tokens.shape[0]} sequences for '
+                               f'{len(requests)} requests of {rows}')
+        return [self._texts(request, new_tokens[i * rows:(i + 1) * rows,
+                                                : int(request.max_new_tokens)])
+                for i, request in enumerate(requests)]
 
     def close(self) -> None:
         """Free the model; later generate calls raise BackendError."""
@@ -318,5 +425,6 @@ class TransformersBackend:
     def __repr__(self) -> str:
         return (
             f'TransformersBackend(model={self.model!r}, dtype={self.torch_dtype}, '
-            f'device_map={self.device_map!r}, attn_implementation={self.attn_implementation!r})'
+            f'device_map={self.device_map!r}, attn_implementation={self.attn_implementation!r}, '
+            f'batch_frames={self.batcher.max_items})'
         )
