@@ -42,7 +42,9 @@ def _transformers(config: PlannerConfig) -> Backend:
         model=config.model, dtype=config.transformers_dtype,
         device_map=config.transformers_device_map,
         attn_implementation=config.transformers_attn_implementation,
-        max_image_pixels=config.transformers_max_image_pixels)
+        max_image_pixels=config.transformers_max_image_pixels,
+        batch_frames=config.transformers_batch_frames,
+        batch_window_ms=config.transformers_batch_window_ms)
 
 
 def _openai(config: PlannerConfig) -> Backend:
