@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +73,52 @@ def mllama_backend(tiny_mllama_dir: Path) -> Any:
 @pytest.fixture(params=['qwen', 'mllama'])
 def backend(request: pytest.FixtureRequest) -> Any:
     return request.getfixturevalue(f'{request.param}_backend')
+
+
+# Frames in flight: up to 3 requests per generate call. The window is long so that the first
+# caller waits for the others (it stops waiting once 3 are in); tests of fewer callers set
+# batcher.max_items or window_s.
+@pytest.fixture(scope='module')
+def qwen_batching(tiny_qwen_dir: Path) -> Any:
+    backend = TransformersBackend(str(tiny_qwen_dir), batch_frames=3, batch_window_ms=10_000)
+    yield backend
+    backend.close()
+
+
+@pytest.fixture(scope='module')
+def mllama_batching(tiny_mllama_dir: Path) -> Any:
+    backend = TransformersBackend(str(tiny_mllama_dir), batch_frames=3, batch_window_ms=10_000)
+    yield backend
+    backend.close()
+
+
+@pytest.fixture(params=['qwen', 'mllama'])
+def pair(request: pytest.FixtureRequest) -> tuple[TransformersBackend, TransformersBackend]:
+    """(one call per frame, batching) backends of the same checkpoint."""
+    return (request.getfixturevalue(f'{request.param}_backend'),
+            request.getfixturevalue(f'{request.param}_batching'))
+
+
+def generate_at_once(backend: TransformersBackend, requests: list[GenerationRequest]
+                     ) -> list[Any]:
+    """Each request's texts (or its error), every request from its own thread, all at once."""
+    outcomes: list[Any] = [None] * len(requests)
+    barrier = threading.Barrier(len(requests))
+
+    def call(i: int) -> None:
+        barrier.wait()
+        try:
+            outcomes[i] = backend.generate(requests[i])
+        except BackendError as exc:
+            outcomes[i] = exc
+
+    threads = [threading.Thread(target=call, args=(i,)) for i in range(len(requests))]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(120)
+    assert not any(thread.is_alive() for thread in threads)
+    return outcomes
 
 
 def test_loads_real_classes(qwen_backend: TransformersBackend,
@@ -315,3 +362,126 @@ def test_loading_falls_back_when_device_map_or_attention_cannot_apply(
     assert 'device_map' not in calls[-1]
     assert len(backend.generate(make_request(samples=2))) == 2
     backend.close()
+
+
+def three_frames(**overrides: Any) -> list[GenerationRequest]:
+    """Three frames that differ in prompt, image and max_new_tokens."""
+    rng = np.random.default_rng(5)
+    return [make_request(user_prompt=prompt, max_new_tokens=tokens,
+                         images=(rng.integers(0, 256, size=size, dtype=np.uint8),), **overrides)
+            for prompt, tokens, size in (
+                ('Plan the next 5 s.', 6, (60, 80, 3)),
+                ('The trail bends left past a puddle; plan the next 5 s as [(v, c), ...].', 10,
+                 (90, 60, 3)),
+                ('Grass ahead.', 14, (48, 64, 3)))]
+
+
+def test_frames_in_flight_share_one_call_and_each_gets_its_own_texts(
+        pair: tuple[TransformersBackend, TransformersBackend],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    alone, batching = pair
+    frames = three_frames(samples=2, temperature=0.0)  # greedy: the batch must match each alone
+    expected = [alone.generate(frame) for frame in frames]
+    counter = CountingGenerate(batching.hf_model)
+    monkeypatch.setattr(batching.hf_model, 'generate', counter)
+    got = generate_at_once(batching, frames)
+    assert len(counter.calls) == 1
+    call = counter.calls[0]
+    assert call['input_ids'].shape[0] == 3  # three prompts, left-padded into one batch
+    assert call['max_new_tokens'] == 14  # the longest; each frame's rows cut to its own
+    assert got == expected
+    assert len({texts[0] for texts in got}) == 3
+
+
+def test_sampled_frames_in_flight_get_n_chains_each_from_one_call(
+        pair: tuple[TransformersBackend, TransformersBackend],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    _, batching = pair
+    counter = CountingGenerate(batching.hf_model)
+    monkeypatch.setattr(batching.hf_model, 'generate', counter)
+    got = generate_at_once(batching, three_frames(samples=4))
+    assert len(counter.calls) == 1
+    call = counter.calls[0]
+    assert call['num_return_sequences'] == 4 and call['do_sample'] is True
+    assert call['top_k'] == 0
+    assert all(isinstance(texts, list) and len(texts) == 4 for texts in got)
+    assert len({text for texts in got for text in texts}) > 4  # independent samples
+
+
+def test_requests_of_other_settings_do_not_share_a_call(
+        qwen_batching: TransformersBackend, monkeypatch: pytest.MonkeyPatch) -> None:
+    counter = CountingGenerate(qwen_batching.hf_model)
+    monkeypatch.setattr(qwen_batching.hf_model, 'generate', counter)
+    monkeypatch.setattr(qwen_batching.batcher, 'window_s', 0.5)
+    frames = three_frames(samples=2)
+    frames[1] = make_request(samples=3)  # another N: its own call
+    got = generate_at_once(qwen_batching, frames)
+    assert [len(texts) for texts in got] == [2, 3, 2]
+    assert sorted(call['input_ids'].shape[0] for call in counter.calls) == [1, 2]
+
+
+@pytest.mark.parametrize(('which', 'bad'), [
+    ('qwen', {'images': (np.zeros((2, 600, 3), dtype=np.uint8),)}),  # Qwen refuses ratio 300
+    ('mllama', {'user_prompt': 'Plan past the <|image|> marker.'}),  # two image markers, 1 image
+])
+def test_a_bad_frame_fails_only_its_own_caller(
+        which: str, bad: dict[str, Any], request: pytest.FixtureRequest,
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    alone: TransformersBackend = request.getfixturevalue(f'{which}_backend')
+    batching: TransformersBackend = request.getfixturevalue(f'{which}_batching')
+    frames = three_frames(samples=2)
+    frames[1] = make_request(samples=2, **bad)
+    with pytest.raises(BackendError) as solo_error:
+        alone.generate(frames[1])
+    expected = [alone.generate(frames[0]), alone.generate(frames[2])]
+    counter = CountingGenerate(batching.hf_model)
+    monkeypatch.setattr(batching.hf_model, 'generate', counter)
+    fallbacks = batching.batcher.fallbacks
+    got = generate_at_once(batching, frames)
+    assert isinstance(got[1], BackendError) and str(got[1]) == str(solo_error.value)
+    # after the batch failed, each frame ran alone: the good ones as if never batched
+    assert [got[0], got[2]] == expected
+    assert batching.batcher.fallbacks == fallbacks + 1
+
+
+def test_one_frame_at_a_time_is_the_unbatched_call(
+        pair: tuple[TransformersBackend, TransformersBackend],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    alone, batching = pair
+    monkeypatch.setattr(batching.batcher, 'window_s', 0.0)
+    frames = three_frames(samples=3)
+    expected = [alone.generate(frame) for frame in frames]
+    counter = CountingGenerate(batching.hf_model)
+    monkeypatch.setattr(batching.hf_model, 'generate', counter)
+    assert [batching.generate(frame) for frame in frames] == expected  # same seeds, same texts
+    assert [call['input_ids'].shape[0] for call in counter.calls] == [1, 1, 1]
+
+
+def test_planners_of_frames_in_flight_share_the_backend_call(
+        qwen_batching: TransformersBackend, monkeypatch: pytest.MonkeyPatch) -> None:
+    counter = CountingGenerate(qwen_batching.hf_model)
+    monkeypatch.setattr(qwen_batching.hf_model, 'generate', counter)
+    monkeypatch.setattr(qwen_batching.batcher, 'max_items', 2)
+    params = load_node_params('planner_node')
+    params.update({'backend': 'transformers', 'model': qwen_batching.model, 'samples': 3,
+                   'generation.max_new_tokens': 12, 'transformers.batch_frames': 2})
+    config = PlannerConfig.from_params(params)
+    rng = np.random.default_rng(4)
+    results: dict[float, Any] = {}
+    barrier = threading.Barrier(2)
+
+    def plan(stamp: float) -> None:  # one worker of max_in_flight 2, with its own Planner
+        rgb = rng.integers(0, 256, size=(48, 64, 3), dtype=np.uint8)
+        barrier.wait()
+        results[stamp] = Planner(config, qwen_batching).plan([rgb], HISTORY, stamp)
+
+    threads = [threading.Thread(target=plan, args=(stamp,)) for stamp in (1.0, 2.0)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(120)
+    assert len(counter.calls) == 1 and counter.calls[0]['input_ids'].shape[0] == 2
+    assert counter.calls[0]['num_return_sequences'] == 3
+    for result in results.values():
+        assert len(result.chains) == 3
+        assert not any(str(chain.failure).startswith('backend_error') for chain in result.chains)
