@@ -18,13 +18,13 @@ A thin ROS adapter around offemma_planner.planner.Planner:
   (planned, failed or skipped: trajectory null and `failure` says why; `guard` holds the
   verdicts), and /diagnostics once a second;
 - resets its buffers when time jumps back (/clock with use_sim_time, or input stamps;
-  timeline.TimelineGuard decides);
+  node_inputs.NodeInputs with timeline.TimelineGuard decides);
 - rebuilds the planner when a parameter is set at run time (planner_switch.PlannerSwitch:
   values the planner rejects are refused; topic parameters are read-only).
 
-The bookkeeping is node_stats.NodeStats, the parameters' declaration declared_parameters,
-the records planned_record, the workers' planners planner_leases.PlannerLeases and the
-/diagnostics statuses node_diagnostics; the node feeds them under its lock.
+What the callbacks decide lives in plain modules the node calls under its one lock:
+declared_parameters, node_inputs, planner_leases, plan_outcome, planned_record, node_stats
+and node_diagnostics (docs/architecture.md).
 """
 
 from __future__ import annotations
