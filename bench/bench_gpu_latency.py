@@ -11,9 +11,10 @@ cost the same FLOPs as trained ones; only the text is garbage. Prints a table of
 - prefill: generate with one new token (image encoder + prompt for the N sequences + 1 step)
 - plan: the whole N-chain generate with --new-tokens tokens per chain
 - decode: (plan - prefill) / (new tokens - 1), the time of one step for all N chains
-- with --frames F (default 4): F frames' chains in one generate call (their prompts padded
-  into one batch) against F calls, what batching across frames in flight would gain (the
-  backend makes one call per frame)
+- with --frames F (default 4): F frames planned at once, from F threads, which the backend
+  (batch_frames F) serves with ONE generate call, their prompts padded into one batch,
+  against one call per frame (transformers.batch_frames 1): what batching frames in flight
+  gains
 
     .venv/bin/python bench/bench_gpu_latency.py                   # both models, full size on CUDA
     .venv/bin/python bench/bench_gpu_latency.py --shape smoke     # scaled down (CPU smoke test)
@@ -35,6 +36,7 @@ import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -222,27 +224,19 @@ def prompt_tokens(backend: TransformersBackend, request: GenerationRequest) -> i
     return int(inputs['input_ids'].shape[1])
 
 
-def one_call_for_frames(backend: TransformersBackend, requests: list[GenerationRequest],
-                        family: str) -> None:
-    """What batching across frames would cost: the frames' prompts padded into one batch,
-    N sequences each, in ONE generate call (the backend makes one call per frame)."""
-    processor, model = backend.processor, backend.hf_model
-    texts = [processor.apply_chat_template(backend.messages(request),
-                                           add_generation_prompt=True, tokenize=False)
-             for request in requests]
-    images = [to_pil(request.images[0], backend.max_image_pixels) for request in requests]
-    processor.tokenizer.padding_side = 'left'  # generation appends on the right
-    inputs = processor(text=texts, images=[[image] for image in images] if family == 'mllama'
-                       else images, return_tensors='pt', padding=True, add_special_tokens=False)
-    inputs = inputs.to(model.device, dtype=model.dtype)
-    first = requests[0]
-    tokens = int(first.max_new_tokens)
-    with torch.inference_mode():
-        output = model.generate(**inputs, max_new_tokens=tokens, min_new_tokens=tokens,
-                                num_return_sequences=first.samples, do_sample=True,
-                                temperature=first.temperature, top_p=first.top_p, top_k=0,
-                                pad_token_id=processor.tokenizer.pad_token_id)
-    assert output.shape[0] == len(requests) * first.samples
+def frames_in_one_call(backend: TransformersBackend, requests: list[GenerationRequest]) -> None:
+    """The requests from one thread each, at once: frames in flight. The backend's batcher
+    gathers them (its window is open until all are in) into one generate call."""
+    backend.hf_model.generation_config.min_new_tokens = max(r.max_new_tokens for r in requests)
+    before = backend.batcher.batched_items
+    backend.batcher.window_s = 60.0  # the first frame waits for the others, not longer
+    try:
+        with ThreadPoolExecutor(max_workers=len(requests)) as pool:
+            replies = list(pool.map(backend.generate, requests))
+    finally:
+        backend.batcher.window_s = 0.0
+    assert [len(texts) for texts in replies] == [r.samples for r in requests]
+    assert backend.batcher.batched_items == before + len(requests), 'not one call for all'
 
 
 def timed_ms(function: Any, cuda: bool) -> float:
@@ -263,7 +257,9 @@ def measure(family: str, shape: str, args: argparse.Namespace, scratch: Path) ->
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     start = time.perf_counter()
-    backend = RandomWeightsBackend(str(directory), dtype=args.dtype)
+    # batch_frames F: frames arriving together share a call; one alone is the unbatched call
+    backend = RandomWeightsBackend(str(directory), dtype=args.dtype, batch_frames=args.frames,
+                                   batch_window_ms=0.0)
     build_s = time.perf_counter() - start
     try:
         model = backend.hf_model
@@ -288,8 +284,8 @@ def measure(family: str, shape: str, args: argparse.Namespace, scratch: Path) ->
         batched_ms = []
         if args.frames > 1:
             for _ in range(args.warmups):
-                one_call_for_frames(backend, frames, family)
-            batched_ms = [timed_ms(lambda: one_call_for_frames(backend, frames, family), cuda)
+                frames_in_one_call(backend, frames)
+            batched_ms = [timed_ms(lambda: frames_in_one_call(backend, frames), cuda)
                           for _ in range(args.repeats)]
         sent = fitted_size(*CAMERA, backend.max_image_pixels)
         tokens = prompt_tokens(backend, plan)
@@ -353,8 +349,8 @@ def main(argv: list[str] | None = None) -> int:
               f'| {row.peak_gib:.1f} | {row.build_s:.1f} |')
     if args.frames > 1:
         print(f'\n{args.frames} frames x N = {args.samples} chains: one generate call per frame '
-              '(what TransformersBackend does) against all in one call (batching across '
-              'frames)\n')
+              '(transformers.batch_frames 1, the default) against the frames planned at once '
+              f'in one call (batch_frames {args.frames})\n')
         print('| model | one call per frame, ms | one call for all, ms | gain |')
         print('| --- | ---: | ---: | ---: |')
         for row in rows:
