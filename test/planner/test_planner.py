@@ -301,9 +301,11 @@ def test_factory_passes_the_config_to_the_other_backends(monkeypatch) -> None:
         setattr(fake, cls, _Recorder)
         monkeypatch.setitem(sys.modules, f'offemma_planner.backends.{module}', fake)
     tf = make_backend(PlannerConfig(backend='transformers', model='/models/tiny',
-                                    transformers_dtype='float32', transformers_device_map='cpu'))
+                                    transformers_dtype='float32', transformers_device_map='cpu',
+                                    transformers_batch_frames=4))
     assert tf.kwargs == {'model': '/models/tiny', 'dtype': 'float32', 'device_map': 'cpu',
-                         'attn_implementation': 'sdpa', 'max_image_pixels': 1003520}
+                         'attn_implementation': 'sdpa', 'max_image_pixels': 1003520,
+                         'batch_frames': 4, 'batch_window_ms': 50.0}
     oa = make_backend(PlannerConfig(backend='openai', openai_retries=0, openai_use_n=False))
     assert oa.kwargs == {'base_url': 'http://127.0.0.1:8000/v1',
                          'model': 'Qwen/Qwen2.5-VL-7B-Instruct', 'api_key_env': 'OPENAI_API_KEY',
