@@ -25,6 +25,7 @@ from pathlib import Path
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
 
+from ..planner_config import PLANNER_PARAMETERS
 from . import report as rep
 from .bags import BagError, TopicSelection, bag_topics, index_bags
 from .matrix import load_matrix, run_matrix
@@ -92,8 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--matrix', type=Path, help='YAML of configurations, one table row each')
     p.add_argument('--in-flight', type=int, default=1, metavar='K',
                    help='lockstep: keep K frames waiting for their plans at once (the planner '
-                        'plans K side by side: max_in_flight); answers and scores stay in frame '
-                        'order (default 1; docs/scale.md)')
+                        'plans K side by side: max_in_flight, and the transformers backend '
+                        'batches them: transformers.batch_frames); answers and scores stay in '
+                        'frame order (default 1; docs/scale.md)')
     p.add_argument('--shard', metavar='I/N',
                    help='replay the I-th (from 0) of N contiguous blocks of the frames; auto: '
                         'I and N from SLURM_ARRAY_TASK_ID/COUNT, auto/N: I from '
@@ -165,6 +167,9 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
 
 #: planner_node's history.wait_s with frames in flight (its largest value).
 IN_FLIGHT_HISTORY_WAIT_S = 10.0
+#: transformers.batch_frames' largest value (its declared range).
+MAX_BATCH_FRAMES = int(next(spec.range[1] for spec in PLANNER_PARAMETERS
+                            if spec.name == 'transformers.batch_frames' and spec.range))
 
 
 def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
@@ -183,6 +188,12 @@ def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple
         # frames sent ahead travel beside their odometry: let each wait for it (the replay
         # has sent it before the frame), rather than skip a frame whose odometry is late
         own.append(f'planner_node:history.wait_s={IN_FLIGHT_HISTORY_WAIT_S}')
+    if not any(item.startswith('planner_node:transformers.batch_frames=') for item in args.sets):
+        # the in-process transformers backend then runs the K frames' chains in one generate
+        # call (other backends ignore it); a batched frame's chains are not its solo chains
+        # text for text (docs/scale.md)
+        own.append('planner_node:transformers.batch_frames='
+                   f'{min(args.in_flight, MAX_BATCH_FRAMES)}')
     return tuple(own)
 
 
