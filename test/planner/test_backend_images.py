@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from PIL import Image
 
 from offemma_planner.backends.base import BackendError
-from offemma_planner.backends.images import fitted_size, to_data_url, to_pil
+from offemma_planner.backends.images import fitted, fitted_size, to_data_url, to_pil
 
 
 @given(st.integers(1, 5000), st.integers(1, 5000), st.integers(1, 4_000_000))
@@ -62,3 +62,17 @@ def test_data_urls() -> None:
 def test_bad_images(image: object, message: str) -> None:
     with pytest.raises(BackendError, match=message):
         to_pil(image)  # type: ignore[arg-type]
+
+
+def test_a_frame_over_the_budget_is_area_averaged_and_its_png_is_lossless() -> None:
+    # a 2x2 checkerboard of black and white, shrunk to half per side: area averaging gives
+    # mid grey everywhere (a point-sampling or ringing filter would not)
+    board = np.zeros((400, 600, 3), dtype=np.uint8)
+    board[0::2, 0::2] = 255
+    board[1::2, 1::2] = 255
+    small = fitted(board, 300 * 200)
+    assert small.shape == (200, 300, 3)
+    assert np.abs(small.astype(int) - 128).max() <= 1
+    url = to_data_url(board, 300 * 200)
+    decoded = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(',', 1)[1]))))
+    np.testing.assert_array_equal(decoded, small)

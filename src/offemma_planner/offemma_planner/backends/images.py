@@ -9,9 +9,9 @@ overlay keeps its geometry.
 from __future__ import annotations
 
 import base64
-import io
 import math
 
+import cv2
 import numpy as np
 from PIL import Image
 
@@ -21,11 +21,14 @@ DEFAULT_MAX_PIXELS = 1003520
 IMAGE_FORMATS = ('png', 'jpeg')
 
 
-def to_pil(image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
-    """An RGB PIL image of at most max_pixels pixels from an HxWx3 uint8 array.
+def fitted(image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS) -> np.ndarray:
+    """An HxWx3 uint8 RGB array scaled down (area averaging, aspect kept) to at most
+    max_pixels pixels; the array itself when it fits.
 
     Raises BackendError for anything else (wrong dtype, shape or an empty image), so that a bad
     frame is reported by the planner as a backend failure rather than crashing a model call.
+    OpenCV's area resize is the filter for shrinking, and several times cheaper than PIL's
+    bicubic one (about 100 ms for a 1920x1200 frame on a 2-core machine).
     """
     if not isinstance(image, np.ndarray):
         raise BackendError(f'image must be a numpy array, got {type(image).__name__}')
@@ -38,11 +41,15 @@ def to_pil(image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Ima
         raise BackendError(f'image is empty (shape {image.shape})')
     if max_pixels <= 0:
         raise BackendError(f'max_pixels must be positive, got {max_pixels}')
-    pil = Image.fromarray(np.ascontiguousarray(image))
     new_size = fitted_size(width, height, max_pixels)
-    if new_size != (width, height):
-        pil = pil.resize(new_size, Image.Resampling.BICUBIC)
-    return pil
+    if new_size == (width, height):
+        return np.ascontiguousarray(image)
+    return cv2.resize(image, new_size, interpolation=cv2.INTER_AREA)
+
+
+def to_pil(image: np.ndarray, max_pixels: int = DEFAULT_MAX_PIXELS) -> Image.Image:
+    """An RGB PIL image of at most max_pixels pixels from an HxWx3 uint8 array (see fitted)."""
+    return Image.fromarray(fitted(image, max_pixels))
 
 
 def fitted_size(width: int, height: int, max_pixels: int) -> tuple[int, int]:
@@ -73,11 +80,14 @@ def to_data_url(
         fmt = 'jpeg'
     if fmt not in IMAGE_FORMATS:
         raise BackendError(f'image_format must be one of {IMAGE_FORMATS}, got {image_format!r}')
-    pil = to_pil(image, max_pixels)
-    buffer = io.BytesIO()
-    if fmt == 'png':
-        pil.save(buffer, format='PNG', compress_level=1)
-    else:
-        pil.save(buffer, format='JPEG', quality=95)
-    encoded = base64.b64encode(buffer.getvalue()).decode('ascii')
+    bgr = cv2.cvtColor(fitted(image, max_pixels), cv2.COLOR_RGB2BGR)
+    # zlib's run-length strategy: the label colours' flat regions still shrink, and it costs
+    # less than the default matching (PNG stays lossless either way)
+    params = ([cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
+               cv2.IMWRITE_PNG_STRATEGY_RLE] if fmt == 'png'
+              else [cv2.IMWRITE_JPEG_QUALITY, 95])
+    ok, data = cv2.imencode('.png' if fmt == 'png' else '.jpg', bgr, params)
+    if not ok:
+        raise BackendError(f'could not encode a {image.shape} image as {fmt}')
+    encoded = base64.b64encode(data.tobytes()).decode('ascii')
     return f'data:image/{fmt};base64,{encoded}'
