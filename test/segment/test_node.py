@@ -359,3 +359,35 @@ def test_slow_frames_are_dropped_not_queued() -> None:
         node.stop()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_a_frame_whose_segmentation_fails_is_passed_on_with_its_header() -> None:
+    """The planner answers such a frame at once: the bad-frame image carries its stamp."""
+    from offemma_segment.segment_node import SegmentNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = SegmentNode(context=context)
+    try:
+        passed_on: list[Any] = []
+        node._pass_on_bad_frame = (  # type: ignore[method-assign]
+            lambda msg, message: passed_on.append((msg, message)))
+
+        def broken_segment(rgb: np.ndarray) -> Any:
+            raise RuntimeError('stage 1 exploded')
+
+        node.pipeline.segment = broken_segment  # type: ignore[method-assign]
+        node._on_image(serialize_message(raw_image(41, np.zeros((8, 8, 3), dtype=np.uint8))))
+        deadline = time.monotonic() + 5.0
+        while not passed_on and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert len(passed_on) == 1
+        msg, message = passed_on[0]
+        assert msg.header.stamp.sec == 41
+        assert 'segmentation failed: RuntimeError: stage 1 exploded' in message
+        assert node.bad == 1
+    finally:
+        node.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+

@@ -173,21 +173,21 @@ class SegmentNode(Node):
                     self._lock.wait()
                 if self._stopping:
                     return
-                msg, self._pending = self._pending, None
+                received, self._pending = self._pending, None
+            try:   # raw bytes: decoded first, so that a failure below has the frame's header
+                msg = received if self._compressed else decode_image(received, self.types)
+            except ImageConversionError as exc:
+                self._report_bad(f'bad camera frame: {exc}', None)
+                continue
             try:
                 self._process(msg)
             except Exception as exc:  # noqa: BLE001 - a bad frame must never stop the worker
                 self._report_bad(f'segmentation failed: {type(exc).__name__}: {exc}', msg)
 
-    def _process(self, received: Any) -> None:
+    def _process(self, msg: Any) -> None:
         start = time.perf_counter()
-        msg = received
         try:
-            if self._compressed:
-                rgb = compressed_to_rgb(msg)
-            else:
-                msg = decode_image(received, self.types)
-                rgb = image_to_rgb(msg)
+            rgb = compressed_to_rgb(msg) if self._compressed else image_to_rgb(msg)
         except (ImageConversionError, ValueError, TypeError) as exc:
             self._report_bad(f'bad camera frame: {exc}', msg)
             return
