@@ -55,6 +55,8 @@ EXIT_UNCLEAN_STOP = 1
 
 # How long a node gets to exit after SIGINT, and after SIGTERM, before the next step.
 STOP_GRACE_S = float(os.environ.get('OFFEMMA_GRAPH_STOP_GRACE_S', '10'))
+#: How long a log line waits for another thread's write before it is dropped (s).
+SAY_WAIT_S = 2.0
 
 # Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
 # shared memory with segments that hold whole raw camera frames (see the README, Transport).
@@ -273,6 +275,29 @@ def die_with(parent_pid: int) -> bool:
     return os.getppid() == parent_pid
 
 
+class StopRequest:
+    """Set by the signal handler, read and waited on by the main thread.
+
+    Not a threading.Event: Event.set takes the lock that Event.wait holds around its wait,
+    and a handler runs in the main thread, so a SIGTERM arriving at that moment deadlocked
+    the graph, which then never stopped its nodes (about one replay killed in three)."""
+
+    def __init__(self) -> None:
+        self._requested = False
+
+    def set(self) -> None:
+        self._requested = True
+
+    def is_set(self) -> bool:
+        return self._requested
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep up to timeout_s unless a stop is already requested (a signal ends it early
+        only by setting the flag: the caller polls)."""
+        if not self._requested:
+            time.sleep(timeout_s)
+
+
 class Graph:
     """The running child processes, their log forwarding and their orderly stop."""
 
@@ -281,15 +306,20 @@ class Graph:
         self.lock = threading.Lock()
         self.children: dict[str, subprocess.Popen[bytes]] = {}
         self.readers: list[threading.Thread] = []
-        self.stop_requested = threading.Event()
+        self.stop_requested = StopRequest()
 
     def say(self, line: str) -> None:
-        with self.lock:
-            try:
-                self.out.write(line + '\n')
-                self.out.flush()
-            except (BrokenPipeError, ValueError):
-                pass   # whoever read our output is gone; stopping the nodes matters more
+        # a log line is dropped rather than wait long for another thread's write (whoever
+        # reads our output may be stuck or gone): stopping the nodes matters more
+        if not self.lock.acquire(timeout=SAY_WAIT_S):
+            return
+        try:
+            self.out.write(line + '\n')
+            self.out.flush()
+        except (BrokenPipeError, ValueError):
+            pass
+        finally:
+            self.lock.release()
 
     def start(self, name: str, argv: list[str], env: dict[str, str]) -> None:
         self.say(f'offemma-graph: starting {name}: {" ".join(argv)}')
@@ -445,7 +475,7 @@ def main(argv: list[str] | None = None) -> int:
     received: list[int] = []
 
     def request_stop(signum: int, _frame: Any) -> None:
-        # Only set the event here: the main thread may hold graph.lock (say) right now.
+        # Only set the flag here: the main thread may hold graph.lock (say) right now.
         received.append(signum)
         graph.stop_requested.set()
 
@@ -467,6 +497,11 @@ def main(argv: list[str] | None = None) -> int:
                 graph.say(READY_LINE)
             while not graph.stop_requested.is_set() and graph.first_dead() is None:
                 graph.stop_requested.wait(0.2)
+                if args.parent_pid is not None and os.getppid() != args.parent_pid:
+                    # the starter is gone and no SIGTERM came (PR_SET_PDEATHSIG follows the
+                    # starter's thread, not its process): stop all the same
+                    received.append(signal.SIGTERM)
+                    graph.stop_requested.set()
         except Exception as exc:  # noqa: BLE001 - never leave children behind
             graph.say(f'offemma-graph: error: {type(exc).__name__}: {exc}')
             graph.stop_requested.set()
