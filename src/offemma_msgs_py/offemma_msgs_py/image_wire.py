@@ -35,11 +35,7 @@ _NO_PIXELS = np.zeros(0, dtype=np.uint8)
 
 
 # built at import (about half a second), so that a node's first frame does not wait for it
-_STORE = get_typestore(Stores.ROS2_JAZZY)
-
-
-def _typestore() -> Any:
-    return _STORE
+_STORE: Any = get_typestore(Stores.ROS2_JAZZY)
 
 
 @dataclass(frozen=True)
@@ -56,7 +52,7 @@ class WireImage:
 
 
 def _wire_header(header: Any) -> Any:
-    types = _typestore().types
+    types = _STORE.types
     stamp = header.stamp
     return types['std_msgs/msg/Header'](
         stamp=types['builtin_interfaces/msg/Time'](sec=int(stamp.sec),
@@ -86,7 +82,7 @@ def encode_image_message(msg: Any) -> bytes:
     rosbags writes every field but the pixels (an Image with no data ends in the data's
     uint32 length, and uint8 data needs no alignment); the real length and the pixels are
     joined to it, so the frame is copied once, into the bytes rclpy publishes."""
-    store = _typestore()
+    store = _STORE
     data = memoryview(msg.data).cast('B')
     fields = store.serialize_cdr(store.types[IMAGE_TYPE](
         header=_wire_header(msg.header), height=int(msg.height), width=int(msg.width),
@@ -108,7 +104,7 @@ def encode_bad_frame(header: Any, reason: str) -> bytes:
 def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
     """An Image from its CDR; ImageConversionError when the bytes are not one."""
     try:
-        message = _typestore().deserialize_cdr(raw, IMAGE_TYPE)
+        message = _STORE.deserialize_cdr(raw, IMAGE_TYPE)
     except (SerdeError, ValueError, IndexError, struct.error) as exc:
         raise ImageConversionError(
             f'{len(raw)} bytes are not a serialised sensor_msgs/Image: '
