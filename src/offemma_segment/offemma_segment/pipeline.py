@@ -229,21 +229,32 @@ class VisualPromptPipeline:
         min_pixels = self.config.overlay_min_region * labels_small.size
         font_scale = max(0.4, overlay.shape[1] / 1600.0)
         thickness = max(1, round(font_scale * 2))
-        for label_id in np.unique(labels_small):
+        present = np.flatnonzero(np.bincount(labels_small.ravel(), minlength=256))
+        for label_id in present:
             if label_id == self._unknown_id:
                 continue
-            count, components, stats, _ = cv2.connectedComponentsWithStats(
+            _, components, stats, _ = cv2.connectedComponentsWithStats(
                 (labels_small == label_id).astype(np.uint8), connectivity=8)
             name = self._display_names[int(label_id)]
-            for component in range(1, count):
-                if stats[component, cv2.CC_STAT_AREA] < min_pixels:
-                    continue
-                # the most interior point: a region's centroid may lie outside it
-                inside = np.pad((components == component).astype(np.uint8), 1)
-                depth = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
-                cy, cx = np.unravel_index(int(depth.argmax()), depth.shape)
+            large = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1
+            for component in large:
+                cy, cx = _most_interior_point(components, stats[component], component)
                 _put_label(overlay, name, (int((cx + 0.5) * scale), int((cy + 0.5) * scale)),
                            font_scale, thickness)
+
+
+def _most_interior_point(components: np.ndarray, stats: np.ndarray,
+                         component: int) -> tuple[int, int]:
+    """(row, column) of the component's pixel farthest from its border: a region's centroid
+    may lie outside it. Only its bounding box is searched, padded by one background pixel,
+    which gives the same distances as the whole image at a fraction of the cost."""
+    left, top = int(stats[cv2.CC_STAT_LEFT]), int(stats[cv2.CC_STAT_TOP])
+    box = components[top:top + int(stats[cv2.CC_STAT_HEIGHT]),
+                     left:left + int(stats[cv2.CC_STAT_WIDTH])]
+    inside = np.pad((box == component).astype(np.uint8), 1)
+    depth = cv2.distanceTransform(inside, cv2.DIST_L2, 3)[1:-1, 1:-1]
+    row, column = np.unravel_index(int(depth.argmax()), depth.shape)
+    return top + int(row), left + int(column)
 
 
 def _put_label(image: np.ndarray, text: str, centre: tuple[int, int], font_scale: float,

@@ -130,8 +130,10 @@ def _connected_to_top(mask: np.ndarray) -> np.ndarray:
     count, components = cv2.connectedComponents(mask.astype(np.uint8), connectivity=4)
     if count <= 1:
         return np.zeros_like(mask, dtype=bool)
-    top = np.unique(components[0][mask[0]])
-    return np.isin(components, top[top > 0])
+    touches_top = np.zeros(count, dtype=bool)
+    touches_top[components[0][mask[0]]] = True
+    touches_top[0] = False  # the background
+    return touches_top[components]
 
 
 def _horizon_row(sky: np.ndarray, height: int) -> float:

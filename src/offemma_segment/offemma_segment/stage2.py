@@ -66,8 +66,11 @@ def name_surface(stats: ClusterStats) -> str:
 
 
 def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
-    """uint8 RGB (any shape ...x3) -> float32 Lab with L in 0-100 and a, b centred on 0."""
-    flat = np.ascontiguousarray(rgb.reshape(-1, 1, 3), dtype=np.uint8)
+    """uint8 RGB (any shape ...x3) -> float32 Lab with L in 0-100 and a, b centred on 0.
+
+    The pixels go to OpenCV as one row: as one column (N x 1) its per-row overhead made
+    the conversion of a 320x200 image about 20 times slower."""
+    flat = np.ascontiguousarray(rgb.reshape(1, -1, 3), dtype=np.uint8)
     lab = cv2.cvtColor(flat, cv2.COLOR_RGB2LAB).reshape(rgb.shape).astype(np.float32)
     lab[..., 0] *= 100.0 / 255.0
     lab[..., 1:] -= 128.0
@@ -82,10 +85,11 @@ def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -
     """
     rng = np.random.default_rng(seed)
     points = np.asarray(points, dtype=np.float32)
+    columns = _columns(points)
     k = max(1, min(clusters, len(points)))
     centres = np.empty((k, points.shape[1]), dtype=np.float32)
     centres[0] = points[rng.integers(len(points))]
-    nearest = ((points - centres[0]) ** 2).sum(axis=1)
+    nearest = _squared_distance(columns, centres[0])
     for i in range(1, k):
         total = float(nearest.sum())
         if total <= 1e-6:  # fewer distinct colours than clusters
@@ -93,14 +97,14 @@ def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -
             break
         index = int(np.searchsorted(np.cumsum(nearest), rng.random() * total))
         centres[i] = points[min(index, len(points) - 1)]
-        nearest = np.minimum(nearest, ((points - centres[i]) ** 2).sum(axis=1))
+        np.minimum(nearest, _squared_distance(columns, centres[i]), out=nearest)
     for _ in range(iterations):
-        assignment = assign(points, centres)
+        assignment = _nearest_centre(columns, centres)
         counts = np.bincount(assignment, minlength=len(centres)).astype(np.float32)
+        filled = counts > 0
         moved = centres.copy()
-        for dim in range(points.shape[1]):
-            sums = np.bincount(assignment, weights=points[:, dim], minlength=len(centres))
-            filled = counts > 0
+        for dim, column in enumerate(columns):
+            sums = np.bincount(assignment, weights=column, minlength=len(centres))
             moved[filled, dim] = sums[filled] / counts[filled]
         converged = bool(np.abs(moved - centres).max() < 1e-3)
         centres = moved
@@ -111,22 +115,45 @@ def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -
 
 def assign(points: np.ndarray, centres: np.ndarray) -> np.ndarray:
     """Index of the nearest centre for every point (squared Euclidean distance; the first
-    centre wins a tie).
+    centre wins a tie)."""
+    return _nearest_centre(_columns(np.asarray(points, dtype=np.float32)),
+                           np.asarray(centres, dtype=np.float32))
 
-    One coordinate column at a time against one centre at a time: with 3 coordinates and a
-    few centres this is about twice as fast as a matrix product and an argmin over rows."""
-    columns = np.ascontiguousarray(np.asarray(points, dtype=np.float32).T)
-    nearest = np.zeros(columns.shape[1], dtype=np.intp)
-    best: np.ndarray | None = None
-    for index, centre in enumerate(np.asarray(centres, dtype=np.float32)):
-        distance = (columns[0] - centre[0]) ** 2
-        for dim in range(1, len(columns)):
-            distance += (columns[dim] - centre[dim]) ** 2
-        if best is None:
-            best = distance
-            continue
-        closer = distance < best
-        nearest[closer] = index
+
+def _columns(points: np.ndarray) -> np.ndarray:
+    """Points as contiguous coordinate columns: each step below is one pass over a column."""
+    return np.ascontiguousarray(points.T)
+
+
+def _squared_distance(columns: np.ndarray, centre: np.ndarray,
+                      out: np.ndarray | None = None, scratch: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """Squared distance of every point to one centre, summed over the coordinates in order
+    (so the same float32 values as summing each point's row)."""
+    out = np.subtract(columns[0], centre[0], out=out)
+    np.multiply(out, out, out=out)
+    scratch = np.empty_like(out) if scratch is None else scratch
+    for dim in range(1, len(columns)):
+        np.subtract(columns[dim], centre[dim], out=scratch)
+        np.multiply(scratch, scratch, out=scratch)
+        out += scratch
+    return out
+
+
+def _nearest_centre(columns: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """One centre at a time against all points, in buffers made once: with 3 coordinates
+    and a few centres this is about twice as fast as a matrix product and an argmin over
+    rows, and the earlier centre wins a tie as with argmin."""
+    count = columns.shape[1]
+    nearest = np.zeros(count, dtype=np.intp)
+    best = _squared_distance(columns, centres[0])
+    distance = np.empty_like(best)
+    scratch = np.empty_like(best)
+    closer = np.empty(count, dtype=bool)
+    for index in range(1, len(centres)):
+        _squared_distance(columns, centres[index], distance, scratch)
+        np.less(distance, best, out=closer)
+        np.putmask(nearest, closer, index)
         np.minimum(best, distance, out=best)
     return nearest
 
