@@ -17,7 +17,7 @@ segment_node:
     work_width: 320                 # stage-2 (and builtin stage-1) working width, pixels
     stage2.enabled: true
     stage2.clusters: 4
-    stage2.sample_pixels: 20000
+    stage2.sample_pixels: 4000      # pixels the k-means is fitted on (then all are assigned)
     stage2.seed: 0
     overlay.alpha: 0.5              # weight of the mask in the overlay
     overlay.names: true             # draw label names on large regions (Set-of-Mark style)

@@ -25,6 +25,7 @@ from .stage1 import (
     Stage1,
     Stage1Error,
     TorchScriptStage1,
+    work_images,
 )
 from .stage2 import OTHER, SURFACES, split_surfaces
 
@@ -49,7 +50,7 @@ class PipelineConfig:
     work_width: int = 320
     stage2_enabled: bool = True
     stage2_clusters: int = 4
-    stage2_sample_pixels: int = 20000
+    stage2_sample_pixels: int = 4000
     stage2_seed: int = 0
     overlay_alpha: float = 0.5
     overlay_names: bool = True
@@ -182,7 +183,11 @@ class VisualPromptPipeline:
         work_size = (work_w, max(1, round(height * work_w / width)))
 
         start = time.perf_counter()
-        groups: np.ndarray = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
+        small, mid = work_images(rgb, work_size)
+        if isinstance(self.stage1, BuiltinHeuristic):
+            groups: np.ndarray = self.stage1.classify(small, mid)
+        else:
+            groups = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
         if groups.shape != (work_size[1], work_size[0]):
             groups = cv2.resize(groups, work_size, interpolation=cv2.INTER_NEAREST)
         if oracle_labels is not None:
@@ -193,7 +198,6 @@ class VisualPromptPipeline:
         labels_small = self._group_lut[groups]
         clusters: tuple[tuple[Any, str], ...] = ()
         if cfg.stage2_enabled:
-            small = cv2.resize(rgb, work_size, interpolation=cv2.INTER_AREA)
             split = split_surfaces(small, groups == TRAVERSABLE, cfg.stage2_clusters,
                                    cfg.stage2_sample_pixels, cfg.stage2_seed)
             inside = split.names >= 0

@@ -67,12 +67,11 @@ class BuiltinHeuristic:
 
     def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
         """Classifies at `size` itself: the pipeline's working resolution."""
-        work_w, work_h = size
-        mid = cv2.resize(rgb, (work_w * 2, work_h * 2), interpolation=cv2.INTER_AREA)
-        small = cv2.resize(mid, (work_w, work_h), interpolation=cv2.INTER_AREA)
-        return self.classify(small, mid)
+        return self.classify(*work_images(rgb, size))
 
     def classify(self, small: np.ndarray, mid: np.ndarray) -> np.ndarray:
+        """Groups of `small` (the working resolution); texture is measured on `mid`, the
+        same view at twice the size (`work_images`)."""
         from .stage2 import rgb_to_lab
 
         h, w = small.shape[:2]
@@ -110,6 +109,33 @@ class BuiltinHeuristic:
         groups[(groups == TRAVERSABLE) & ~below] = NON_TRAVERSABLE
         _ground_patches(groups, horizon + 0.15 * (h - horizon))
         return groups
+
+
+def shrink(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`image` averaged down to (width, height).
+
+    OpenCV's area resize is fast only for an exact halving (about 2 ms for a 1920x1200
+    frame); other ratios take its general path, 4-7 times slower. So the image is halved
+    while the target is at most half of it, and a last step under 2x is linear
+    interpolation over pixels that are already averages."""
+    width, height = size
+    while image.shape[1] >= 2 * width and image.shape[0] >= 2 * height:
+        image = cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2),
+                           interpolation=cv2.INTER_AREA)
+    if image.shape[:2] != (height, width):
+        shrinking = image.shape[1] > width or image.shape[0] > height
+        image = cv2.resize(image, (width, height),
+                           interpolation=cv2.INTER_LINEAR if shrinking else cv2.INTER_AREA)
+    return image
+
+
+def work_images(rgb: np.ndarray, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(small, mid): `rgb` at the working size, and at twice it, made once per frame for
+    the built-in stage 1 (texture at mid, colour at small) and stage 2 (colour at small)."""
+    work_w, work_h = size
+    mid = shrink(rgb, (work_w * 2, work_h * 2))
+    small = cv2.resize(mid, (work_w, work_h), interpolation=cv2.INTER_AREA)
+    return small, mid
 
 
 def _ground_patches(groups: np.ndarray, top_row: float) -> None:

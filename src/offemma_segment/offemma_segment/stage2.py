@@ -167,7 +167,7 @@ class SurfaceSplit:
 
 
 def split_surfaces(rgb: np.ndarray, region: np.ndarray, clusters: int = 4,
-                   sample_pixels: int = 20000, seed: int = 0) -> SurfaceSplit:
+                   sample_pixels: int = 4000, seed: int = 0) -> SurfaceSplit:
     """Cluster the colours of `region` (HxW bool) of `rgb` and name each pixel's surface.
 
     The centres are fitted on at most `sample_pixels` region pixels drawn with `seed`; every
