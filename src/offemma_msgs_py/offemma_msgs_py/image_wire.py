@@ -103,8 +103,8 @@ def encode_bad_frame(header: Any, reason: str) -> bytes:
 
 def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
     """An Image from its CDR; ImageConversionError when the bytes are not one."""
-    try:
-        message = _STORE.deserialize_cdr(raw, IMAGE_TYPE)
+    try:   # a memoryview: rosbags slices off the encapsulation header without copying
+        message = _STORE.deserialize_cdr(memoryview(raw), IMAGE_TYPE)
     except (SerdeError, ValueError, IndexError, struct.error) as exc:
         raise ImageConversionError(
             f'{len(raw)} bytes are not a serialised sensor_msgs/Image: '
