@@ -25,7 +25,7 @@ COPY constraints.txt /tmp/offemma/constraints.txt
 RUN python3 -m venv --system-site-packages /opt/offemma-venv \
     && /opt/offemma-venv/bin/pip install -c /tmp/offemma/constraints.txt \
         torch torchvision transformers accelerate safetensors tokenizers \
-        opencv-python-headless rosbags mcap pillow
+        opencv-python-headless isal rosbags mcap pillow
 
 COPY . /ws/src/offemma
 WORKDIR /ws

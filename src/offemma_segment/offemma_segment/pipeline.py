@@ -242,7 +242,7 @@ class VisualPromptPipeline:
             name = self._display_names[int(label_id)]
             large = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_pixels) + 1
             for component in large:
-                cy, cx = _most_interior_point(components, stats[component], component)
+                cy, cx = _most_interior_point(components, stats[component], int(component))
                 _put_label(overlay, name, (int((cx + 0.5) * scale), int((cy + 0.5) * scale)),
                            font_scale, thickness)
 

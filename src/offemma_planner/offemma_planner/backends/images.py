@@ -16,6 +16,7 @@ import numpy as np
 from PIL import Image
 
 from .base import BackendError
+from .png import encode_png
 
 DEFAULT_MAX_PIXELS = 1003520
 IMAGE_FORMATS = ('png', 'jpeg')
@@ -80,14 +81,14 @@ def to_data_url(
         fmt = 'jpeg'
     if fmt not in IMAGE_FORMATS:
         raise BackendError(f'image_format must be one of {IMAGE_FORMATS}, got {image_format!r}')
-    bgr = cv2.cvtColor(fitted(image, max_pixels), cv2.COLOR_RGB2BGR)
-    # zlib's run-length strategy: the label colours' flat regions still shrink, and it costs
-    # less than the default matching (PNG stays lossless either way)
-    params = ([cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY,
-               cv2.IMWRITE_PNG_STRATEGY_RLE] if fmt == 'png'
-              else [cv2.IMWRITE_JPEG_QUALITY, 95])
-    ok, data = cv2.imencode('.png' if fmt == 'png' else '.jpg', bgr, params)
-    if not ok:
-        raise BackendError(f'could not encode a {image.shape} image as {fmt}')
-    encoded = base64.b64encode(data.tobytes()).decode('ascii')
+    pixels = fitted(image, max_pixels)
+    if fmt == 'png':
+        data = encode_png(pixels)  # lossless, about 3x cheaper than OpenCV's encoder
+    else:
+        ok, jpeg = cv2.imencode('.jpg', cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR),
+                                [cv2.IMWRITE_JPEG_QUALITY, 95])
+        if not ok:
+            raise BackendError(f'could not encode a {image.shape} image as {fmt}')
+        data = jpeg.tobytes()
+    encoded = base64.b64encode(data).decode('ascii')
     return f'data:image/{fmt};base64,{encoded}'
