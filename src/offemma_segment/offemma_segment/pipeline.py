@@ -27,7 +27,7 @@ from .stage1 import (
     TorchScriptStage1,
     work_images,
 )
-from .stage2 import OTHER, SURFACES, split_surfaces
+from .stage2 import OTHER, SURFACES, rgb_to_lab, split_surfaces
 
 BACKENDS = ('builtin', 'segformer', 'torchscript')
 
@@ -184,8 +184,9 @@ class VisualPromptPipeline:
 
         start = time.perf_counter()
         small, mid = work_images(rgb, work_size)
+        lab = rgb_to_lab(small)  # for the built-in stage 1 and for stage 2
         if isinstance(self.stage1, BuiltinHeuristic):
-            groups: np.ndarray = self.stage1.classify(small, mid)
+            groups: np.ndarray = self.stage1.classify(small, mid, lab)
         else:
             groups = np.asarray(self.stage1.segment(rgb, work_size), dtype=np.uint8)
         if groups.shape != (work_size[1], work_size[0]):
@@ -199,7 +200,7 @@ class VisualPromptPipeline:
         clusters: tuple[tuple[Any, str], ...] = ()
         if cfg.stage2_enabled:
             split = split_surfaces(small, groups == TRAVERSABLE, cfg.stage2_clusters,
-                                   cfg.stage2_sample_pixels, cfg.stage2_seed)
+                                   cfg.stage2_sample_pixels, cfg.stage2_seed, lab_image=lab)
             inside = split.names >= 0
             labels_small[inside] = self._surface_ids[split.names[inside]]
             clusters = split.clusters

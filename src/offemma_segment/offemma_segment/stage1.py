@@ -21,6 +21,7 @@ import numpy as np
 from offemma_msgs_py.legend import GROUPS
 
 from .class_map import ClassMap
+from .stage2 import rgb_to_lab
 
 SKY, TRAVERSABLE, NON_TRAVERSABLE, OBSTACLE = (GROUPS.index(g) for g in GROUPS)
 
@@ -39,10 +40,25 @@ class Stage1Error(RuntimeError):
 
 
 def _majority(labels: np.ndarray, classes: int, ksize: int) -> np.ndarray:
-    """Each pixel takes the most frequent label of its ksize x ksize neighbourhood."""
-    votes = np.stack([cv2.blur((labels == c).astype(np.float32), (ksize, ksize))
-                      for c in range(classes)])
-    return votes.argmax(axis=0).astype(np.uint8)
+    """Each pixel takes the most frequent label of its ksize x ksize neighbourhood (the
+    lowest label among equally frequent ones).
+
+    Votes are counted as integers (an unnormalised box filter; ksize * ksize must fit a
+    byte) and compared class by class, which avoids a float image per class and an argmax
+    over the stacked votes."""
+    winner = np.zeros(labels.shape, dtype=np.uint8)
+    most: np.ndarray | None = None
+    more = np.empty(labels.shape, dtype=bool)
+    for c in range(classes):
+        votes = cv2.boxFilter((labels == c).astype(np.uint8), -1, (ksize, ksize),
+                              normalize=False)
+        if most is None:
+            most = votes
+            continue
+        np.greater(votes, most, out=more)
+        winner[more] = c
+        np.maximum(most, votes, out=most)
+    return winner
 
 
 @dataclass
@@ -69,18 +85,18 @@ class BuiltinHeuristic:
         """Classifies at `size` itself: the pipeline's working resolution."""
         return self.classify(*work_images(rgb, size))
 
-    def classify(self, small: np.ndarray, mid: np.ndarray) -> np.ndarray:
+    def classify(self, small: np.ndarray, mid: np.ndarray,
+                 lab: np.ndarray | None = None) -> np.ndarray:
         """Groups of `small` (the working resolution); texture is measured on `mid`, the
-        same view at twice the size (`work_images`)."""
-        from .stage2 import rgb_to_lab
-
+        same view at twice the size (`work_images`). `lab` is `rgb_to_lab(small)` when the
+        caller has it (the pipeline shares it with stage 2)."""
         h, w = small.shape[:2]
         gray = cv2.cvtColor(mid, cv2.COLOR_RGB2GRAY).astype(np.float32)
         gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
         gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
         texture = cv2.resize(cv2.magnitude(gx, gy), (w, h), interpolation=cv2.INTER_AREA)
         texture = cv2.blur(texture, (5, 5))
-        lab = rgb_to_lab(small)
+        lab = rgb_to_lab(small) if lab is None else lab
         light, a, b = lab[..., 0], lab[..., 1], lab[..., 2]
         chroma = np.hypot(a, b)
         hue = np.degrees(np.arctan2(b, a)) % 360.0

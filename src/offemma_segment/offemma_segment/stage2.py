@@ -167,17 +167,19 @@ class SurfaceSplit:
 
 
 def split_surfaces(rgb: np.ndarray, region: np.ndarray, clusters: int = 4,
-                   sample_pixels: int = 4000, seed: int = 0) -> SurfaceSplit:
+                   sample_pixels: int = 4000, seed: int = 0, *,
+                   lab_image: np.ndarray | None = None) -> SurfaceSplit:
     """Cluster the colours of `region` (HxW bool) of `rgb` and name each pixel's surface.
 
     The centres are fitted on at most `sample_pixels` region pixels drawn with `seed`; every
-    region pixel then takes its nearest centre's name.
+    region pixel then takes its nearest centre's name. `lab_image` is `rgb_to_lab(rgb)`
+    when the caller has it already (the built-in stage 1 computes it).
     """
     names = np.full(region.shape, -1, dtype=np.int8)
     count = int(region.sum())
     if count == 0:
         return SurfaceSplit(names=names, clusters=())
-    lab = rgb_to_lab(rgb[region])
+    lab = rgb_to_lab(rgb[region]) if lab_image is None else lab_image[region]
     rng = np.random.default_rng(seed)
     sample = lab if count <= sample_pixels else lab[rng.choice(count, sample_pixels,
                                                                replace=False)]
@@ -185,13 +187,15 @@ def split_surfaces(rgb: np.ndarray, region: np.ndarray, clusters: int = 4,
     assignment = assign(lab, centres)
     described: list[tuple[ClusterStats, str]] = []
     cluster_names = np.empty(len(centres), dtype=np.int8)
+    members = np.bincount(assignment, minlength=len(centres))
+    sums = np.stack([np.bincount(assignment, weights=column, minlength=len(centres))
+                     for column in _columns(lab)], axis=1)
     for i in range(len(centres)):
-        members = lab[assignment == i]
-        if len(members) == 0:
+        if members[i] == 0:
             cluster_names[i] = SURFACES.index(OTHER)
             continue
-        mean = members.mean(axis=0)
-        stats = ClusterStats(float(mean[0]), float(mean[1]), float(mean[2]), len(members))
+        mean = sums[i] / members[i]
+        stats = ClusterStats(float(mean[0]), float(mean[1]), float(mean[2]), int(members[i]))
         name = name_surface(stats)
         cluster_names[i] = SURFACES.index(name)
         described.append((stats, name))
