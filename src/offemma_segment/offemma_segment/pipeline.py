@@ -234,8 +234,10 @@ class VisualPromptPipeline:
         min_pixels = self.config.overlay_min_region * labels_small.size
         font_scale = max(0.4, overlay.shape[1] / 1600.0)
         thickness = max(1, round(font_scale * 2))
-        present = np.flatnonzero(np.bincount(labels_small.ravel(), minlength=256))
-        for label_id in present:
+        # a label with fewer pixels in all than a named region needs cannot have one
+        large_labels = np.flatnonzero(np.bincount(labels_small.ravel(), minlength=256)
+                                      >= max(min_pixels, 1))
+        for label_id in large_labels:
             if label_id == self._unknown_id:
                 continue
             _, components, stats, _ = cv2.connectedComponentsWithStats(
