@@ -45,7 +45,7 @@ def test_take_returns_as_soon_as_odometry_covers_the_stamp_and_none_once_stopped
         time.sleep(0.1)
         with slot.cond:
             odometry.add(EgoState(stamp=1.05, x=0.0, y=0.0, yaw=0.0, speed=1.0, yaw_rate=0.0))
-            slot.cond.notify_all()
+            slot.odometry_added()
 
     threading.Thread(target=odometry_arrives).start()
     with slot.cond:
@@ -55,6 +55,30 @@ def test_take_returns_as_soon_as_odometry_covers_the_stamp_and_none_once_stopped
     with slot.cond:
         slot.stop()
         assert slot.take(lambda: 5.0) is None
+
+
+class CountingCondition(threading.Condition):
+    """A condition that counts its notify_all calls."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.notified = 0
+
+    def notify_all(self) -> None:
+        self.notified += 1
+        super().notify_all()
+
+
+def test_odometry_wakes_the_workers_only_while_a_frame_waits_for_it() -> None:
+    slot = FrameSlot(OdometryBuffer(10.0))
+    slot.cond = CountingCondition()
+    with slot.cond:
+        slot.odometry_added()
+        assert slot.cond.notified == 0
+        slot.put(frame(1.0))
+        before = slot.cond.notified
+        slot.odometry_added()
+        assert slot.cond.notified == before + 1
 
 
 def test_history_says_why_a_frame_has_none() -> None:

@@ -61,6 +61,13 @@ class FrameSlot:
         self.cond.notify_all()
         return superseded
 
+    def odometry_added(self) -> None:
+        """Wake the workers waiting for odometry to cover a frame. Only a waiting frame
+        waits for odometry: with none (the usual case, 50 Hz odometry between 10 Hz frames)
+        the workers are left asleep instead of woken for every sample."""
+        if self._waiting:
+            self.cond.notify_all()
+
     def drop(self) -> bool:
         """Forget the waiting frames (time went back); whether there was one."""
         dropped = bool(self._waiting)

@@ -60,13 +60,13 @@ class NodeInputs:
         self._on_time_jump(why)
 
     def on_odometry(self, state: EgoState, now: float) -> None:
-        """An odometry sample: into the buffer, and the waiting workers woken."""
+        """An odometry sample: into the buffer, and the workers waiting for it woken."""
         self._received[Source.ODOMETRY] = now
         if not self.admit(Source.ODOMETRY, state.stamp, now):
             return
         if not self.odometry.add(state):
             self.stats.count('odometry_rejected')
-        self.slot.cond.notify_all()
+        self.slot.odometry_added()
 
     def on_image(self, msg: Any, stamp: float, now: float) -> Frame | None:
         """An image: a frame waiting to be planned; returns the frame it superseded."""
