@@ -41,6 +41,7 @@ from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -97,6 +98,13 @@ READY_MESSAGE = 'planner_node ready'
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
+# The outputs go without rclpy's default QoS event handlers (incompatible QoS or type,
+# logged): each is a waitable the executor adds to its wait set again at every wake-up
+# (about 18 us), and a frame wakes the node about 17 times (odometry, /clock, images). A
+# subscriber with incompatible QoS reports the mismatch itself; the inputs keep theirs,
+# where a mismatch would silently starve the planner.
+OUTPUT_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
+
 
 class PlannerNode(Node):
     """The OFF-EMMA planner node; see the module docstring."""
@@ -125,10 +133,14 @@ class PlannerNode(Node):
                                   labels=self._guard.labels, planners=self._planners,
                                   on_time_jump=self._log_time_jump)
 
-        self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS)
-        self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS)
-        self._reasoning_pub = self.create_publisher(String, topics.PLANNER_REASONING, PLAN_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        self._path_pub = self.create_publisher(Path, topics.PLANNER_PATH, PLAN_QOS,
+                                               event_callbacks=OUTPUT_EVENTS)
+        self._chains_pub = self.create_publisher(MarkerArray, topics.PLANNER_CHAINS, PLAN_QOS,
+                                                 event_callbacks=OUTPUT_EVENTS)
+        self._reasoning_pub = self.create_publisher(String, topics.PLANNER_REASONING,
+                                                    PLAN_QOS, event_callbacks=OUTPUT_EVENTS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10,
+                                               event_callbacks=OUTPUT_EVENTS)
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 

@@ -50,6 +50,7 @@ from geometry_msgs.msg import (
 )
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -367,16 +368,24 @@ class ReplayNode:
         clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.VOLATILE)
         n = self.node
-        self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos)
+        # no default QoS event handlers on what the replay publishes: the executor would add
+        # each to its wait set at every wake-up, and the graph's subscriptions report an
+        # incompatible QoS themselves (planner_node.OUTPUT_EVENTS)
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos,
+                                            event_callbacks=quiet)
         image_qos = IMAGE_QOS
         if config.in_flight > 1:  # frames sent ahead are kept until the graph has them
             image_qos = copy.copy(IMAGE_QOS)
             image_qos.depth = max(IMAGE_QOS.depth, config.in_flight)
-        self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, image_qos)
+        self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, image_qos,
+                                            event_callbacks=quiet)
         self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,
-                                           CAMERA_INFO_QOS)
-        self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS)
-        self.oracle_pub = n.create_publisher(Image, config.oracle_labels_topic, image_qos) \
+                                           CAMERA_INFO_QOS, event_callbacks=quiet)
+        self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS,
+                                           event_callbacks=quiet)
+        self.oracle_pub = n.create_publisher(Image, config.oracle_labels_topic, image_qos,
+                                             event_callbacks=quiet) \
             if config.oracle_labels_topic else None
         self._cond = threading.Condition()
         self.reasoning: dict[int, tuple[dict[str, Any], float]] = {}
