@@ -203,7 +203,10 @@ def test_bad_options_are_refused_before_anything_is_written(
 def test_zero_header_stamps_fall_back_to_log_time(small_mcap_bag: Path, tmp_path: Path):
     # some recorders leave header stamps zero: frames and odometry then go by log time,
     # and the replay republishes them with that stamp
-    from offemma_planner.replay.runner import rclpy_odometry, wire_image
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import deserialize_message
+
+    from offemma_planner.replay.runner import odometry_cdr, wire_image
 
     store = get_typestore(Stores.ROS2_JAZZY)
     zeroed = tmp_path / 'zeroed'
@@ -224,7 +227,8 @@ def test_zero_header_stamps_fall_back_to_log_time(small_mcap_bag: Path, tmp_path
     assert msg.header.stamp.sec == 0
     image = wire_image(msg, False, ref.stamp_ns)
     assert image.header.stamp.sec * 10**9 + image.header.stamp.nanosec == ref.stamp_ns
-    odom = rclpy_odometry(index.odometry_msgs[5], index.odometry_stamps_ns[5])
+    odom = deserialize_message(odometry_cdr(index.odometry_msgs[5], index.odometry_stamps_ns[5]),
+                               Odometry)
     assert odom.header.stamp.sec * 10**9 + odom.header.stamp.nanosec == \
         index.odometry_stamps_ns[5] == original.odometry_stamps_ns[5]
 

@@ -1,4 +1,5 @@
-"""replay.mcap's images: JPEGs scaled to the configured width, label ids and WireImages exact."""
+"""replay.mcap: JPEGs scaled to the configured width, label ids and WireImages exact, bytes
+taken off the wire (labels, chains) and the odometry CDR the replay builds as rclpy writes them."""
 
 from __future__ import annotations
 
@@ -7,12 +8,26 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from geometry_msgs.msg import (
+    Point,
+    Pose,
+    PoseWithCovariance,
+    Quaternion,
+    Twist,
+    TwistWithCovariance,
+    Vector3,
+)
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
 from rosbags.highlevel import AnyReader
+from visualization_msgs.msg import Marker, MarkerArray
 
 from offemma_msgs_py import image_to_numpy, make_header, rclpy_types
-from offemma_msgs_py.image_wire import wire_pixels
+from offemma_msgs_py.image_wire import encode_image_message, wire_pixels
 from offemma_planner.replay import cli
+from offemma_planner.replay.bags import index_bags
 from offemma_planner.replay.recorder import McapRecorder
+from offemma_planner.replay.runner import first_marker_stamp_ns, odometry_cdr
 
 TYPES = rclpy_types()
 
@@ -67,3 +82,66 @@ def test_the_cli_refuses_a_width_that_is_no_pixel_count(small_ros1_bag, tmp_path
         err = capsys.readouterr().err
         assert len(err.splitlines()) == 1 and '--record-jpeg-width' in err
     assert not out.exists()
+
+
+def _rclpy_odometry(msg, stamp_ns: int):
+    """The reference: a bag's odometry built field by field as an rclpy message."""
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    sec, nanosec = divmod(stamp_ns, 10**9)
+    return Odometry(
+        header=TYPES.Header(stamp=TYPES.Time(sec=sec, nanosec=nanosec),
+                            frame_id=msg.header.frame_id),
+        child_frame_id=msg.child_frame_id,
+        pose=PoseWithCovariance(
+            pose=Pose(position=Point(x=p.x, y=p.y, z=p.z),
+                      orientation=Quaternion(x=q.x, y=q.y, z=q.z, w=q.w)),
+            covariance=[float(v) for v in msg.pose.covariance]),
+        twist=TwistWithCovariance(
+            twist=Twist(linear=Vector3(x=lin.x, y=lin.y, z=lin.z),
+                        angular=Vector3(x=ang.x, y=ang.y, z=ang.z)),
+            covariance=[float(v) for v in msg.twist.covariance]))
+
+
+@pytest.mark.parametrize('bag', ['small_ros1_bag', 'small_mcap_bag'])
+def test_odometry_bytes_are_the_cdr_rclpy_writes(bag, request):
+    index = index_bags([request.getfixturevalue(bag)])
+    assert len(index.odometry_msgs) > 5
+    for msg, stamp_ns in list(zip(index.odometry_msgs, index.odometry_stamps_ns,
+                                         strict=True))[::7]:
+        shifted = stamp_ns + 1234   # published at the stamp given, not its own
+        assert odometry_cdr(msg, shifted) == serialize_message(_rclpy_odometry(msg, shifted))
+
+
+def test_the_chains_log_time_is_read_from_their_cdr():
+    header = make_header(TYPES, 12.25, 'base_link')
+    markers = MarkerArray(markers=[Marker(header=header, id=k) for k in range(3)])
+    assert first_marker_stamp_ns(serialize_message(markers)) == 12_250_000_000
+    assert first_marker_stamp_ns(serialize_message(MarkerArray())) == 0
+    assert first_marker_stamp_ns(b'\x00\x01') == 0
+
+
+def test_bytes_that_came_off_the_wire_are_recorded_as_they_came(tmp_path):
+    labels = wire_pixels(np.arange(60, dtype=np.uint8).reshape(6, 10), 'mono8',
+                         make_header(TYPES, 2.0, 'cam'))
+    camera = wire_pixels(np.full((6, 10, 3), 90, np.uint8), 'rgb8',
+                         make_header(TYPES, 2.0, 'cam'))
+    path = tmp_path / 'replay.mcap'
+    recorder = McapRecorder(path, 'jpeg', 0)
+    wire = encode_image_message(labels)
+    recorder.write('/labels', labels, 5, serialized=wire)
+    # a colour image becomes a JPEG: the bytes given are not what is recorded
+    recorder.write('/camera', camera, 5, serialized=encode_image_message(camera))
+    recorder.write_cdr('/odometry', 'nav_msgs/msg/Odometry',
+                       serialize_message_of_odometry(), 7)
+    assert recorder.close() == path
+    with AnyReader([path]) as reader:
+        raw = {conn.topic: (conn.msgtype, data, log_ns)
+               for conn, log_ns, data in reader.messages()}
+    assert raw['/labels'] == ('sensor_msgs/msg/Image', wire, 5)
+    assert raw['/camera/compressed'][0] == 'sensor_msgs/msg/CompressedImage'
+    assert raw['/odometry'] == ('nav_msgs/msg/Odometry', serialize_message_of_odometry(), 7)
+
+
+def serialize_message_of_odometry() -> bytes:
+    return serialize_message(Odometry(child_frame_id='base_link'))

@@ -111,8 +111,11 @@ class McapRecorder:
         self._closed = False
         self.counts: dict[str, int] = {}
 
-    def write(self, topic: str, msg: Any, log_ns: int) -> None:
-        """Record an rclpy message or a WireImage; colour images follow image_mode."""
+    def write(self, topic: str, msg: Any, log_ns: int, serialized: bytes | None = None
+              ) -> None:
+        """Record an rclpy message or a WireImage; colour images follow image_mode.
+        `serialized`: the message's CDR as it came off the wire, recorded as is when the
+        message is kept unconverted (instead of serialising it again)."""
         msgtype = msgtype_of(msg)
         if msgtype == 'sensor_msgs/msg/Image' and self.image_mode != 'raw':
             if self.image_mode == 'none':
@@ -125,13 +128,14 @@ class McapRecorder:
                 else:
                     topic = topic.rstrip('/') + '/compressed'
                     msgtype = 'sensor_msgs/msg/CompressedImage'
-        self._write(topic, msgtype, msg, log_ns)
+                    serialized = None
+        if serialized is None:
+            serialized = _serialize(msg)
+        self.write_cdr(topic, msgtype, serialized, log_ns)
 
-    def _write(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
-        from rclpy.serialization import serialize_message
-
-        data = encode_image_message(msg) if isinstance(msg, WireImage) else \
-            serialize_message(msg)
+    def write_cdr(self, topic: str, msgtype: str, data: bytes | memoryview, log_ns: int
+                  ) -> None:
+        """Record a message already serialised (CDR), e.g. bytes a raw subscription took."""
         with self._lock:
             if self._closed:
                 return
@@ -158,6 +162,13 @@ class McapRecorder:
             return self.path
         finally:
             shutil.rmtree(self._workdir, ignore_errors=True)
+
+
+def _serialize(msg: Any) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    return encode_image_message(msg) if isinstance(msg, WireImage) else \
+        serialize_message(msg)
 
 
 def _to_jpeg(msg: Any, width: int) -> Any:

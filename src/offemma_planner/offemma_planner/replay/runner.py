@@ -27,6 +27,7 @@ import contextlib
 import copy
 import math
 import os
+import struct
 import subprocess
 import sys
 import threading
@@ -39,21 +40,13 @@ from typing import Any, TextIO
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import (
-    Point,
-    Pose,
-    PoseWithCovariance,
-    Quaternion,
-    Twist,
-    TwistWithCovariance,
-    Vector3,
-)
 from nav_msgs.msg import Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
 from std_msgs.msg import String
@@ -82,7 +75,14 @@ from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_Q
 
 from ..child_processes import READY_LINE, stop_ladder
 from ..graph import transport_environment
-from .bags import BagIndex, FrameRef, camera_info_field, iter_frames, messages_by_stamp
+from .bags import (
+    ODOMETRY_TYPE,
+    BagIndex,
+    FrameRef,
+    camera_info_field,
+    iter_frames,
+    messages_by_stamp,
+)
 from .prefetch import Prefetcher
 from .recorder import McapRecorder
 from .scoring import Prediction
@@ -306,22 +306,50 @@ def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
                              do_rectify=bool(roi.do_rectify)))
 
 
-def rclpy_odometry(msg: Any, stamp_ns: int | None = None) -> Any:
-    """A bag's odometry (rosbags) as rclpy Odometry, stamped stamp_ns or its own stamp."""
+# ROS 2 Jazzy's message classes and CDR, for what the replay publishes as bytes
+_ROS2 = get_typestore(Stores.ROS2_JAZZY)
+MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
+
+
+def odometry_cdr(msg: Any, stamp_ns: int | None = None) -> bytes:
+    """A bag's odometry (rosbags, ROS 1 or ROS 2) as the CDR of a ROS 2 nav_msgs/Odometry,
+    stamped stamp_ns or its own stamp: the bytes rclpy writes for the same message (a test
+    compares them), built in about a fifth of the time of an rclpy message and its
+    serialisation, and published and recorded as they are (50 Hz odometry: ~12 a frame)."""
+    t = _ROS2.types
+    ns = stamp_to_ns(msg.header.stamp) if stamp_ns is None else int(stamp_ns)
+    sec, nanosec = divmod(ns, 1_000_000_000)
     p, q = msg.pose.pose.position, msg.pose.pose.orientation
     lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
-    return Odometry(
-        header=_header_at(msg, stamp_ns),
+    vector = t['geometry_msgs/msg/Vector3']
+    odometry = t[ODOMETRY_TYPE](
+        header=t['std_msgs/msg/Header'](
+            stamp=t['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec),
+            frame_id=str(msg.header.frame_id)),
         child_frame_id=str(msg.child_frame_id),
-        pose=PoseWithCovariance(
-            pose=Pose(position=Point(x=float(p.x), y=float(p.y), z=float(p.z)),
-                      orientation=Quaternion(x=float(q.x), y=float(q.y), z=float(q.z),
-                                             w=float(q.w))),
-            covariance=[float(v) for v in msg.pose.covariance]),
-        twist=TwistWithCovariance(
-            twist=Twist(linear=Vector3(x=float(lin.x), y=float(lin.y), z=float(lin.z)),
-                        angular=Vector3(x=float(ang.x), y=float(ang.y), z=float(ang.z))),
-            covariance=[float(v) for v in msg.twist.covariance]))
+        pose=t['geometry_msgs/msg/PoseWithCovariance'](
+            pose=t['geometry_msgs/msg/Pose'](
+                position=t['geometry_msgs/msg/Point'](x=float(p.x), y=float(p.y),
+                                                      z=float(p.z)),
+                orientation=t['geometry_msgs/msg/Quaternion'](x=float(q.x), y=float(q.y),
+                                                              z=float(q.z), w=float(q.w))),
+            covariance=np.asarray(msg.pose.covariance, dtype=np.float64)),
+        twist=t['geometry_msgs/msg/TwistWithCovariance'](
+            twist=t['geometry_msgs/msg/Twist'](
+                linear=vector(x=float(lin.x), y=float(lin.y), z=float(lin.z)),
+                angular=vector(x=float(ang.x), y=float(ang.y), z=float(ang.z))),
+            covariance=np.asarray(msg.twist.covariance, dtype=np.float64)))
+    return bytes(_ROS2.serialize_cdr(odometry, ODOMETRY_TYPE))
+
+
+def first_marker_stamp_ns(raw: bytes) -> int:
+    """The header stamp (ns) of a serialised MarkerArray's first marker, read from its CDR
+    (encapsulation, the marker count, then the first marker's stamp); 0 when it has none."""
+    if len(raw) < 16 or raw[1] not in (0, 1):
+        return 0
+    order = '<' if raw[1] else '>'
+    count, sec, nanosec = struct.unpack_from(order + 'IiI', raw, 4)
+    return sec * 1_000_000_000 + nanosec if count else 0
 
 
 def prediction_of_path(msg: Any) -> Prediction | None:
@@ -400,8 +428,9 @@ class ReplayNode:
         self.reasoning_sub = n.create_subscription(
             String, topic_names.PLANNER_REASONING, self._on_reasoning, PLAN_QOS)
         n.create_subscription(PathMsg, topic_names.PLANNER_PATH, self._on_path, PLAN_QOS)
-        n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS,
-                              self._recording(topic_names.PLANNER_CHAINS), PLAN_QOS)
+        # recorded only: taken as bytes and written as they came
+        n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS, self._on_chains,
+                              PLAN_QOS, raw=True)
         # raw bytes, decoded by image_wire: rclpy's copy of a camera-size image costs more
         self.segmentation_subs = [
             n.create_subscription(Image, topic, self._on_segmentation(topic), IMAGE_QOS,
@@ -424,32 +453,37 @@ class ReplayNode:
     def resolved(self, topic: str) -> str:
         return self.node.resolve_topic_name(topic)
 
-    def _record(self, topic: str, msg: Any, log_ns: int) -> None:
+    def _record(self, topic: str, msg: Any, log_ns: int, serialized: bytes | None = None
+                ) -> None:
         if self.recorder is not None:
             try:
-                self.recorder.write(self.resolved(topic), msg, log_ns)
+                self.recorder.write(self.resolved(topic), msg, log_ns, serialized)
             except Exception as exc:  # noqa: BLE001 - recording must not stop a replay
                 self.node.get_logger().warning(f'recording {topic} failed: {exc}',
                                                throttle_duration_sec=5.0)
 
-    def _recording(self, topic: str) -> Callable[[Any], None]:
-        def callback(msg: Any) -> None:
-            stamp = msg.header.stamp if hasattr(msg, 'header') else (
-                msg.markers[0].header.stamp if getattr(msg, 'markers', None) else None)
-            self._record(topic, msg, stamp_to_ns(stamp) if stamp is not None else 0)
-        return callback
+    def _record_cdr(self, topic: str, msgtype: str, data: bytes, log_ns: int) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.write_cdr(self.resolved(topic), msgtype, data, log_ns)
+            except Exception as exc:  # noqa: BLE001 - recording must not stop a replay
+                self.node.get_logger().warning(f'recording {topic} failed: {exc}',
+                                               throttle_duration_sec=5.0)
+
+    def _on_chains(self, raw: bytes) -> None:
+        self._record_cdr(topic_names.PLANNER_CHAINS, MARKER_ARRAY_TYPE, raw,
+                         first_marker_stamp_ns(raw))
 
     def _on_segmentation(self, topic: str) -> Callable[[bytes], None]:
-        """Record a segmentation output and note its stamp (see wait_passed_on)."""
-        record = self._recording(topic)
-
+        """Record a segmentation output (an image kept raw, the labels, as the bytes that
+        came) and note its stamp (see wait_passed_on)."""
         def callback(raw: bytes) -> None:
             try:
                 msg = decode_image(raw, rclpy_types())
             except ImageConversionError as exc:
                 self.node.get_logger().warning(f'{topic}: {exc}', throttle_duration_sec=5.0)
                 return
-            record(msg)
+            self._record(topic, msg, stamp_to_ns(msg.header.stamp), raw)
             with self._cond:
                 self.segmented.add(_key(stamp_to_sec(msg.header.stamp)))
                 self._cond.notify_all()
@@ -523,9 +557,9 @@ class ReplayNode:
         """Publish odometry; a long burst goes out in small groups so that no sample is
         overwritten in the writer's KEEP_LAST history before the graph has taken it."""
         for i, (msg, stamp_ns) in enumerate(zip(msgs, stamps_ns, strict=True)):
-            out = rclpy_odometry(msg, stamp_ns)
-            self.odom_pub.publish(out)
-            self._record(topic_names.ODOMETRY, out, stamp_to_ns(out.header.stamp))
+            data = odometry_cdr(msg, stamp_ns)
+            self.odom_pub.publish(data)
+            self._record_cdr(topic_names.ODOMETRY, ODOMETRY_TYPE, data, int(stamp_ns))
             if paced and (i + 1) % 20 == 0:
                 time.sleep(0.01)
 
