@@ -4,13 +4,17 @@ as frames of the running timeline; each input's age is kept for /diagnostics."""
 
 from __future__ import annotations
 
-from offemma_msgs_py import EgoState
+import pytest
+from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
+
+from offemma_msgs_py import EgoState, odometry_to_ego_state
 from offemma_msgs_py.diagnostics import OK, STALE
 from offemma_planner.backends import make_backend
 from offemma_planner.frame_slot import FrameSlot
 from offemma_planner.history import OdometryBuffer
 from offemma_planner.labels_buffer import LabelsBuffer
-from offemma_planner.node_inputs import NodeInputs
+from offemma_planner.node_inputs import NodeInputs, odometry_state
 from offemma_planner.node_stats import NodeStats
 from offemma_planner.planner import Planner
 from offemma_planner.planner_config import PlannerConfig
@@ -104,3 +108,25 @@ def test_an_inputs_status_follows_its_last_message() -> None:
     assert late['level'] == STALE
     assert inputs.status(Source.ODOMETRY, 'n: odometry input', '/odom', AGES,
                          now=9.0)['values']['age_s'] == 'never'
+
+
+def test_odometry_bytes_give_the_state_the_rclpy_message_gives() -> None:
+    msg = Odometry()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 1_600_000_000, 250_000_000
+    msg.header.frame_id, msg.child_frame_id = 'odom', 'base_link'
+    msg.pose.pose.position.x, msg.pose.pose.position.y = 3.5, -1.25
+    msg.pose.pose.orientation.z, msg.pose.pose.orientation.w = 0.2588190451, 0.9659258263
+    msg.twist.twist.linear.x, msg.twist.twist.angular.z = 2.75, 0.125
+    msg.pose.covariance[0] = 0.5
+    got = odometry_state(serialize_message(msg))
+    assert got == odometry_to_ego_state(msg)
+    assert (got.stamp, got.x, got.speed) == (1_600_000_000.25, 3.5, 2.75)
+
+
+def test_bytes_that_are_no_odometry_and_no_rotation_are_value_errors() -> None:
+    with pytest.raises(ValueError, match='not a serialised nav_msgs/Odometry'):
+        odometry_state(b'\x00\x01\x00\x00\x05')
+    no_rotation = Odometry()
+    no_rotation.pose.pose.orientation.w = 0.0   # a zero quaternion
+    with pytest.raises(ValueError, match='odometry at t='):
+        odometry_state(serialize_message(no_rotation))

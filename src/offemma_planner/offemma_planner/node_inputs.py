@@ -13,7 +13,10 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from offemma_msgs_py import EgoState
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
+
+from offemma_msgs_py import EgoState, odometry_to_ego_state
 
 from .frame_slot import Frame, FrameSlot
 from .history import OdometryBuffer
@@ -21,6 +24,22 @@ from .labels_buffer import LabelsBuffer
 from .node_stats import NodeStats, input_status
 from .planner_leases import PlannerLeases
 from .timeline import Source, TimelineGuard
+
+ODOMETRY_TYPE = 'nav_msgs/msg/Odometry'
+_ROS2 = get_typestore(Stores.ROS2_JAZZY)
+
+
+def odometry_state(raw: bytes) -> EgoState:
+    """The ego state of an Odometry's CDR (what a raw subscription takes): rosbags reads it
+    in about a fifth of the time rclpy takes to build its message (150 us, and odometry
+    comes at 50 Hz). ValueError for bytes that are no Odometry and for a state that is none
+    (odometry_to_ego_state)."""
+    try:
+        msg = _ROS2.deserialize_cdr(memoryview(raw), ODOMETRY_TYPE)
+    except SerdeError as exc:
+        raise ValueError(f'{len(raw)} bytes are not a serialised nav_msgs/Odometry: '
+                         f'{exc}') from exc
+    return odometry_to_ego_state(msg)
 
 
 class NodeInputs:

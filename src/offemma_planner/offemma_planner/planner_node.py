@@ -54,7 +54,6 @@ from offemma_msgs_py import (
     ImageConversionError,
     encode_reasoning,
     image_to_rgb,
-    odometry_to_ego_state,
     rclpy_types,
     stamp_to_sec,
     topics,
@@ -81,7 +80,7 @@ from .guarded_plan import GuardedPlan
 from .history import OdometryBuffer
 from .node_diagnostics import planner_node_statuses
 from .node_guard import NodeGuard
-from .node_inputs import NodeInputs
+from .node_inputs import NodeInputs, odometry_state
 from .node_params import planner_node_parameters
 from .node_stats import NodeStats
 from .plan_outcome import Outcome, settle
@@ -154,8 +153,9 @@ class PlannerNode(Node):
             thread.start()
         # Subscriptions last: a publisher that waits for a matched subscriber then knows
         # the backend is loaded and frames will be planned.
+        # odometry as raw CDR too, read by node_inputs.odometry_state (50 Hz)
         self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
-                                 ODOMETRY_QOS)
+                                 ODOMETRY_QOS, raw=True)
         image_qos = IMAGE_QOS
         if self._in_flight > 1:  # K frames sent at once must all be kept until taken
             image_qos = copy.copy(IMAGE_QOS)
@@ -224,9 +224,9 @@ class PlannerNode(Node):
         with self._cond:
             self._inputs.admit(Source.CLOCK, stamp_to_sec(msg.clock), time.monotonic())
 
-    def _on_odometry(self, msg: Odometry) -> None:
+    def _on_odometry(self, raw: bytes) -> None:
         try:
-            state = odometry_to_ego_state(msg)
+            state = odometry_state(raw)
         except ValueError as exc:
             with self._cond:
                 self._stats.count('odometry_rejected')
