@@ -76,8 +76,10 @@ class CpuSampler(threading.Thread):
             for process in [root, *root.children(recursive=True)]:
                 try:
                     times = process.cpu_times()
-                    name = self.cpu.get(process.pid, (process_name(process, self.me), 0.0))[0]
-                    self.cpu[process.pid] = (name, times.user + times.system)
+                    # named at every sample: a child first seen between fork and exec still
+                    # shows its parent's command line (segment_node counted as offemma-graph)
+                    self.cpu[process.pid] = (process_name(process, self.me),
+                                             times.user + times.system)
                 except psutil.Error:
                     continue
 
