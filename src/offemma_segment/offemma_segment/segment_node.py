@@ -28,6 +28,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
@@ -97,10 +98,17 @@ class SegmentNode(Node):
         self.oracle_missing = 0
         self.oracle_wait_s = float(params['oracle_wait_s'])
 
-        self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, IMAGE_QOS)
-        self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, IMAGE_QOS)
-        self.pub_labels = self.create_publisher(Image, topics.SEGMENTATION_LABELS, IMAGE_QOS)
-        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
+        # no default QoS event handlers on the outputs (as planner_node's): each would be a
+        # waitable the executor adds to its wait set again at every wake-up
+        quiet = PublisherEventCallbacks(use_default_callbacks=False)
+        self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, IMAGE_QOS,
+                                              event_callbacks=quiet)
+        self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, IMAGE_QOS,
+                                                 event_callbacks=quiet)
+        self.pub_labels = self.create_publisher(Image, topics.SEGMENTATION_LABELS, IMAGE_QOS,
+                                                event_callbacks=quiet)
+        self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10,
+                                              event_callbacks=quiet)
         topic = str(params['image_topic'])
         if transport == 'compressed':
             if not topic.endswith('/compressed'):
