@@ -1,8 +1,8 @@
 """The built-in segmenter on the real RELLIS-3D frame: IoU floors it really reaches.
 
-Measured (python -m offemma_segment.evaluate on frame000104): sky 0.955, traversable 0.870,
-non_traversable 0.809, obstacle 0.000 (a camouflaged person: colour rules cannot see it);
-grass 0.624, dirt_mud 0.067, puddle 0.501. The floors are those minus a margin of 0.05.
+Measured (python -m offemma_segment.evaluate on frame000104): sky 0.955, traversable 0.871,
+non_traversable 0.810, obstacle 0.000 (a camouflaged person: colour rules cannot see it);
+grass 0.627, dirt_mud 0.068, puddle 0.506. The floors are those minus a margin of 0.05.
 """
 
 from __future__ import annotations
