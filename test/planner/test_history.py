@@ -148,6 +148,19 @@ def test_buffer_history_equals_the_history_of_all_states() -> None:
                                                                           steps)
 
 
+def test_buffer_history_of_states_added_out_of_order_equals_build_history() -> None:
+    # the buffer's history skips build_history's filtering and sorting: add must have kept
+    # its states finite and in stamp order, whatever order they came in
+    states = arc_odometry(0.0, 12.0, 50.0, speed=2.0, yaw_rate=0.3)
+    shuffled = states[1::2] + states[::2]
+    nan = EgoState(stamp=6.01, x=math.nan, y=0.0, yaw=0.0, speed=1.0, yaw_rate=0.0)
+    buffer = OdometryBuffer(duration_s=60.0)
+    buffer.extend([*shuffled, nan])
+    assert [s.stamp for s in buffer.states()] == sorted(s.stamp for s in states)
+    for stamp in (2.0, 6.0, 9.37, 12.0):
+        assert buffer.history(stamp, 1.0, 5) == build_history([*shuffled, nan], stamp, 1.0, 5)
+
+
 def test_history_fields_must_line_up() -> None:
     with pytest.raises(ValueError, match='one speed and curvature per time'):
         EgoHistory((0.0,), (1.0, 2.0), (0.0,), True)

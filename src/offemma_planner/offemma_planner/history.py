@@ -89,13 +89,22 @@ def build_history(states: Sequence[EgoState], stamp: float, step_s: float = 1.0,
     when the stamp lies more than tolerance_s after the newest state: odometry has not
     caught up yet, and the caller should wait or skip the frame.
     """
+    usable = sorted((s for s in states if _finite_state(s)), key=lambda s: s.stamp)
+    return _history_of_sorted(usable, stamp, step_s, steps, min_speed_mps,
+                              tolerance_s=tolerance_s, max_gap_s=max_gap_s)
+
+
+def _history_of_sorted(usable: Sequence[EgoState], stamp: float, step_s: float, steps: int,
+                       min_speed_mps: float, *, tolerance_s: float = STAMP_TOLERANCE_S,
+                       max_gap_s: float | None = None) -> EgoHistory:
+    """build_history over states already finite and in stamp order (an OdometryBuffer's:
+    checking and sorting its few hundred states again for every frame is most of the cost)."""
     if not (math.isfinite(step_s) and step_s > 0):
         raise ValueError(f'history step_s must be a positive number, got {step_s!r}')
     if steps < 1:
         raise ValueError(f'history steps must be >= 1, got {steps!r}')
     if not math.isfinite(stamp):
         raise ValueError(f'history stamp must be finite, got {stamp!r}')
-    usable = sorted((s for s in states if _finite_state(s)), key=lambda s: s.stamp)
     if not usable:
         raise ValueError('no odometry: cannot build the ego history')
     newest = usable[-1].stamp
@@ -227,7 +236,8 @@ class OdometryBuffer:
 
     def history(self, stamp: float, step_s: float = 1.0, steps: int = 5,
                 min_speed_mps: float = 0.3, **kwargs: float | None) -> EgoHistory:
-        """build_history over the held states (only those of the window are read)."""
+        """build_history over the held states (only those of the window are read; they are
+        finite and in stamp order already, see add)."""
         first = max(bisect.bisect_right(self._stamps, stamp - (steps - 1) * step_s) - 1, 0)
-        return build_history(self._states[first:], stamp, step_s, steps, min_speed_mps,
-                             **kwargs)  # type: ignore[arg-type]
+        return _history_of_sorted(self._states[first:], stamp, step_s, steps, min_speed_mps,
+                                  **kwargs)  # type: ignore[arg-type]
