@@ -38,7 +38,10 @@ def encode_reasoning(record: dict[str, Any]) -> str:
         lacking = [f for f in CHAIN_FIELDS if f not in chain]
         if lacking:
             raise ValueError(f'reasoning chain lacks {", ".join(lacking)}')
-    return json.dumps(_finite(record), allow_nan=False, separators=(',', ':'))
+    try:   # the usual record has no NaN: walking it for them cost more than the dump
+        return json.dumps(record, allow_nan=False, separators=(',', ':'))
+    except ValueError:
+        return json.dumps(_finite(record), allow_nan=False, separators=(',', ':'))
 
 
 def decode_reasoning(text: str) -> dict[str, Any]:
