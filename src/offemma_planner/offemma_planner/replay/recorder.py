@@ -1,6 +1,8 @@
 """replay.mcap: every input the replay published and every output of the graph, for Foxglove.
 
-Messages are recorded as rclpy serialised them (CDR), into a rosbags rosbag2 writer with the
+Messages are recorded as CDR: the bytes a raw subscription took (the chains, the labels and
+any image kept unconverted), the bytes the replay published (odometry, images), or rclpy's
+serialisation of the others; into a rosbags rosbag2 writer with the
 mcap storage and the ROS 2 Jazzy typestore's schemas, then the .mcap file is moved out of the
 rosbag2 directory to <out>/replay.mcap (Foxglove and `ros2 bag play` open it). Colour images
 can be kept raw, stored as JPEG CompressedImage on `<topic>/compressed` (default: a 1920x1200
