@@ -3,12 +3,13 @@
 
 Runs one `offemma-replay` in this process under cProfile (the loop runs on the main thread)
 while a sampler reads the CPU time of this process and of every process the replay started
-(offemma-graph, segment_node, planner_node). Prints two tables: CPU seconds per frame by
-process, and the main thread's wall milliseconds per frame in each step of the lockstep
-loop (read the frame from the bag, which the prefetcher does on its own thread, publish
-odometry, publish the frame, wait for the answer, score and write it). What the replay's
-other threads do (reading ahead, the executor receiving the graph's outputs, recording
-replay.mcap) is its CPU minus the main thread's.
+(offemma-graph, segment_node, planner_node). Prints two tables: CPU milliseconds per frame
+by process (over the whole run, and in the loop alone: from the first frame written to
+frames.jsonl to the last), and the main thread's wall milliseconds per frame in each step
+of the lockstep loop (read the frame from the bag, which the prefetcher does on its own
+thread, publish odometry, publish the frame, wait for the answer, score and write it). What
+the replay's other threads do (reading ahead, the executor receiving the graph's outputs,
+recording replay.mcap) is its CPU minus the main thread's.
 
     .venv/bin/python bench/profile_replay.py [BAG] [-- REPLAY OPTIONS...]
 
@@ -62,13 +63,19 @@ def process_name(process: psutil.Process, me: int) -> str:
 
 
 class CpuSampler(threading.Thread):
-    """The CPU time (user + system) of this process and its descendants, sampled."""
+    """The CPU time (user + system) of this process and its descendants, sampled.
 
-    def __init__(self) -> None:
+    It also watches frames.jsonl: the CPU totals when its first line appeared and when its
+    last one did bound the loop window, which leaves out the start (imports, the graph
+    coming up) and the report (plots), so that a short bag's figures are per frame."""
+
+    def __init__(self, frames_file: Path) -> None:
         super().__init__(daemon=True)
         self.me = os.getpid()
+        self.frames_file = frames_file
         self.cpu: dict[int, tuple[str, float]] = {}
         self.stop = threading.Event()
+        self.window: list[tuple[int, Counter[str]]] = []  # (frames written, totals)
 
     def run(self) -> None:
         root = psutil.Process(self.me)
@@ -82,12 +89,33 @@ class CpuSampler(threading.Thread):
                                              times.user + times.system)
                 except psutil.Error:
                     continue
+            written = self._frames_written()
+            if written and (not self.window or written > self.window[-1][0]):
+                self.window[1:] = [(written, self.by_name())]
+                if len(self.window) == 1:
+                    self.window.insert(0, self.window[0])
+
+    def _frames_written(self) -> int:
+        try:
+            with self.frames_file.open('rb') as lines:
+                return sum(1 for _ in lines)
+        except OSError:
+            return 0
 
     def by_name(self) -> Counter[str]:
         totals: Counter[str] = Counter()
         for name, seconds in self.cpu.values():
             totals[name] += seconds
         return totals
+
+    def loop_ms_per_frame(self) -> dict[str, float]:
+        """CPU ms per frame between the first and the last frame written (empty when the
+        loop was too short to see twice)."""
+        if len(self.window) < 2 or self.window[1][0] <= self.window[0][0]:
+            return {}
+        (first, before), (last, after) = self.window
+        return {name: 1e3 * (after[name] - before.get(name, 0.0)) / (last - first)
+                for name in after}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory(prefix='profile-replay-') as tmp:
         out = Path(tmp) / 'out'
-        sampler = CpuSampler()
+        sampler = CpuSampler(out / 'frames.jsonl')
         sampler.start()
         profile = cProfile.Profile()
         started = time.monotonic()
@@ -134,10 +162,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f'\n{args.bag.name}, {frames} frames, options {" ".join(replay_options)}; '
           f'{summary["throughput_fps"]:.2f} frames/s in the loop, {wall:.1f} s wall in all; '
           f'{os.cpu_count()} CPUs, load average {load[0]:.1f}\n')
-    print('| process | CPU s | CPU ms per frame |')
-    print('| --- | ---: | ---: |')
+    in_loop = sampler.loop_ms_per_frame()
+    print('| process | CPU s | CPU ms per frame (whole run) | CPU ms per frame in the loop |')
+    print('| --- | ---: | ---: | ---: |')
     for name, seconds in sampler.by_name().most_common():
-        print(f'| {name} | {seconds:.1f} | {1e3 * seconds / frames:.0f} |')
+        loop = f'{in_loop[name]:.0f}' if name in in_loop else 'n/a'
+        print(f'| {name} | {seconds:.1f} | {1e3 * seconds / frames:.0f} | {loop} |')
     print('\n| replay loop step (main thread) | wall ms per frame |')
     print('| --- | ---: |')
     for step, _file, _name in STEPS:
