@@ -455,20 +455,25 @@ class ReplayNode:
 
     def _record(self, topic: str, msg: Any, log_ns: int, serialized: bytes | None = None
                 ) -> None:
-        if self.recorder is not None:
-            try:
-                self.recorder.write(self.resolved(topic), msg, log_ns, serialized)
-            except Exception as exc:  # noqa: BLE001 - recording must not stop a replay
-                self.node.get_logger().warning(f'recording {topic} failed: {exc}',
-                                               throttle_duration_sec=5.0)
+        recorder = self.recorder
+        if recorder is not None:
+            self._recording(topic, lambda: recorder.write(self.resolved(topic), msg, log_ns,
+                                                          serialized))
 
     def _record_cdr(self, topic: str, msgtype: str, data: bytes, log_ns: int) -> None:
-        if self.recorder is not None:
-            try:
-                self.recorder.write_cdr(self.resolved(topic), msgtype, data, log_ns)
-            except Exception as exc:  # noqa: BLE001 - recording must not stop a replay
-                self.node.get_logger().warning(f'recording {topic} failed: {exc}',
-                                               throttle_duration_sec=5.0)
+        recorder = self.recorder
+        if recorder is not None:
+            self._recording(topic, lambda: recorder.write_cdr(self.resolved(topic), msgtype,
+                                                              data, log_ns))
+
+    def _recording(self, topic: str, write: Callable[[], None]) -> None:
+        """One write to replay.mcap; a failure is logged (throttled), never raised:
+        recording must not stop a replay."""
+        try:
+            write()
+        except Exception as exc:  # noqa: BLE001 - see the docstring
+            self.node.get_logger().warning(f'recording {topic} failed: {exc}',
+                                           throttle_duration_sec=5.0)
 
     def _on_chains(self, raw: bytes) -> None:
         self._record_cdr(topic_names.PLANNER_CHAINS, MARKER_ARRAY_TYPE, raw,
