@@ -25,17 +25,16 @@ from typing import Any
 
 import numpy as np
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_typestore
 
 from .image import BAD_FRAME_ENCODING, MAX_REASON_BYTES, ImageConversionError, image_layout
 from .types import MsgTypes
+from .typestore import ROS2_STORE
 
 IMAGE_TYPE = 'sensor_msgs/msg/Image'
 _NO_PIXELS = np.zeros(0, dtype=np.uint8)
 
 
-# built at import (about half a second), so that a node's first frame does not wait for it
-_STORE: Any = get_typestore(Stores.ROS2_JAZZY)
+_STORE = ROS2_STORE
 
 
 @dataclass(frozen=True)

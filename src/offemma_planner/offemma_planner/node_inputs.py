@@ -14,9 +14,9 @@ from collections.abc import Callable
 from typing import Any
 
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_typestore
 
 from offemma_msgs_py import EgoState, odometry_to_ego_state
+from offemma_msgs_py.typestore import ROS2_STORE
 
 from .frame_slot import Frame, FrameSlot
 from .history import OdometryBuffer
@@ -26,7 +26,6 @@ from .planner_leases import PlannerLeases
 from .timeline import Source, TimelineGuard
 
 ODOMETRY_TYPE = 'nav_msgs/msg/Odometry'
-_ROS2 = get_typestore(Stores.ROS2_JAZZY)
 
 
 def odometry_state(raw: bytes) -> EgoState:
@@ -35,7 +34,7 @@ def odometry_state(raw: bytes) -> EgoState:
     comes at 50 Hz). ValueError for bytes that are no Odometry and for a state that is none
     (odometry_to_ego_state)."""
     try:
-        msg = _ROS2.deserialize_cdr(memoryview(raw), ODOMETRY_TYPE)
+        msg = ROS2_STORE.deserialize_cdr(memoryview(raw), ODOMETRY_TYPE)
     except SerdeError as exc:
         raise ValueError(f'{len(raw)} bytes are not a serialised nav_msgs/Odometry: '
                          f'{exc}') from exc

@@ -33,6 +33,7 @@ import cv2
 
 from offemma_msgs_py.image import BAD_FRAME_ENCODING, ImageConversionError
 from offemma_msgs_py.image_wire import IMAGE_TYPE, WireImage, encode_image_message
+from offemma_msgs_py.typestore import ROS2_STORE
 
 IMAGE_MODES = ('jpeg', 'raw', 'none')
 # single-channel images (segmentation label ids) are never JPEG-compressed, nor bad-frame
@@ -91,7 +92,6 @@ class McapRecorder:
     def __init__(self, path: Path, image_mode: str = 'jpeg', jpeg_width: int = 0) -> None:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-        from rosbags.typesys import Stores, get_typestore
 
         if image_mode not in IMAGE_MODES:
             raise ValueError(f'image mode {image_mode!r} (one of {", ".join(IMAGE_MODES)})')
@@ -100,7 +100,7 @@ class McapRecorder:
         if jpeg_width < 0:
             raise ValueError(f'JPEG width {jpeg_width} must be >= 0 (0: full width)')
         self.jpeg_width = jpeg_width
-        self._typestore = get_typestore(Stores.ROS2_JAZZY)
+        self._typestore = ROS2_STORE
         self.salvaged = clear_stale_workdirs(self.path)
         self._workdir = Path(tempfile.mkdtemp(prefix=f'{WORKDIR_PREFIX}{os.getpid()}.',
                                               dir=self.path.parent))

@@ -46,7 +46,6 @@ from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, RegionOfInterest
 from std_msgs.msg import String
@@ -72,6 +71,7 @@ from offemma_msgs_py.image_wire import (
 )
 from offemma_msgs_py.memory import keep_large_buffers
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_msgs_py.typestore import ROS2_STORE as _ROS2
 
 from ..child_processes import READY_LINE, stop_ladder
 from ..graph import transport_environment
@@ -306,8 +306,6 @@ def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
                              do_rectify=bool(roi.do_rectify)))
 
 
-# ROS 2 Jazzy's message classes and CDR, for what the replay publishes as bytes
-_ROS2 = get_typestore(Stores.ROS2_JAZZY)
 MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
 
 
