@@ -5,7 +5,7 @@ encoder as the planner used it before, JPEG), then base64.
 
 CPU milliseconds (process time, OpenCV on one thread, as under a busy graph), medians of
 --repeats. The frame is the RELLIS-3D example's overlay where ../shared is present, else a
-synthetic scene's.
+synthetic scene.
 
     .venv/bin/python bench/bench_model_image.py [--repeats 15]
 """
@@ -19,27 +19,14 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
 
 import cv2
 import numpy as np
+from bench_segment import load_frame
 
 from offemma_planner.backends.images import DEFAULT_MAX_PIXELS, fitted
 from offemma_planner.backends.png import encode_png
 from offemma_segment.pipeline import VisualPromptPipeline
-
-REPO = Path(__file__).resolve().parents[1]
-EXAMPLE = REPO.parent / 'shared' / 'data' / 'rellis3d-example' / 'frame000104-1581624663_149.jpg'
-
-
-def camera_frame() -> tuple[np.ndarray, str]:
-    if EXAMPLE.is_file():
-        bgr = cv2.imread(str(EXAMPLE), cv2.IMREAD_COLOR)
-        return cv2.cvtColor(cv2.resize(bgr, (1920, 1200)), cv2.COLOR_BGR2RGB), 'RELLIS-3D frame'
-    rows = np.linspace(0, 1, 1200, dtype=np.float32)[:, None, None]
-    noise = np.random.default_rng(0).normal(0, 12, (1200, 1920, 3))
-    scene = np.where(rows < 0.4, (150, 190, 235), (90, 120, 60)) + noise
-    return np.clip(scene, 0, 255).astype(np.uint8), 'synthetic scene'
 
 
 def cpu_ms(step: Callable[[], object], repeats: int) -> float:
@@ -72,7 +59,7 @@ def main() -> int:
     parser.add_argument('--repeats', type=int, default=15)
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    camera, source = camera_frame()
+    camera, source = load_frame(None)
     overlay = VisualPromptPipeline().segment(camera).overlay
     model_image = fitted(overlay, DEFAULT_MAX_PIXELS)
     height, width = model_image.shape[:2]
