@@ -26,6 +26,7 @@ segment_node:
     warn_throttle_s: 5.0            # at most one bad-frame warning per this many seconds
     oracle_labels_topic: ''         # ground-truth labels replacing stage 1 where given ('' = off)
     oracle_wait_s: 1.0              # how long a frame waits for its oracle labels
+    queue_size: 1                   # frames kept for the worker (1: the newest only)
 
 planner_node:
   ros__parameters:

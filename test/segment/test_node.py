@@ -313,16 +313,23 @@ def test_network_backend_is_named_in_diagnostics(probe: Probe, tmp_path: Path) -
     assert code == 0, out
 
 
-def test_slow_frames_are_dropped_not_queued() -> None:
-    """While the worker is busy, new frames overwrite the pending one and count as dropped;
-    the newest is segmented next."""
+@pytest.mark.parametrize(('queue_size', 'dropped', 'segmented_next'),
+                         [(1, 3, [50]), (3, 1, [30, 40, 50])])
+def test_slow_frames_are_dropped_beyond_the_queue(queue_size: int, dropped: int,
+                                                  segmented_next: list[int]) -> None:
+    """While the worker is busy, new frames wait in a queue of queue_size (1: the pending one
+    is overwritten); a frame pushed out counts as dropped, and those left are segmented
+    oldest first."""
     import threading
+
+    from rclpy.parameter import Parameter
 
     from offemma_segment.segment_node import SegmentNode
 
     context = rclpy.Context()
     rclpy.init(context=context)
-    node = SegmentNode(context=context)
+    node = SegmentNode(context=context, parameter_overrides=[
+        Parameter('queue_size', value=queue_size)])
     try:
         seen: list[int] = []
         release = threading.Event()
@@ -344,14 +351,17 @@ def test_slow_frames_are_dropped_not_queued() -> None:
         assert seen == [10]  # the worker holds frame 0
         for frame in frames[1:]:
             node._on_image(frame)
-        assert node.dropped == 3  # frames 1-3 were overwritten while waiting
+        assert node.dropped == dropped  # the oldest waiting ones were pushed out
+        assert node.status()['values']['frames_queued'] == min(4, queue_size)
         release.set()
+        expected = 1 + len(segmented_next)
         deadline = time.monotonic() + 5.0
-        while node.processed < 2 and time.monotonic() < deadline:
+        while node.processed < expected and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert seen == [10, 50] and node.processed == 2  # the newest, frame 4
+        assert seen == [10, *segmented_next] and node.processed == expected
         status = node.status()
-        assert status['values']['frames_dropped'] == 3
+        assert status['values']['frames_dropped'] == dropped
+        assert status['values']['queue_size'] == queue_size
         assert status['values']['stage1_backend'] == 'builtin heuristic (no trained weights)'
         assert status['level'] == 0
     finally:

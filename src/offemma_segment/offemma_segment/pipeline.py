@@ -163,6 +163,18 @@ class VisualPromptPipeline:
         """From the flattened segment_node params (offemma_msgs_py.config.load_node_params)."""
         return cls(PipelineConfig.from_params(params))
 
+    def warm_up(self, width: int = 640, height: int = 400) -> float:
+        """Segment one synthetic frame (sky above, ground below), so that the first camera
+        frame does not pay for first-call set-up: OpenCV builds its Lab tables on the first
+        conversion (about 0.1 s on 2 cores), a network stage 1 its kernels. Returns the
+        seconds it took."""
+        start = time.perf_counter()
+        depth = np.linspace(0.0, 1.0, height, dtype=np.float32)[:, None, None]
+        sky, ground = np.array([150, 190, 235], np.float32), np.array([90, 110, 60], np.float32)
+        column = (sky * (1.0 - depth) + ground * depth).astype(np.uint8)
+        self.segment(np.ascontiguousarray(np.broadcast_to(column, (height, width, 3))))
+        return time.perf_counter() - start
+
     @property
     def stage1_name(self) -> str:
         return self.stage1.name

@@ -5,8 +5,11 @@ image_transport:=compressed, on `<image_topic>/compressed` as image_transport na
 publishes, with the camera's header, the colour mask and the overlay (rgb8) and the label ids
 (mono8) on offemma/segmentation/{mask,overlay,labels}.
 
-Frames never queue up: the subscription callback only keeps the newest message, a worker
-thread segments it, and the frames overwritten meanwhile are counted as dropped. A frame that
+Frames do not pile up: the subscription callback keeps the newest `queue_size` messages
+(default 1: the newest frame only, a vehicle's behaviour), a worker thread segments them
+oldest first, and a frame pushed out of the queue meanwhile is counted as dropped.
+offemma-replay --in-flight K sets queue_size K, so that the K frames it sends ahead are all
+segmented, in order, without waiting for each other. A frame that
 cannot be decoded (or segmented) is logged (throttled), reported on /diagnostics, and passed
 on as a bad-frame image with its header and the reason (offemma_msgs_py.image), so that the
 planner answers that frame at once as `bad_image` instead of never.
@@ -22,6 +25,7 @@ its own and counted.
 
 from __future__ import annotations
 
+import copy
 import threading
 import time
 from typing import Any
@@ -47,6 +51,7 @@ from offemma_msgs_py.qos import IMAGE_QOS
 from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
 
+from .frame_queue import FrameQueue
 from .pipeline import PipelineConfig, VisualPromptPipeline
 from .segment_params import PARAMETERS, Param, unknown_parameters
 from .stage1 import Stage1Error
@@ -65,7 +70,8 @@ def _descriptor(name: str, param: Param) -> ParameterDescriptor:
 
 
 class SegmentNode(Node):
-    """Camera in, mask/overlay/labels out; the newest frame only; diagnostics once a period."""
+    """Camera in, mask/overlay/labels out; the newest queue_size frames, oldest first;
+    diagnostics once a period."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
@@ -80,14 +86,14 @@ class SegmentNode(Node):
         if transport not in ('raw', 'compressed'):
             raise ValueError(f'image_transport {transport!r} must be raw or compressed')
         self.pipeline = VisualPromptPipeline(PipelineConfig.from_params(params))
+        self._warm_up()
         self.types = rclpy_types()
         self.warn_throttle_s = float(params['warn_throttle_s'])
 
         self._lock = threading.Condition()
-        self._pending: Any = None
+        self._frames = FrameQueue(int(params['queue_size']))
         self._stopping = False
         self.processed = 0
-        self.dropped = 0
         self.bad = 0
         self.last_latency_ms: float | None = None
         self.last_error = ''
@@ -101,11 +107,15 @@ class SegmentNode(Node):
         # no default QoS event handlers on the outputs (as planner_node's): each would be a
         # waitable the executor adds to its wait set again at every wake-up
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, IMAGE_QOS,
+        image_qos = IMAGE_QOS
+        if self._frames.capacity > 1:   # frames queued in, and their outputs, all kept
+            image_qos = copy.copy(IMAGE_QOS)
+            image_qos.depth = max(IMAGE_QOS.depth, self._frames.capacity)
+        self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, image_qos,
                                               event_callbacks=quiet)
-        self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, IMAGE_QOS,
+        self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, image_qos,
                                                  event_callbacks=quiet)
-        self.pub_labels = self.create_publisher(Image, topics.SEGMENTATION_LABELS, IMAGE_QOS,
+        self.pub_labels = self.create_publisher(Image, topics.SEGMENTATION_LABELS, image_qos,
                                                 event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10,
                                               event_callbacks=quiet)
@@ -114,14 +124,14 @@ class SegmentNode(Node):
             if not topic.endswith('/compressed'):
                 topic = topic.rstrip('/') + '/compressed'
             self.sub = self.create_subscription(CompressedImage, topic, self._on_image,
-                                                IMAGE_QOS)
+                                                image_qos)
         else:   # raw bytes, decoded by image_wire in the worker: rclpy's copy costs more
-            self.sub = self.create_subscription(Image, topic, self._on_image, IMAGE_QOS,
+            self.sub = self.create_subscription(Image, topic, self._on_image, image_qos,
                                                 raw=True)
         self.transport = transport
         oracle_topic = str(params['oracle_labels_topic'])
         self.oracle_sub = self.create_subscription(
-            Image, oracle_topic, self._on_oracle, IMAGE_QOS, raw=True) if oracle_topic else None
+            Image, oracle_topic, self._on_oracle, image_qos, raw=True) if oracle_topic else None
         self._compressed = transport == 'compressed'
         self.diag_timer = self.create_timer(float(params['diagnostics_period_s']),
                                             self.publish_diagnostics)
@@ -130,6 +140,16 @@ class SegmentNode(Node):
         self.get_logger().info(
             f'segmenting {self.sub.topic_name} ({transport}); stage 1: '   # remapped name
             f'{self.pipeline.stage1_name}')
+
+    def _warm_up(self) -> None:
+        """One synthetic frame before subscribing: the first camera frame is then as fast as
+        the others. A failure here is logged, and the camera frames report their own."""
+        try:
+            seconds = self.pipeline.warm_up()
+        except Exception as exc:  # noqa: BLE001 - the frames themselves will say what fails
+            self.get_logger().warning(f'warm-up frame failed: {type(exc).__name__}: {exc}')
+            return
+        self.get_logger().debug(f'warm-up frame segmented in {seconds:.2f} s')
 
     def _on_oracle(self, raw: bytes) -> None:
         try:
@@ -167,21 +187,16 @@ class SegmentNode(Node):
             self.oracle_used += 1
         return labels
 
+    @property
+    def dropped(self) -> int:
+        """Frames pushed out of the queue before the worker took them."""
+        return self._frames.dropped
+
     def _on_image(self, msg: Any) -> None:
-        with self._lock:
-            if self._pending is not None:
-                self.dropped += 1
-            self._pending = msg
-            self._lock.notify()
+        self._frames.put(msg)
 
     def _work(self) -> None:
-        while True:
-            with self._lock:
-                while self._pending is None and not self._stopping:
-                    self._lock.wait()
-                if self._stopping:
-                    return
-                received, self._pending = self._pending, None
+        while (received := self._frames.get()) is not None:
             try:   # raw bytes: decoded first, so that a failure below has the frame's header
                 msg = received if self._compressed else decode_image(received, self.types)
             except ImageConversionError as exc:
@@ -250,6 +265,8 @@ class SegmentNode(Node):
                 'input_topic': self.sub.topic_name,
                 'frames_processed': self.processed,
                 'frames_dropped': self.dropped,
+                'queue_size': self._frames.capacity,
+                'frames_queued': len(self._frames),
                 'frames_bad': self.bad,
                 'last_latency_ms': latency,
                 'last_error': self.last_error,
@@ -273,6 +290,7 @@ class SegmentNode(Node):
         with self._lock:
             self._stopping = True
             self._lock.notify_all()
+        self._frames.close()
         self.worker.join(timeout=10.0)
 
 

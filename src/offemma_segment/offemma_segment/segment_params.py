@@ -81,6 +81,9 @@ PARAMETERS: dict[str, Param] = {
                                  "frame by stamp; '' = off (offemma-replay --oracle-labels)."),
     'oracle_wait_s': Param(1.0, 'How long a frame waits for its oracle labels, seconds; '
                            'without them stage 1 keeps its own classes (counted).', (0.0, 10.0)),
+    'queue_size': Param(1, 'Camera frames kept for the worker, oldest first, and the image '
+                        'QoS depth; 1: the newest frame only (a vehicle); offemma-replay '
+                        '--in-flight K sets K so that none of its frames is dropped.', (1, 64)),
     'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
     'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '

@@ -24,6 +24,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
+from offemma_segment.segment_params import PARAMETERS as SEGMENT_PARAMETERS
 
 from ..planner_config import PLANNER_PARAMETERS
 from . import report as rep
@@ -94,7 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--in-flight', type=int, default=1, metavar='K',
                    help='lockstep: keep K frames waiting for their plans at once (the planner '
                         'plans K side by side: max_in_flight, and the transformers backend '
-                        'batches them: transformers.batch_frames); answers and scores stay in '
+                        'batches them: transformers.batch_frames; the segment node keeps the K '
+                        'frames: queue_size); answers and scores stay in '
                         'frame order (default 1; docs/scale.md)')
     p.add_argument('--shard', metavar='I/N',
                    help='replay the I-th (from 0) of N contiguous blocks of the frames; auto: '
@@ -150,7 +152,7 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
             lookahead_s=_positive('replay.lookahead_s', None, replay.get('lookahead_s', 0.1),
                                   zero_ok=True),
             discovery_timeout_s=startup_timeout_s, namespace=args.namespace,
-            in_flight=args.in_flight,
+            in_flight=args.in_flight, segment_queue=_segment_queue(args),
             oracle_labels_topic=ORACLE_LABELS_TOPIC if args.oracle_labels else ''),
         startup_timeout_s=startup_timeout_s,
         stride=args.stride, max_frames=args.max_frames, resume=args.resume,
@@ -167,13 +169,25 @@ def _settings(args: argparse.Namespace) -> ReplaySettings:
 
 #: planner_node's history.wait_s with frames in flight (its largest value).
 IN_FLIGHT_HISTORY_WAIT_S = 10.0
+#: segment_node's largest queue_size (its declared range); beyond it frames wait as at K = 1.
+MAX_SEGMENT_QUEUE = int((SEGMENT_PARAMETERS['queue_size'].range or (1, 1))[1])
 #: transformers.batch_frames' largest value (its declared range).
 MAX_BATCH_FRAMES = int(next(spec.range[1] for spec in PLANNER_PARAMETERS
                             if spec.name == 'transformers.batch_frames' and spec.range))
 
 
+def _segment_queue(args: argparse.Namespace) -> int:
+    """The frames the segment node keeps for the replay: K with --in-flight K on a graph the
+    replay starts (unless --set says otherwise), else its default, the newest only."""
+    if args.in_flight == 1 or args.external_graph or any(
+            item.startswith('segment_node:queue_size=') for item in args.sets):
+        return 1
+    return min(args.in_flight, MAX_SEGMENT_QUEUE)
+
+
 def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
-    """The planner setting --in-flight K needs (a graph the replay starts plans K at once)."""
+    """The settings --in-flight K needs (a graph the replay starts plans K at once, and its
+    segment node keeps the K frames sent ahead)."""
     if args.in_flight == 1:
         return ()
     if settings.runner.mode is not Pacing.LOCKSTEP:
@@ -184,6 +198,8 @@ def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple
               file=sys.stderr)
         return ()
     own = [f'planner_node:max_in_flight={args.in_flight}']
+    if settings.runner.segment_queue > 1:
+        own.append(f'segment_node:queue_size={settings.runner.segment_queue}')
     if not any(item.startswith('planner_node:history.wait_s=') for item in args.sets):
         # frames sent ahead travel beside their odometry: let each wait for it (the replay
         # has sent it before the frame), rather than skip a frame whose odometry is late

@@ -431,7 +431,7 @@ class ReplayNode:
                               PLAN_QOS, raw=True)
         # raw bytes, decoded by image_wire: rclpy's copy of a camera-size image costs more
         self.segmentation_subs = [
-            n.create_subscription(Image, topic, self._on_segmentation(topic), IMAGE_QOS,
+            n.create_subscription(Image, topic, self._on_segmentation(topic), image_qos,
                                   raw=True)
             for topic in config.segmentation_topics]
         n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
@@ -803,8 +803,10 @@ def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
                  on_outcome: Callable[[FrameOutcome], None], keep_rgb: set[int]) -> None:
     """Each frame after its odometry and /clock; up to config.in_flight frames wait for their
     answers at once, each answered (or timed out) oldest first, so outcomes come in frame
-    order. With frames in flight the next frame goes out once the segment node has passed
-    this one on (it keeps only the newest frame), so none is dropped in front of the planner.
+    order. With frames in flight and a segment node that keeps fewer frames than that
+    (config.segment_queue; 1, the newest, unless the replay started it), the next frame goes
+    out once the segment node has passed this one on, so none is dropped in front of the
+    planner.
     """
     node, config = feeder.node, feeder.config
     waiting: collections.deque[tuple[FrameRef, float, Any]] = collections.deque()
@@ -828,7 +830,7 @@ def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
         sent = time.monotonic()
         image = feeder.send_frame(ref, msg)
         waiting.append((ref, sent, image if ref.index in keep_rgb else None))
-        if config.in_flight > 1:
+        if config.in_flight > config.segment_queue:
             node.wait_passed_on(ref.stamp, sent + config.timeout_s)
     while waiting:
         answer_oldest()

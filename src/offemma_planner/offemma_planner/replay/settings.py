@@ -96,6 +96,9 @@ class RunnerConfig:
     odometry_confirm_s: float = 10.0   # how long to wait for the graph to report odometry
     namespace: str = ''
     in_flight: int = 1                 # lockstep: frames waiting for their answers at once
+    # frames the segment node keeps for its worker (its queue_size): with fewer than
+    # in_flight, each frame waits until the segment node has passed the one before it on
+    segment_queue: int = 1
     prefetch_frames: int = 16          # frames read from the bag ahead of the loop
     # odometry sent before the first frame: the planner keeps history.buffer_s of it at most
     odometry_lead_s: float = 30.0
