@@ -75,6 +75,16 @@ def test_a_jump_back_drops_what_the_old_timeline_left_and_says_why() -> None:
     assert inputs.values()['frames_skipped'] == 1
 
 
+def test_the_first_odometry_sample_of_a_timeline_is_told_apart() -> None:
+    """The node reports the first sample at once (a replay waits for that report)."""
+    inputs = Inputs()
+    with inputs.slot.cond:
+        firsts = [inputs.on_odometry(state(stamp), now=0.0) for stamp in (99.0, 100.0)]
+        assert firsts == [True, False]
+        assert inputs.on_odometry(state(5.0), now=1.0)          # time restarted: first again
+        assert not inputs.on_odometry(state(5.5, speed=float('nan')), now=1.0)  # refused
+
+
 def test_odometry_the_buffer_refuses_is_counted() -> None:
     inputs = Inputs()
     with inputs.slot.cond:

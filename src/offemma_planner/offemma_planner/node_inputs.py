@@ -77,14 +77,19 @@ class NodeInputs:
         self.stats.count('time_jumps')
         self._on_time_jump(why)
 
-    def on_odometry(self, state: EgoState, now: float) -> None:
-        """An odometry sample: into the buffer, and the workers waiting for it woken."""
+    def on_odometry(self, state: EgoState, now: float) -> bool:
+        """An odometry sample: into the buffer, and the workers waiting for it woken. True
+        when it is the first the buffer holds (since the start or a time jump): the node
+        reports that at once rather than at its next diagnostics period."""
         self._received[Source.ODOMETRY] = now
         if not self.admit(Source.ODOMETRY, state.stamp, now):
-            return
-        if not self.odometry.add(state):
+            return False
+        was_empty = len(self.odometry) == 0
+        added = self.odometry.add(state)
+        if not added:
             self.stats.count('odometry_rejected')
         self.slot.odometry_added()
+        return added and was_empty
 
     def on_image(self, msg: Any, stamp: float, now: float) -> Frame | None:
         """An image: a frame waiting to be planned; returns the frame it superseded."""

@@ -233,7 +233,9 @@ class PlannerNode(Node):
             self.get_logger().warning(f'odometry rejected: {exc}', throttle_duration_sec=5.0)
             return
         with self._cond:
-            self._inputs.on_odometry(state, time.monotonic())
+            first = self._inputs.on_odometry(state, time.monotonic())
+        if first:   # a replay waits for this report before its first frame
+            self._publish_diagnostics()
 
     def _decoded(self, handle: Callable[[WireImage], None]) -> Callable[[bytes], None]:
         """A raw image subscription's callback: bytes that are no Image are counted, logged
