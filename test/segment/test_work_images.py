@@ -40,3 +40,17 @@ def test_majority_takes_the_most_frequent_label_and_the_lowest_on_a_tie() -> Non
                            for dy in range(-2, 3) for dx in range(-2, 3))[2:-2, 2:-2]
                        for v in votes])
     np.testing.assert_array_equal(_majority(noisy, 4, 5), counts.argmax(axis=0))
+
+
+@pytest.mark.parametrize(('small', 'size'), [((200, 320), (1920, 1200)), ((97, 320), (1242, 375)),
+                                             ((200, 320), (1919, 1201)), ((3, 5), (5, 3)),
+                                             ((200, 320, 3), (1920, 1200))])
+def test_upscaling_gives_opencvs_nearest_neighbour_pixels(small: tuple[int, ...],
+                                                           size: tuple[int, int]) -> None:
+    import cv2
+
+    from offemma_segment.pipeline import upscale_nearest
+
+    image = np.random.default_rng(1).integers(0, 256, small, dtype=np.uint8)
+    expected = cv2.resize(image, size, interpolation=cv2.INTER_NEAREST)
+    assert np.array_equal(upscale_nearest(image, size), expected)

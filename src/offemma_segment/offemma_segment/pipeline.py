@@ -219,9 +219,8 @@ class VisualPromptPipeline:
         timings['stage2'] = _ms_since(start)
 
         start = time.perf_counter()
-        labels = cv2.resize(labels_small, (width, height), interpolation=cv2.INTER_NEAREST)
-        mask = cv2.resize(self._palette[labels_small], (width, height),
-                          interpolation=cv2.INTER_NEAREST)
+        labels = upscale_nearest(labels_small, (width, height))
+        mask = upscale_nearest(self._palette[labels_small], (width, height))
         overlay = cv2.addWeighted(rgb, 1.0 - cfg.overlay_alpha, mask, cfg.overlay_alpha, 0.0)
         if cfg.overlay_names:
             self._draw_names(overlay, labels_small, width / work_size[0])
@@ -262,6 +261,18 @@ class VisualPromptPipeline:
                            font_scale, thickness)
 
 
+def upscale_nearest(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`image` at `size` (width, height) by nearest neighbour, as cv2.INTER_NEAREST gives it.
+    Where the height is a whole multiple, OpenCV scales only the width and the rows are
+    repeated: the same pixels at about half the CPU for a 1920x1200 mask or label image."""
+    width, height = size
+    rows = image.shape[0]
+    if height % rows:
+        return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST)
+    wide = cv2.resize(image, (width, rows), interpolation=cv2.INTER_NEAREST)
+    return np.repeat(wide, height // rows, axis=0)
+
+
 def _most_interior_point(components: np.ndarray, stats: np.ndarray,
                          component: int) -> tuple[int, int]:
     """(row, column) of the component's pixel farthest from its border: a region's centroid
@@ -293,4 +304,4 @@ def _ms_since(start: float) -> float:
 
 
 __all__ = ['BACKENDS', 'GROUP_LABELS', 'UNKNOWN', 'PipelineConfig', 'SegmentationResult',
-           'Stage1Error', 'VisualPromptPipeline', 'make_stage1']
+           'Stage1Error', 'VisualPromptPipeline', 'make_stage1', 'upscale_nearest']
