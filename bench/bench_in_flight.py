@@ -7,7 +7,8 @@ does. `offemma-replay --in-flight K` runs the sample bag through the full graph 
 + planner_node with max_in_flight K, backend openai, COT-SC with N = --samples; --vp off:
 planner_node alone on the raw image) in lockstep;
 the table gives report.json's throughput_fps (frames over the replay loop's wall time, graph
-start-up excluded), its median over --repeats runs, and the speed-up over K = 1. With
+start-up excluded), its median over --repeats runs, the speed-up over K = 1 and the CPU time the
+hypervisor gave other guests meanwhile (bench/cpu_steal.py). With
 --servers M the planner gets M stand-ins as a list of base URLs (the server pool).
 
     .venv/bin/python bench/bench_in_flight.py [--ks 1,2,4,8,16] [--delay 1.0] [--samples 5]
@@ -32,6 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from cpu_steal import cpu_times, format_stolen, stolen_percent
 from standin_server import StandinServer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory(prefix='bench-in-flight-') as tmp:
             for k in ks:
                 runs = []
+                cpu_before = cpu_times()
                 for repeat in range(args.repeats):
                     before = sum(server.requests for server in servers)
                     report = replay(Path(tmp) / f'k{k}-{repeat}', k,
@@ -106,7 +109,8 @@ def main(argv: list[str] | None = None) -> int:
                            'frames': runs[0]['frames_total'],
                            'failures': [run['failures'] for run in runs],
                            'requests': [run['requests'] for run in runs],
-                           'max_active': max(server.max_active for server in servers)}
+                           'max_active': max(server.max_active for server in servers),
+                           'cpu_stolen_percent': stolen_percent(cpu_before, cpu_times())}
     finally:
         for server in servers:
             server.close()
@@ -117,12 +121,14 @@ def main(argv: list[str] | None = None) -> int:
           f'{"full graph" if args.vp == "on" else "planner only (--vp off)"}, median of '
           f'{args.repeats} run(s) ({platform.machine()}, {os.cpu_count()} CPUs, load average '
           f'{os.getloadavg()[1]:.1f} over 5 min)\n')
-    print(f'| K in flight | frames | frames/s | x K = {ks[0]} | failures | requests |')
-    print('| ---: | ---: | ---: | ---: | ---: | ---: |')
+    print(f'| K in flight | frames | frames/s | x K = {ks[0]} | failures | requests '
+          '| CPU stolen (%) |')
+    print('| ---: | ---: | ---: | ---: | ---: | ---: | ---: |')
     for k, row in rows.items():
         print(f'| {k} | {row["frames"]} | {row["median_fps"]:.2f} | '
               f'{row["median_fps"] / base:.1f} | {sum(row["failures"])} | '
-              f'{statistics.median(row["requests"]):.0f} |')
+              f'{statistics.median(row["requests"]):.0f} | '
+              f'{format_stolen(row["cpu_stolen_percent"])} |')
     if args.json:
         args.json.write_text(json.dumps({'delay_s': args.delay, 'samples': args.samples,
                                          'servers': args.servers, 'rows': rows}, indent=2))

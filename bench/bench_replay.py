@@ -4,9 +4,12 @@
 The kinematic backend answers at once, so the figure is the graph's own overhead per frame
 (DDS transport of 1920x1200 frames, segmentation, planning bookkeeping, the replay's
 publishing, scoring and recording), the ceiling a real model's latency adds to. Each variant
-runs `offemma-replay` (which starts `offemma-graph`) --repeats times in lockstep; the table
+runs `offemma-replay` (which starts `offemma-graph`) --repeats times in lockstep (the -k4
+variants with --in-flight 4, so that the replay, the segment node and the planner each work
+on a frame of their own at once); the table
 gives the median, min and max of report.json's throughput_fps (frames over the replay loop's
-wall time, graph start-up excluded).
+wall time, graph start-up excluded), and the share of CPU time the hypervisor gave other
+guests meanwhile (bench/cpu_steal.py), which on a shared machine moves these figures.
 
     .venv/bin/python bench/bench_replay.py [--bag bags/rellis_like_arc.bag] [--repeats 3]
                                            [--max-frames N] [--variants NAME,...] [--json OUT]
@@ -30,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from cpu_steal import cpu_times, format_stolen, stolen_percent
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BAG = REPO / 'bags' / 'rellis_like_arc.bag'
 
@@ -48,6 +53,10 @@ VARIANTS = [
             ('--vp', 'on', '--record-images', 'none')),
     Variant('planner-only', 'planner_node alone, VP off (raw camera image), JPEG recording',
             ('--vp', 'off')),
+    Variant('full-graph-k4', 'as full-graph, 4 frames in flight (each process works on its '
+            'own frame)', ('--vp', 'on', '--in-flight', '4')),
+    Variant('full-graph-k4-no-images-recorded', 'as full-graph-k4, images left out of '
+            'replay.mcap', ('--vp', 'on', '--in-flight', '4', '--record-images', 'none')),
 ]
 
 
@@ -86,6 +95,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix='bench-replay-') as tmp:
         for variant in chosen:
             runs = []
+            before = cpu_times()
             for k in range(args.repeats):
                 report = run_once(args.bag, variant, Path(tmp) / f'{variant.name}-{k}', env,
                                   args.max_frames)
@@ -94,7 +104,9 @@ def main() -> int:
                       f'{report["frames_total"]} frames, {report["failures"]} failures',
                       file=sys.stderr)
             fps = [r['throughput_fps'] for r in runs]
+            stolen = stolen_percent(before, cpu_times())
             results[variant.name] = {
+                'cpu_stolen_percent': stolen,
                 'description': variant.description, 'fps': fps,
                 'median_fps': statistics.median(fps), 'min_fps': min(fps), 'max_fps': max(fps),
                 'frames': runs[0]['frames_total'], 'failures': [r['failures'] for r in runs],
@@ -104,13 +116,14 @@ def main() -> int:
     print(f'Replay throughput, {args.bag.name}, lockstep, backend kinematic, '
           f'median of {args.repeats} runs ({platform.machine()}, {os.cpu_count()} CPUs)\n')
     print('| Variant | What runs | Frames | frames/s (median) | min | max | s/frame | Failures '
-          '| L2 avg (m) |')
-    print('|---|---|---|---|---|---|---|---|---|')
+          '| L2 avg (m) | CPU stolen (%) |')
+    print('|---|---|---|---|---|---|---|---|---|---|')
     for name, r in results.items():
         l2 = [v for v in r['l2_avg'] if v is not None]
         print(f'| {name} | {r["description"]} | {r["frames"]} | {r["median_fps"]:.2f} | '
               f'{r["min_fps"]:.2f} | {r["max_fps"]:.2f} | {1 / r["median_fps"]:.2f} | '
-              f'{sum(r["failures"])} | {max(l2) if l2 else float("nan"):.3f} |')
+              f'{sum(r["failures"])} | {max(l2) if l2 else float("nan"):.3f} | '
+              f'{format_stolen(r["cpu_stolen_percent"])} |')
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + '\n')
     return 0
