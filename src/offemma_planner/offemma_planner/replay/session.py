@@ -17,6 +17,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -240,14 +241,41 @@ def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIn
                     previous=previous, keep_rgb=keep_rgb, camera=camera)
 
 
+class _OverlayWriter:
+    """The camera overlays (camera_<index>.png), drawn and written on a thread of their own:
+    a 1920x1200 PNG takes about 0.2 s, which the replay loop would otherwise wait with
+    frames in flight. A frame that cannot be drawn is reported, not raised."""
+
+    def __init__(self, job: Prepared) -> None:
+        self._job = job
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='replay-overlays')
+        self._pending: list[Future[Path]] = []
+
+    def put(self, rgb: np.ndarray, record: dict[str, Any]) -> None:
+        path = self._job.out / f'camera_{record["index"]:05d}.png'
+        self._pending.append(self._pool.submit(save_camera_overlay, rgb, self._job.camera,
+                                               record, path))
+
+    def close(self) -> None:
+        """Wait for the overlays queued."""
+        self._pool.shutdown(wait=True)
+        for future in self._pending:
+            if future.exception() is not None:
+                print(f'offemma-replay: warning: a camera overlay could not be written: '
+                      f'{future.exception()}', file=sys.stderr)
+        self._pending.clear()
+
+
 class _Scorer:
-    """Scores each outcome as it comes: a line in frames.jsonl, the camera overlay, the
-    progress bar."""
+    """Scores each outcome as it comes: a line in frames.jsonl, the camera overlay (queued
+    to its writer), the progress bar."""
 
     def __init__(self, settings: ReplaySettings, job: Prepared, index: BagIndex, *,
-                 log: rep.FrameLog, progress: tqdm, result: RunResult) -> None:
+                 log: rep.FrameLog, progress: tqdm, result: RunResult,
+                 overlays: _OverlayWriter) -> None:
         self.settings, self.job, self.index = settings, job, index
         self.log, self.progress, self.result = log, progress, result
+        self.overlays = overlays
         self.t_first = index.frames[0].stamp
         self.ok_l2: list[float] = [r['l2_avg'] for r in job.previous
                                    if r.get('status') == 'ok' and r.get('l2_avg') is not None]
@@ -262,8 +290,7 @@ class _Scorer:
             self.ok_l2.append(record['l2_avg'])
         self.failed += record['status'] == 'failure'
         if outcome.rgb is not None:
-            save_camera_overlay(outcome.rgb, self.job.camera, record,
-                                self.job.out / f'camera_{record["index"]:05d}.png')
+            self.overlays.put(outcome.rgb, record)
         self.progress.set_postfix(L2avg=f'{np.mean(self.ok_l2):.2f}m' if self.ok_l2 else '-',
                                   fail=self.failed, refresh=False)
         self.progress.update(1)
@@ -323,13 +350,15 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                             unit='frame', desc=job.run.name, disable=not settings.progress,
                             file=sys.stderr, dynamic_ncols=True)
             log = rep.FrameLog(job.out / rep.FRAMES_FILE)
+            overlays = _OverlayWriter(job)
             loop_started = time.monotonic()
             try:
                 run_frames(node, index, job.selected, done=job.done, config=config,
                            on_outcome=_Scorer(settings, job, index, log=log, progress=progress,
-                                              result=result),
+                                              result=result, overlays=overlays),
                            keep_rgb=job.keep_rgb)
             finally:
+                overlays.close()   # in the loop's time: the overlays are the loop's work
                 result.replay_s = time.monotonic() - loop_started
                 log.close()
     except KeyboardInterrupt:
