@@ -4,7 +4,8 @@ Reading a frame can be the replay loop's largest cost after waiting for the grap
 frame's chunk takes about 5 ms of CPU to decompress with lz4 (the sample bag) but about 135 ms
 with bz2, and RELLIS frames are 6.9 MB each to read (bench/bench_bag_read.py). The
 decompressors release the GIL, so a reader thread does this while the loop waits for the
-graph's answers (and while the graph starts up), and the loop takes frames that are already
+graph's answers (and while the replay confirms the graph has its first odometry sample),
+and the loop takes frames that are already
 in memory. At most `depth` frames
 are held, so memory stays bounded on a bag of any length.
 """

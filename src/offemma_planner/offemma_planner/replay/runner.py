@@ -906,13 +906,14 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     todo = [f for f in frames if f.index not in done]
     if not todo:
         return
-    feeder = FrameFeeder(node, index, config)
-    feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
-    feeder.confirm_first_odometry(todo[0])
     wanted = {f.index for f in todo}
-    # read ahead on a thread of its own (decompressing a frame is the loop's largest cost)
+    # read ahead on a thread of its own (decompressing a frame is the loop's largest cost),
+    # from now: the first frames are read while the first odometry sample is confirmed
     frames_iter = Prefetcher(lambda: iter_frames(index, wanted), depth=config.prefetch_frames)
     try:
+        feeder = FrameFeeder(node, index, config)
+        feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
+        feeder.confirm_first_odometry(todo[0])
         if config.mode is Pacing.LOCKSTEP:
             run_lockstep(feeder, frames_iter, on_outcome=on_outcome, keep_rgb=keep_rgb)
             return
