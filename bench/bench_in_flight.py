@@ -13,7 +13,7 @@ hypervisor gave other guests meanwhile (bench/cpu_steal.py). With
 
     .venv/bin/python bench/bench_in_flight.py [--ks 1,2,4,8,16] [--delay 1.0] [--samples 5]
                                               [--servers 1] [--vp on|off] [--repeats 1]
-                                              [--json OUT]
+                                              [--frames N] [--json OUT]
 
 It runs in its own DDS domain (ROS_DOMAIN_ID, default random 101-200) with localhost
 discovery, so it never talks to a running graph.
@@ -59,6 +59,15 @@ def replay(out: Path, k: int, urls: list[str], args: argparse.Namespace,
     return report
 
 
+def sample_like_bag(path: Path, frames: int) -> Path:
+    """A bag like bags/rellis_like_arc.bag (see bags/README.md) with `frames` frames."""
+    from offemma_planner.replay.make_bag import BagSpec, make_bag
+
+    spec = BagSpec(fmt='ros1', frames=frames, rate_hz=10.0, drive='arc', curvature=0.05,
+                   seed=3, lead_in_s=2.0, tail_s=3.5, compression='lz4')
+    return make_bag(path, spec).path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         description=__doc__.split('\n\n')[0],
@@ -73,6 +82,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='on: segment_node in the loop (the full graph); off: raw image')
     parser.add_argument('--repeats', type=int, default=1, help='runs per K (1)')
     parser.add_argument('--max-frames', type=int, default=None)
+    parser.add_argument('--frames', type=int, default=None,
+                        help='replay a bag of this many frames made like the sample bag (its '
+                             'bags/README.md command) instead of --bag: in 40 frames at K = 16 '
+                             "the first frames' fill and the last ones' drain weigh much")
     parser.add_argument('--json', type=Path, default=None)
     args = parser.parse_args(argv)
     try:
@@ -88,10 +101,14 @@ def main(argv: list[str] | None = None) -> int:
     env.pop('ROS_LOCALHOST_ONLY', None)
     env.setdefault('HF_HUB_OFFLINE', '1')
     env.setdefault('OFFEMMA_CONFIG_DIR', str(REPO / 'config'))
+    if args.frames is not None and args.frames < 1:
+        parser.error('--frames must be >= 1')
     servers = [StandinServer(args.delay).__enter__() for _ in range(args.servers)]
     rows: dict[int, dict[str, Any]] = {}
     try:
         with tempfile.TemporaryDirectory(prefix='bench-in-flight-') as tmp:
+            if args.frames is not None:
+                args.bag = sample_like_bag(Path(tmp) / f'arc-{args.frames}.bag', args.frames)
             for k in ks:
                 runs = []
                 cpu_before = cpu_times()

@@ -9,7 +9,9 @@ frames.jsonl to the last), and the main thread's wall milliseconds per frame in 
 of the lockstep loop (read the frame from the bag, which the prefetcher does on its own
 thread, publish odometry, publish the frame, wait for the answer, score and write it). What
 the replay's other threads do (reading ahead, the executor receiving the graph's outputs,
-recording replay.mcap) is its CPU minus the main thread's.
+recording replay.mcap) is its CPU minus the main thread's. Its first line gives
+report.json's frames/s and the rate from the first frame written to the last, which leaves
+out the start (the odometry handshake, the first frame every process sees).
 
     .venv/bin/python bench/profile_replay.py [BAG] [-- REPLAY OPTIONS...]
 
@@ -75,7 +77,8 @@ class CpuSampler(threading.Thread):
         self.frames_file = frames_file
         self.cpu: dict[int, tuple[str, float]] = {}
         self.stop = threading.Event()
-        self.window: list[tuple[int, Counter[str]]] = []  # (frames written, totals)
+        # (frames written, totals, when): the first and the newest sample that saw more
+        self.window: list[tuple[int, Counter[str], float]] = []
 
     def run(self) -> None:
         root = psutil.Process(self.me)
@@ -91,7 +94,7 @@ class CpuSampler(threading.Thread):
                     continue
             written = self._frames_written()
             if written and (not self.window or written > self.window[-1][0]):
-                self.window[1:] = [(written, self.by_name())]
+                self.window[1:] = [(written, self.by_name(), time.monotonic())]
                 if len(self.window) == 1:
                     self.window.insert(0, self.window[0])
 
@@ -113,9 +116,18 @@ class CpuSampler(threading.Thread):
         loop was too short to see twice)."""
         if len(self.window) < 2 or self.window[1][0] <= self.window[0][0]:
             return {}
-        (first, before), (last, after) = self.window
+        (first, before, _), (last, after, _) = self.window
         return {name: 1e3 * (after[name] - before.get(name, 0.0)) / (last - first)
                 for name in after}
+
+    def loop_fps(self) -> float | None:
+        """Frames per second between the first and the last frame written (the pipeline's
+        steady rate: the start and the first frame's set-up left out), to the sampling's
+        0.2 s."""
+        if len(self.window) < 2 or self.window[1][2] <= self.window[0][2]:
+            return None
+        (first, _, started), (last, _, ended) = self.window
+        return (last - first) / (ended - started)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,9 +171,12 @@ def main(argv: list[str] | None = None) -> int:
             if path.endswith(file) and function == name and step not in cumulative:
                 cumulative[step] = row[3]
     load = os.getloadavg()
+    steady = sampler.loop_fps()
     print(f'\n{args.bag.name}, {frames} frames, options {" ".join(replay_options)}; '
-          f'{summary["throughput_fps"]:.2f} frames/s in the loop, {wall:.1f} s wall in all; '
-          f'{os.cpu_count()} CPUs, load average {load[0]:.1f}\n')
+          f'{summary["throughput_fps"]:.2f} frames/s in the loop (report.json), '
+          f'{"n/a" if steady is None else f"{steady:.2f}"} from the first frame written to '
+          f'the last; {wall:.1f} s wall in all; {os.cpu_count()} CPUs, load average '
+          f'{load[0]:.1f}\n')
     in_loop = sampler.loop_ms_per_frame()
     print('| process | CPU s | CPU ms per frame (whole run) | CPU ms per frame in the loop |')
     print('| --- | ---: | ---: | ---: |')
