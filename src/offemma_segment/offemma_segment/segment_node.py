@@ -58,7 +58,8 @@ from .stage1 import Stage1Error
 
 NODE_NAME = 'segment_node'
 DIAGNOSTIC_NAME = 'segment_node: VP-Block'
-#: Oracle labels kept by stamp (the replay sends each just before its frame).
+#: Oracle labels kept by stamp (the replay sends each just before its frame), at the least;
+#: twice queue_size where that is more, for the frames waiting in the queue.
 ORACLE_KEEP = 16
 
 
@@ -159,7 +160,7 @@ class SegmentNode(Node):
             return
         with self._lock:
             self._oracle[(int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))] = msg
-            while len(self._oracle) > ORACLE_KEEP:
+            while len(self._oracle) > max(ORACLE_KEEP, 2 * self._frames.capacity):
                 self._oracle.pop(next(iter(self._oracle)))
             self._lock.notify_all()
 
