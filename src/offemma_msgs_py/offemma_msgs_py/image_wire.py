@@ -34,9 +34,6 @@ IMAGE_TYPE = 'sensor_msgs/msg/Image'
 _NO_PIXELS = np.zeros(0, dtype=np.uint8)
 
 
-_STORE = ROS2_STORE
-
-
 @dataclass(frozen=True)
 class WireImage:
     """A received Image: the fields image_to_numpy and friends read, pixels not copied."""
@@ -51,7 +48,7 @@ class WireImage:
 
 
 def _wire_header(header: Any) -> Any:
-    types = _STORE.types
+    types = ROS2_STORE.types
     stamp = header.stamp
     return types['std_msgs/msg/Header'](
         stamp=types['builtin_interfaces/msg/Time'](sec=int(stamp.sec),
@@ -81,7 +78,7 @@ def encode_image_message(msg: Any) -> bytes:
     rosbags writes every field but the pixels (an Image with no data ends in the data's
     uint32 length, and uint8 data needs no alignment); the real length and the pixels are
     joined to it, so the frame is copied once, into the bytes rclpy publishes."""
-    store = _STORE
+    store = ROS2_STORE
     data = memoryview(msg.data).cast('B')
     fields = store.serialize_cdr(store.types[IMAGE_TYPE](
         header=_wire_header(msg.header), height=int(msg.height), width=int(msg.width),
@@ -103,7 +100,7 @@ def encode_bad_frame(header: Any, reason: str) -> bytes:
 def decode_image(raw: bytes, types: MsgTypes) -> WireImage:
     """An Image from its CDR; ImageConversionError when the bytes are not one."""
     try:   # a memoryview: rosbags slices off the encapsulation header without copying
-        message = _STORE.deserialize_cdr(memoryview(raw), IMAGE_TYPE)
+        message = ROS2_STORE.deserialize_cdr(memoryview(raw), IMAGE_TYPE)
     except (SerdeError, ValueError, IndexError, struct.error) as exc:
         raise ImageConversionError(
             f'{len(raw)} bytes are not a serialised sensor_msgs/Image: '

@@ -33,6 +33,17 @@ PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+
+
+def image_qos_keeping(frames: int) -> QoSProfile:
+    """IMAGE_QOS, keeping `frames` samples where that is more than its depth: K frames sent
+    at once (a replay's frames in flight) must all be kept until they are taken."""
+    if frames <= IMAGE_QOS.depth:
+        return IMAGE_QOS
+    return QoSProfile(history=IMAGE_QOS.history, depth=frames,
+                      reliability=IMAGE_QOS.reliability, durability=IMAGE_QOS.durability)
+
+
 CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)

@@ -30,7 +30,6 @@ and node_diagnostics (docs/architecture.md).
 from __future__ import annotations
 
 import contextlib
-import copy
 import threading
 import time
 from collections.abc import Callable
@@ -62,7 +61,7 @@ from offemma_msgs_py import (
 from offemma_msgs_py.diagnostics import make_diagnostic_array
 from offemma_msgs_py.image_wire import WireImage, decode_image
 from offemma_msgs_py.legend import load_legend
-from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_msgs_py.qos import CAMERA_INFO_QOS, ODOMETRY_QOS, PLAN_QOS, image_qos_keeping
 from offemma_msgs_py.spin import spin_until_signalled
 
 from .backends import make_backend
@@ -156,10 +155,7 @@ class PlannerNode(Node):
         # odometry as raw CDR too, read by node_inputs.odometry_state (50 Hz)
         self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
                                  ODOMETRY_QOS, raw=True)
-        image_qos = IMAGE_QOS
-        if self._in_flight > 1:  # K frames sent at once must all be kept until taken
-            image_qos = copy.copy(IMAGE_QOS)
-            image_qos.depth = max(IMAGE_QOS.depth, self._in_flight)
+        image_qos = image_qos_keeping(self._in_flight)   # K frames sent at once all kept
         # images as raw CDR bytes, decoded by image_wire: rclpy's copy of a frame costs more
         self.create_subscription(Image, self._image_topic, self._decoded(self._on_image),
                                  image_qos, raw=True)

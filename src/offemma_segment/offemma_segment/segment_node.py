@@ -25,7 +25,6 @@ its own and counted.
 
 from __future__ import annotations
 
-import copy
 import threading
 import time
 from typing import Any
@@ -47,7 +46,7 @@ from offemma_msgs_py.image import (
 )
 from offemma_msgs_py.image_wire import decode_image, encode_bad_frame, encode_image
 from offemma_msgs_py.parameters import parameter_descriptor
-from offemma_msgs_py.qos import IMAGE_QOS
+from offemma_msgs_py.qos import image_qos_keeping
 from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
 
@@ -108,10 +107,7 @@ class SegmentNode(Node):
         # no default QoS event handlers on the outputs (as planner_node's): each would be a
         # waitable the executor adds to its wait set again at every wake-up
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
-        image_qos = IMAGE_QOS
-        if self._frames.capacity > 1:   # frames queued in, and their outputs, all kept
-            image_qos = copy.copy(IMAGE_QOS)
-            image_qos.depth = max(IMAGE_QOS.depth, self._frames.capacity)
+        image_qos = image_qos_keeping(self._frames.capacity)   # frames queued, and outputs, kept
         self.pub_mask = self.create_publisher(Image, topics.SEGMENTATION_MASK, image_qos,
                                               event_callbacks=quiet)
         self.pub_overlay = self.create_publisher(Image, topics.SEGMENTATION_OVERLAY, image_qos,

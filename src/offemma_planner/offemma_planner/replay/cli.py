@@ -176,11 +176,15 @@ MAX_BATCH_FRAMES = int(next(spec.range[1] for spec in PLANNER_PARAMETERS
                             if spec.name == 'transformers.batch_frames' and spec.range))
 
 
+def _user_set(args: argparse.Namespace, name: str) -> bool:
+    """Whether --set gives NODE:NAME (e.g. 'planner_node:history.wait_s') itself."""
+    return any(item.startswith(f'{name}=') for item in args.sets)
+
+
 def _segment_queue(args: argparse.Namespace) -> int:
     """The frames the segment node keeps for the replay: K with --in-flight K on a graph the
     replay starts (unless --set says otherwise), else its default, the newest only."""
-    if args.in_flight == 1 or args.external_graph or any(
-            item.startswith('segment_node:queue_size=') for item in args.sets):
+    if args.in_flight == 1 or args.external_graph or _user_set(args, 'segment_node:queue_size'):
         return 1
     return min(args.in_flight, MAX_SEGMENT_QUEUE)
 
@@ -200,11 +204,11 @@ def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple
     own = [f'planner_node:max_in_flight={args.in_flight}']
     if settings.runner.segment_queue > 1:
         own.append(f'segment_node:queue_size={settings.runner.segment_queue}')
-    if not any(item.startswith('planner_node:history.wait_s=') for item in args.sets):
+    if not _user_set(args, 'planner_node:history.wait_s'):
         # frames sent ahead travel beside their odometry: let each wait for it (the replay
         # has sent it before the frame), rather than skip a frame whose odometry is late
         own.append(f'planner_node:history.wait_s={IN_FLIGHT_HISTORY_WAIT_S}')
-    if not any(item.startswith('planner_node:transformers.batch_frames=') for item in args.sets):
+    if not _user_set(args, 'planner_node:transformers.batch_frames'):
         # the in-process transformers backend then runs the K frames' chains in one generate
         # call (other backends ignore it); a batched frame's chains are not its solo chains
         # text for text (docs/scale.md)

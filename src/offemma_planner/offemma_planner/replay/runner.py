@@ -24,7 +24,6 @@ from __future__ import annotations
 import bisect
 import collections
 import contextlib
-import copy
 import math
 import os
 import struct
@@ -70,7 +69,7 @@ from offemma_msgs_py.image_wire import (
     wire_pixels,
 )
 from offemma_msgs_py.memory import keep_large_buffers
-from offemma_msgs_py.qos import CAMERA_INFO_QOS, IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
+from offemma_msgs_py.qos import CAMERA_INFO_QOS, ODOMETRY_QOS, PLAN_QOS, image_qos_keeping
 from offemma_msgs_py.typestore import ROS2_STORE as _ROS2
 
 from ..child_processes import READY_LINE, stop_ladder
@@ -400,10 +399,7 @@ class ReplayNode:
         quiet = PublisherEventCallbacks(use_default_callbacks=False)
         self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos,
                                             event_callbacks=quiet)
-        image_qos = IMAGE_QOS
-        if config.in_flight > 1:  # frames sent ahead are kept until the graph has them
-            image_qos = copy.copy(IMAGE_QOS)
-            image_qos.depth = max(IMAGE_QOS.depth, config.in_flight)
+        image_qos = image_qos_keeping(config.in_flight)   # frames sent ahead kept until taken
         self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, image_qos,
                                             event_callbacks=quiet)
         self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,

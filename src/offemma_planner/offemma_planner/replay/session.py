@@ -259,10 +259,9 @@ class _OverlayWriter:
     def close(self) -> None:
         """Wait for the overlays queued."""
         self._pool.shutdown(wait=True)
-        for future in self._pending:
-            if future.exception() is not None:
-                print(f'offemma-replay: warning: a camera overlay could not be written: '
-                      f'{future.exception()}', file=sys.stderr)
+        for error in filter(None, (future.exception() for future in self._pending)):
+            print(f'offemma-replay: warning: a camera overlay could not be written: {error}',
+                  file=sys.stderr)
         self._pending.clear()
 
 
