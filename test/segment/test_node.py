@@ -401,3 +401,40 @@ def test_a_frame_whose_segmentation_fails_is_passed_on_with_its_header() -> None
         node.destroy_node()
         rclpy.try_shutdown(context=context)
 
+
+
+def test_the_node_warms_up_before_it_subscribes_and_survives_a_failed_warm_up(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The warm-up segments a frame (the pipeline's first conversion is done by then); one
+    that raises is a warning, and the node still starts and segments camera frames."""
+    from offemma_segment.pipeline import PipelineConfig, VisualPromptPipeline
+    from offemma_segment.segment_node import SegmentNode
+
+    pipeline = VisualPromptPipeline(PipelineConfig())
+    calls: list[tuple[int, ...]] = []
+    real_segment = pipeline.segment
+
+    def counted(rgb: np.ndarray, **kwargs: Any) -> Any:
+        calls.append(rgb.shape)
+        return real_segment(rgb, **kwargs)
+
+    pipeline.segment = counted  # type: ignore[method-assign]
+    assert pipeline.warm_up() > 0.0 and calls == [(400, 640, 3)]
+
+    def broken(self: VisualPromptPipeline, *args: Any, **kwargs: Any) -> float:
+        raise RuntimeError('no kernels for this device')
+
+    monkeypatch.setattr(VisualPromptPipeline, 'warm_up', broken)
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = SegmentNode(context=context)
+    try:
+        node._on_image(serialize_message(raw_image(7, np.full((8, 8, 3), 90, np.uint8))))
+        deadline = time.monotonic() + 5.0
+        while node.processed < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert node.processed == 1 and node.bad == 0
+    finally:
+        node.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
