@@ -10,11 +10,17 @@ from rclpy.serialization import serialize_message
 
 from offemma_msgs_py import EgoState, odometry_to_ego_state
 from offemma_msgs_py.diagnostics import OK, STALE
+from offemma_msgs_py.typestore import ROS2_STORE
 from offemma_planner.backends import make_backend
 from offemma_planner.frame_slot import FrameSlot
 from offemma_planner.history import OdometryBuffer
 from offemma_planner.labels_buffer import LabelsBuffer
-from offemma_planner.node_inputs import NodeInputs, odometry_state
+from offemma_planner.node_inputs import (
+    RESTING_ODOMETRY_CDR,
+    NodeInputs,
+    odometry_state,
+    warm_up_odometry,
+)
 from offemma_planner.node_stats import NodeStats
 from offemma_planner.planner import Planner
 from offemma_planner.planner_config import PlannerConfig
@@ -131,6 +137,16 @@ def test_odometry_bytes_give_the_state_the_rclpy_message_gives() -> None:
     got = odometry_state(serialize_message(msg))
     assert got == odometry_to_ego_state(msg)
     assert (got.stamp, got.x, got.speed) == (1_600_000_000.25, 3.5, 2.75)
+
+
+def test_the_warm_up_odometry_is_rclpys_odometry_at_rest() -> None:
+    at_rest = Odometry()   # rclpy's defaults: stamp 0, empty frame ids, orientation w = 1
+    rclpy_bytes = serialize_message(at_rest)   # its padding bytes are whatever was there
+    assert len(RESTING_ODOMETRY_CDR) == len(rclpy_bytes)
+    decoded = ROS2_STORE.deserialize_cdr(RESTING_ODOMETRY_CDR, 'nav_msgs/msg/Odometry')
+    assert (decoded.header.frame_id, decoded.child_frame_id) == ('', '')
+    assert list(decoded.pose.covariance) == list(at_rest.pose.covariance)
+    assert warm_up_odometry() == odometry_state(rclpy_bytes) == odometry_to_ego_state(at_rest)
 
 
 def test_bytes_that_are_no_odometry_and_no_rotation_are_value_errors() -> None:

@@ -10,6 +10,7 @@ held.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from typing import Any
 
@@ -27,6 +28,13 @@ from .timeline import Source, TimelineGuard
 
 ODOMETRY_TYPE = 'nav_msgs/msg/Odometry'
 
+# An Odometry at rest at the origin (stamp 0, empty frame ids) as little-endian CDR: the
+# encapsulation, the stamp, two empty strings (length 1, the NUL) padded to 8, the pose
+# (position, identity orientation), its covariance, the twist and its covariance.
+RESTING_ODOMETRY_CDR = (b'\x00\x01\x00\x00' + struct.pack('<IIIB3xIB3x', 0, 0, 1, 0, 1, 0)
+                        + struct.pack('<7d', 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+                        + bytes(36 * 8) + struct.pack('<6d', *[0.0] * 6) + bytes(36 * 8))
+
 
 def odometry_state(raw: bytes) -> EgoState:
     """The ego state of an Odometry's CDR (what a raw subscription takes): rosbags reads it
@@ -39,6 +47,13 @@ def odometry_state(raw: bytes) -> EgoState:
         raise ValueError(f'{len(raw)} bytes are not a serialised nav_msgs/Odometry: '
                          f'{exc}') from exc
     return odometry_to_ego_state(msg)
+
+
+def warm_up_odometry() -> EgoState:
+    """Decode RESTING_ODOMETRY_CDR once: rosbags builds its Odometry reader on the first
+    call (about 40 ms here), which the node does at start instead of on the first sample a
+    replay waits for."""
+    return odometry_state(RESTING_ODOMETRY_CDR)
 
 
 class NodeInputs:

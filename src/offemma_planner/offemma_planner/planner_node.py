@@ -79,7 +79,7 @@ from .guarded_plan import GuardedPlan
 from .history import OdometryBuffer
 from .node_diagnostics import planner_node_statuses
 from .node_guard import NodeGuard
-from .node_inputs import NodeInputs, odometry_state
+from .node_inputs import NodeInputs, odometry_state, warm_up_odometry
 from .node_params import planner_node_parameters
 from .node_stats import NodeStats
 from .plan_outcome import Outcome, settle
@@ -152,7 +152,9 @@ class PlannerNode(Node):
             thread.start()
         # Subscriptions last: a publisher that waits for a matched subscriber then knows
         # the backend is loaded and frames will be planned.
-        # odometry as raw CDR too, read by node_inputs.odometry_state (50 Hz)
+        # odometry as raw CDR too, read by node_inputs.odometry_state (50 Hz); its reader
+        # built now, not on the first sample (a replay waits for that one's report)
+        warm_up_odometry()
         self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
                                  ODOMETRY_QOS, raw=True)
         image_qos = image_qos_keeping(self._in_flight)   # K frames sent at once all kept

@@ -339,6 +339,14 @@ def odometry_cdr(msg: Any, stamp_ns: int | None = None) -> bytes:
     return bytes(_ROS2.serialize_cdr(odometry, ODOMETRY_TYPE))
 
 
+def warm_up(index: BagIndex) -> None:
+    """Serialise the bag's first odometry sample once and drop it: rosbags builds its
+    Odometry writer on the first call (about 60 ms here), which is then spent while the
+    graph starts instead of before the first frame."""
+    if index.odometry_msgs:
+        odometry_cdr(index.odometry_msgs[0])
+
+
 def first_marker_stamp_ns(raw: bytes) -> int:
     """The header stamp (ns) of a serialised MarkerArray's first marker, read from its CDR
     (encapsulation, the marker count, then the first marker's stamp); 0 when it has none."""
@@ -751,6 +759,13 @@ class FrameFeeder:
         self.node.publish_odometry(self.odom[start:self.pointer],
                                    self.odom_ns[start:self.pointer])
 
+    def odometry_for(self, stamp_ns: int) -> None:
+        """What a frame at stamp_ns needs sent before it (lockstep): /clock at the bag's first
+        odometry stamp (or the frame's, if earlier), then the samples up to the frame's stamp
+        plus the look-ahead."""
+        self.clock_to(min(self.odom_ns[0], stamp_ns) if self.odom_ns else stamp_ns)
+        self.odometry_until(stamp_ns + self.lookahead_ns)
+
     def next_odometry_ns(self, limit_ns: int) -> int | None:
         """The stamp of the next sample to send if it is at most limit_ns, else None."""
         if self.pointer < len(self.odom) and self.odom_ns[self.pointer] <= limit_ns:
@@ -819,9 +834,7 @@ def run_lockstep(feeder: FrameFeeder, frames: Iterator[tuple[FrameRef, Any]], *,
     for ref, msg in frames:
         while len(waiting) >= config.in_flight:
             answer_oldest()
-        feeder.clock_to(min(feeder.odom_ns[0], ref.stamp_ns) if feeder.odom_ns
-                        else ref.stamp_ns)
-        feeder.odometry_until(ref.stamp_ns + feeder.lookahead_ns)
+        feeder.odometry_for(ref.stamp_ns)
         feeder.clock_to(ref.stamp_ns)
         sent = time.monotonic()
         image = feeder.send_frame(ref, msg)
@@ -894,23 +907,35 @@ class RatePlayer:
         self.drain(block=True)
 
 
+def read_ahead(index: BagIndex, frames: Sequence[FrameRef], depth: int) -> Prefetcher:
+    """The frames' messages in bag order, read on a thread of their own from now on
+    (decompressing a frame is the loop's largest cost): started while the graph starts, the
+    first frames are in memory when the loop wants them. close() it when done."""
+    wanted = {f.index for f in frames}
+    return Prefetcher(lambda: iter_frames(index, wanted), depth=depth)
+
+
 def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *, done: set[int],
                config: RunnerConfig, on_outcome: Callable[[FrameOutcome], None],
-               keep_rgb: set[int] | None = None) -> None:
-    """Publish the frames (skipping those in `done`) and hand each outcome to on_outcome."""
+               keep_rgb: set[int] | None = None, reading: Prefetcher | None = None) -> None:
+    """Publish the frames (skipping those in `done`) and hand each outcome to on_outcome.
+    `reading`: read_ahead of exactly those frames, started earlier (closed here); by
+    default the reading starts now."""
     keep_rgb = keep_rgb or set()
     todo = [f for f in frames if f.index not in done]
     if not todo:
+        if reading is not None:
+            reading.close()
         return
-    wanted = {f.index for f in todo}
-    # read ahead on a thread of its own (decompressing a frame is the loop's largest cost),
-    # from now: the first frames are read while the first odometry sample is confirmed
-    frames_iter = Prefetcher(lambda: iter_frames(index, wanted), depth=config.prefetch_frames)
+    frames_iter = reading if reading is not None else \
+        read_ahead(index, todo, config.prefetch_frames)
     try:
         feeder = FrameFeeder(node, index, config)
         feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
         feeder.confirm_first_odometry(todo[0])
         if config.mode is Pacing.LOCKSTEP:
+            # the first frame's odometry (history.buffer_s of it) while its pixels are read
+            feeder.odometry_for(todo[0].stamp_ns)
             run_lockstep(feeder, frames_iter, on_outcome=on_outcome, keep_rgb=keep_rgb)
             return
         start = feeder.pointer

@@ -33,6 +33,7 @@ from ..camera import CameraModel
 from . import report as rep
 from .bags import BagIndex, FrameRef, camera_info_field, select_frames
 from .plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
+from .prefetch import Prefetcher
 from .recorder import McapRecorder
 from .runner import (
     FrameOutcome,
@@ -40,8 +41,10 @@ from .runner import (
     ReplayError,
     ReplayNode,
     graphs_running,
+    read_ahead,
     run_frames,
     use_graph_transport,
+    warm_up,
 )
 from .scoring import (
     ScoringConfig,
@@ -320,6 +323,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
     node: ReplayNode | None = None
     recorder = None
     progress = None
+    reading: Prefetcher | None = None
     try:
         if todo:
             use_graph_transport()
@@ -330,6 +334,10 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                 graph = GraphProcess(job.run.graph_args(settings.namespace),
                                      job.out / 'graph.log')
                 graph.start()
+            # while the graph starts: rosbags' odometry writer, the first frames read
+            warm_up(index)
+            reading = read_ahead(index, todo, settings.runner.prefetch_frames)
+            if graph is not None:
                 graph.wait_ready(settings.startup_timeout_s)
             # the planner holds history.buffer_s of odometry: more before the first frame
             # changes nothing
@@ -352,10 +360,11 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             overlays = _OverlayWriter(job)
             loop_started = time.monotonic()
             try:
+                handed, reading = reading, None   # run_frames closes it
                 run_frames(node, index, job.selected, done=job.done, config=config,
                            on_outcome=_Scorer(settings, job, index, log=log, progress=progress,
                                               result=result, overlays=overlays),
-                           keep_rgb=job.keep_rgb)
+                           keep_rgb=job.keep_rgb, reading=handed)
             finally:
                 overlays.close()   # in the loop's time: the overlays are the loop's work
                 result.replay_s = time.monotonic() - loop_started
@@ -374,6 +383,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
               f'{rep.FRAMES_FILE}', file=sys.stderr)
     finally:
         with signals_deferred(result):
+            if reading is not None:   # the loop never started
+                reading.close()
             if progress is not None:
                 progress.close()
             if node is not None:
