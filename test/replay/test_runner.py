@@ -111,3 +111,44 @@ def test_first_odometry_is_confirmed_by_the_planners_report(node: ReplayNode):
     started = time.monotonic()
     assert not node.confirm_odometry(Odometry(), stamp_ns, timeout_s=0.3)
     assert time.monotonic() - started >= 0.3
+
+
+def _segment_report(topic: str, publishers: str | None) -> object:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    values = [KeyValue(key='input_topic', value=topic)]
+    if publishers is not None:
+        values.append(KeyValue(key='input_publishers', value=publishers))
+    return DiagnosticArray(status=[DiagnosticStatus(name='segment_node: VP-Block',
+                                                    hardware_id='segment_node',
+                                                    values=values)])
+
+
+def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
+    """With a segment node in the graph (a publisher of its outputs), the first frame waits
+    until the node reports our camera writer matched on its side; no segment node, or one
+    that does not report the count, is no wait; a node that never reports it is False."""
+    from sensor_msgs.msg import Image
+
+    from offemma_msgs_py import topics
+
+    camera = node.resolved(topics.CAMERA_IMAGE)
+    assert node.confirm_camera_reader(timeout_s=0.0)   # no segment node: at once
+    segment = node.node.create_publisher(Image, topics.SEGMENTATION_LABELS, 1)
+    try:
+        deadline = time.monotonic() + 10.0
+        while not node.segmentation_subs[-1].get_publisher_count():
+            assert time.monotonic() < deadline, 'the labels publisher never matched'
+            time.sleep(0.05)
+        started = time.monotonic()
+        assert not node.confirm_camera_reader(timeout_s=0.3)   # no report yet
+        assert time.monotonic() - started >= 0.3
+        node._on_diagnostics(_segment_report('/other/image_raw', '1'))   # not our camera
+        node._on_diagnostics(_segment_report(camera, '0'))               # not matched yet
+        assert not node.confirm_camera_reader(timeout_s=0.2)
+        node._on_diagnostics(_segment_report(camera, '1'))
+        assert node.confirm_camera_reader(timeout_s=0.0)
+        node._on_diagnostics(_segment_report(camera, None))   # a node without the count
+        assert node.confirm_camera_reader(timeout_s=0.0)
+    finally:
+        node.node.destroy_publisher(segment)

@@ -438,3 +438,31 @@ def test_the_node_warms_up_before_it_subscribes_and_survives_a_failed_warm_up(
         node.stop()
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_a_matched_camera_publisher_is_reported_at_once(probe: Probe) -> None:
+    """`input_publishers` counts the camera publishers the node's reader has matched, and a
+    match is reported on /diagnostics at once, not at the next period (here 60 s): a replay
+    waits for it before its first frame."""
+    proc = start_node('-p', 'diagnostics_period_s:=60.0', '-r', '__ns:=/matched')
+    try:
+        probe.listen('m_diag', DiagnosticArray, '/diagnostics', 50)
+
+        def reported() -> list[str]:
+            return [kv.value for a in probe.received['m_diag'] for s in a.status
+                    if s.hardware_id == 'segment_node'
+                    for kv in s.values if kv.key == 'input_publishers']
+
+        diag_sub = list(probe.node.subscriptions)[-1]
+        # the node is up and its diagnostics reach us (both sides of that pair matched)
+        assert probe.spin_until(lambda: diag_sub.get_publisher_count() > 0, 30.0)
+        probe.spin_until(lambda: False, 1.0)
+        assert reported() == []   # nothing yet: the period is a minute
+        camera = probe.node.create_publisher(Image, '/pylon_camera_node/image_raw', IMAGE_QOS)
+        assert probe.spin_until(lambda: '1' in reported(), 20.0), reported()
+        assert set(reported()) <= {'0', '1'}
+        probe.node.destroy_publisher(camera)   # gone: reported at once as well
+        assert probe.spin_until(lambda: reported()[-1] == '0', 20.0), reported()
+    finally:
+        code, out = stop_node(proc, signal.SIGINT)
+    assert code == 0, out

@@ -31,7 +31,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.event_handler import PublisherEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
@@ -117,14 +117,18 @@ class SegmentNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10,
                                               event_callbacks=quiet)
         topic = str(params['image_topic'])
+        # a camera publisher matched (or gone): reported at once, `input_publishers`; a
+        # replay waits for it before its first frame, which a reader that has not matched
+        # the writer yet would drop
+        matched = SubscriptionEventCallbacks(matched=lambda _info: self.publish_diagnostics())
         if transport == 'compressed':
             if not topic.endswith('/compressed'):
                 topic = topic.rstrip('/') + '/compressed'
             self.sub = self.create_subscription(CompressedImage, topic, self._on_image,
-                                                image_qos)
+                                                image_qos, event_callbacks=matched)
         else:   # raw bytes, decoded by image_wire in the worker: rclpy's copy costs more
             self.sub = self.create_subscription(Image, topic, self._on_image, image_qos,
-                                                raw=True)
+                                                raw=True, event_callbacks=matched)
         self.transport = transport
         oracle_topic = str(params['oracle_labels_topic'])
         self.oracle_sub = self.create_subscription(
@@ -260,6 +264,7 @@ class SegmentNode(Node):
                 'stage1_backend': self.pipeline.stage1_name,
                 'image_transport': self.transport,
                 'input_topic': self.sub.topic_name,
+                'input_publishers': self.sub.get_publisher_count(),
                 'frames_processed': self.processed,
                 'frames_dropped': self.dropped,
                 'queue_size': self._frames.capacity,

@@ -424,6 +424,10 @@ class ReplayNode:
         self.newest_answered = -math.inf   # stamp of the newest reasoning record received
         self.graph_odometry_stamp = -math.inf   # the planner's newest odometry, last report
         self.segmented: set[int] = set()   # stamps the segment node has passed on, not awaited
+        # camera publishers the segment node's reader has matched, as it last reported them
+        # (None: no report yet; -1: a segment node that does not report them)
+        self.camera_publishers_matched: int | None = None
+        self._camera_topic = n.resolve_topic_name(topic_names.CAMERA_IMAGE)
         self._odometry_topic = n.resolve_topic_name(topic_names.ODOMETRY)
         # returns why the replay cannot go on (the graph died), checked while waiting
         self.abort_check: Callable[[], str | None] = lambda: None
@@ -532,10 +536,12 @@ class ReplayNode:
     def _on_diagnostics(self, msg: Any) -> None:
         self._record(topic_names.DIAGNOSTICS, msg, stamp_to_ns(msg.header.stamp))
         for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get('input_topic') == self._camera_topic:   # the segment node
+                self._note_camera_reader(values.get('input_publishers'))
             if not (status.name.endswith(': odometry input')
                     and status.hardware_id == self._odometry_topic):
                 continue
-            values = {kv.key: kv.value for kv in status.values}
             try:
                 stamp = float(values.get('newest_stamp', ''))
             except ValueError:
@@ -543,6 +549,15 @@ class ReplayNode:
             with self._cond:
                 self.graph_odometry_stamp = stamp
                 self._cond.notify_all()
+
+    def _note_camera_reader(self, publishers: str | None) -> None:
+        try:
+            matched = -1 if publishers is None else int(publishers)
+        except ValueError:
+            matched = -1
+        with self._cond:
+            self.camera_publishers_matched = matched
+            self._cond.notify_all()
 
     def _on_path(self, msg: Any) -> None:
         self._record(topic_names.PLANNER_PATH, msg, stamp_to_ns(msg.header.stamp))
@@ -597,6 +612,27 @@ class ReplayNode:
             # the report has millisecond resolution; a graph still holding a newer run
             # resets on this older sample (time jumped back) and then reports exactly it
             while abs(self.graph_odometry_stamp - stamp) > 1.5e-3:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    return False
+                self._cond.wait(min(remaining, 0.2))
+        return True
+
+    def confirm_camera_reader(self, timeout_s: float) -> bool:
+        """Until the segment node reports a camera publisher matched on its reader's side
+        (`input_publishers` on /diagnostics, sent at once when one matches). wait_for_graph
+        sees our writer matched; a frame sent before the reader has matched the writer in
+        turn is lost, and with frames in flight the first K would all be. True at once when
+        no segment node runs (the planner takes the camera; the odometry handshake covers
+        its participant) or it does not report the count; False on timeout."""
+        if not any(sub.get_publisher_count() for sub in self.segmentation_subs):
+            return True
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self.camera_publishers_matched is None or self.camera_publishers_matched == 0:
+                why = self.abort_check()
+                if why:
+                    raise ReplayError(why)
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
                     return False
@@ -784,6 +820,14 @@ class FrameFeeder:
         resumed run) needs only the odometry its first frame's planner can hold."""
         self.pointer = max(self.pointer, bisect.bisect_left(self.odom_ns, ns))
 
+    def confirm_camera_reader(self) -> None:
+        """See ReplayNode.confirm_camera_reader; a warning, not an error, when it times out."""
+        if not self.node.confirm_camera_reader(self.config.odometry_confirm_s):
+            print(f'offemma-replay: warning: the segment node did not report '
+                  f'{self.node.resolved(topic_names.CAMERA_IMAGE)} matched within '
+                  f'{self.config.odometry_confirm_s:.0f} s; the first frames may be lost',
+                  file=sys.stderr)
+
     def confirm_first_odometry(self, first: FrameRef) -> None:
         """Send the first sample and wait until the planner reports it (see
         ReplayNode.confirm_odometry); a warning, not an error, when it does not."""
@@ -932,6 +976,7 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     try:
         feeder = FrameFeeder(node, index, config)
         feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
+        feeder.confirm_camera_reader()
         feeder.confirm_first_odometry(todo[0])
         if config.mode is Pacing.LOCKSTEP:
             # the first frame's odometry (history.buffer_s of it) while its pixels are read
