@@ -26,10 +26,6 @@ class RecordingNode:
     def publish_odometry(self, msgs: Any, stamps_ns: Any, paced: bool = True) -> None:
         self.events.extend(('odom', int(ns)) for ns in stamps_ns)
 
-    def confirm_camera_reader(self, timeout_s: float) -> bool:
-        self.events.append(('camera matched', 0))
-        return True
-
     def confirm_odometry(self, msg: Any, stamp_ns: int, timeout_s: float) -> bool:
         self.events.append(('odom', int(stamp_ns)))
         return True
@@ -76,7 +72,6 @@ def test_the_first_frames_odometry_goes_out_before_its_pixels_are_awaited(
 
     assert [o.ref.index for o in outcomes] == [f.index for f in frames]
     assert reading.closed
-    assert node.events[0] == ('camera matched', 0)   # before anything is sent
     first_read = node.events.index(('read', frames[0].stamp_ns))
     lead_limit = frames[0].stamp_ns + round(config.lookahead_s * 1e9)
     lead = [ns for kind, ns in node.events[:first_read] if kind == 'odom']

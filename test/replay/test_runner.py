@@ -152,3 +152,21 @@ def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
         assert node.confirm_camera_reader(timeout_s=0.0)
     finally:
         node.node.destroy_publisher(segment)
+
+
+def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_appear():
+    """config.segment_node (the planner's prompt is a segment node's output): the wait holds
+    even before the node's outputs have matched here, when discovery is slow for all."""
+    from offemma_msgs_py import topics
+    from offemma_planner.replay.session import _segment_prompt
+
+    assert [_segment_prompt({'visual_prompt': vp}) for vp in ('overlay', 'mask', 'raw', 'none')] \
+        == [topics.SEGMENTATION_OVERLAY, topics.SEGMENTATION_MASK, None, None]
+    assert _segment_prompt({}) == topics.SEGMENTATION_OVERLAY   # the params file's default
+    replay = ReplayNode(RunnerConfig(segment_node=True), None)
+    try:
+        assert not replay.confirm_camera_reader(timeout_s=0.2)
+        replay._on_diagnostics(_segment_report(replay.resolved(topics.CAMERA_IMAGE), '1'))
+        assert replay.confirm_camera_reader(timeout_s=0.0)
+    finally:
+        replay.close()

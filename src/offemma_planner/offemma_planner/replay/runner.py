@@ -576,13 +576,14 @@ class ReplayNode:
 
     def publish_odometry(self, msgs: Sequence[Any], stamps_ns: Sequence[int],
                          paced: bool = True) -> None:
-        """Publish odometry; a long burst goes out in small groups so that no sample is
-        overwritten in the writer's KEEP_LAST history before the graph has taken it."""
+        """Publish odometry; the part of a burst beyond ODOMETRY_QOS's depth (what the
+        graph's reader holds untaken) goes out in small groups, so that no sample is
+        overwritten in a KEEP_LAST history before the graph has taken it."""
         for i, (msg, stamp_ns) in enumerate(zip(msgs, stamps_ns, strict=True)):
             data = odometry_cdr(msg, stamp_ns)
             self.odom_pub.publish(data)
             self._record_cdr(topic_names.ODOMETRY, ODOMETRY_TYPE, data, int(stamp_ns))
-            if paced and (i + 1) % 20 == 0:
+            if paced and i + 1 >= ODOMETRY_QOS.depth and (i + 1) % 20 == 0:
                 time.sleep(0.01)
 
     def publish_frame(self, image: Any, info: Any | None, oracle: Any | None = None) -> None:
@@ -622,10 +623,12 @@ class ReplayNode:
         """Until the segment node reports a camera publisher matched on its reader's side
         (`input_publishers` on /diagnostics, sent at once when one matches). wait_for_graph
         sees our writer matched; a frame sent before the reader has matched the writer in
-        turn is lost, and with frames in flight the first K would all be. True at once when
-        no segment node runs (the planner takes the camera; the odometry handshake covers
-        its participant) or it does not report the count; False on timeout."""
-        if not any(sub.get_publisher_count() for sub in self.segmentation_subs):
+        turn is lost, and with frames in flight the first K would all be. A segment node
+        runs where config.segment_node says so or its outputs have a publisher. True at once
+        when none runs (the planner takes the camera; the odometry handshake covers its
+        participant) or it does not report the count; False on timeout."""
+        if not self.config.segment_node and \
+                not any(sub.get_publisher_count() for sub in self.segmentation_subs):
             return True
         deadline = time.monotonic() + timeout_s
         with self._cond:
@@ -642,7 +645,8 @@ class ReplayNode:
     def wait_for_graph(self, timeout_s: float) -> None:
         """Until the graph's endpoints have matched ours: its subscriptions to our camera and
         odometry, and its reasoning publisher to our subscription. Matched, not merely
-        discovered: a volatile sample sent before its pair matched is lost."""
+        discovered: a volatile sample sent before its pair matched is lost. Then, with a
+        segment node, until it reports our camera matched on its side too."""
         deadline = time.monotonic() + timeout_s
         needs = {
             'a subscriber of ' + self.resolved(topic_names.CAMERA_IMAGE):
@@ -662,6 +666,14 @@ class ReplayNode:
                                   + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
             time.sleep(0.1)
         time.sleep(0.5)  # the other side of each pair, and the graph's own inner pairs
+        # the camera pair's other side, where a segment node takes it (see there); as long
+        # as the planner gets to report the first odometry sample
+        wait_s = self.config.odometry_confirm_s
+        if not self.confirm_camera_reader(wait_s):
+            print(f'offemma-replay: warning: the segment node did not report '
+                  f'{self.resolved(topic_names.CAMERA_IMAGE)} matched within {wait_s:.0f} s '
+                  f'(input_publishers on /diagnostics); the first frames may be lost',
+                  file=sys.stderr)
 
     def answering_nodes(self) -> list[str]:
         """The nodes publishing reasoning records to this replay (one graph: one)."""
@@ -820,14 +832,6 @@ class FrameFeeder:
         resumed run) needs only the odometry its first frame's planner can hold."""
         self.pointer = max(self.pointer, bisect.bisect_left(self.odom_ns, ns))
 
-    def confirm_camera_reader(self) -> None:
-        """See ReplayNode.confirm_camera_reader; a warning, not an error, when it times out."""
-        if not self.node.confirm_camera_reader(self.config.odometry_confirm_s):
-            print(f'offemma-replay: warning: the segment node did not report '
-                  f'{self.node.resolved(topic_names.CAMERA_IMAGE)} matched within '
-                  f'{self.config.odometry_confirm_s:.0f} s; the first frames may be lost',
-                  file=sys.stderr)
-
     def confirm_first_odometry(self, first: FrameRef) -> None:
         """Send the first sample and wait until the planner reports it (see
         ReplayNode.confirm_odometry); a warning, not an error, when it does not."""
@@ -976,7 +980,6 @@ def run_frames(node: ReplayNode, index: BagIndex, frames: Sequence[FrameRef], *,
     try:
         feeder = FrameFeeder(node, index, config)
         feeder.start_at(todo[0].stamp_ns - round(config.odometry_lead_s * 1e9))
-        feeder.confirm_camera_reader()
         feeder.confirm_first_odometry(todo[0])
         if config.mode is Pacing.LOCKSTEP:
             # the first frame's odometry (history.buffer_s of it) while its pixels are read

@@ -305,13 +305,19 @@ def _mcap_path(out: Path) -> Path:
     return out / f'replay.part{1 + len(list(out.glob("replay.part*")))}.mcap'
 
 
+def _segment_prompt(planner: dict[str, Any]) -> str | None:
+    """The segment node's output the planner takes as its image (visual_prompt overlay or
+    mask); None where it takes the camera itself and no segment node is in the loop."""
+    prompt = topic_names.VISUAL_PROMPT_TOPICS.get(str(planner.get('visual_prompt', 'overlay')))
+    return prompt if prompt in (topic_names.SEGMENTATION_MASK,
+                                topic_names.SEGMENTATION_OVERLAY) else None
+
+
 def _segmentation_topics(planner: dict[str, Any]) -> tuple[str, ...]:
     """The segment node's images worth recording: the visual prompt the planner is given
     (the overlay unless it takes the mask) and the labels."""
-    prompt = topic_names.VISUAL_PROMPT_TOPICS.get(str(planner.get('visual_prompt', 'overlay')))
-    if prompt not in (topic_names.SEGMENTATION_MASK, topic_names.SEGMENTATION_OVERLAY):
-        prompt = topic_names.SEGMENTATION_OVERLAY
-    return (prompt, topic_names.SEGMENTATION_LABELS)
+    return (_segment_prompt(planner) or topic_names.SEGMENTATION_OVERLAY,
+            topic_names.SEGMENTATION_LABELS)
 
 
 def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
@@ -343,7 +349,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             # changes nothing
             config = replace(settings.runner, odometry_lead_s=float(
                 job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)),
-                segmentation_topics=_segmentation_topics(job.planner))
+                segmentation_topics=_segmentation_topics(job.planner),
+                segment_node=_segment_prompt(job.planner) is not None)
             node = ReplayNode(config, recorder)
             if graph is not None:
                 node.abort_check = graph.death
