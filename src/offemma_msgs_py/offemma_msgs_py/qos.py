@@ -23,8 +23,11 @@ IMAGE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 
-# Odometry is small and the history needs every sample.
-ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+# Odometry is small and the history needs every sample. A replay sends the planner's
+# history.buffer_s of it (30 s at 50 Hz: 1,500 samples) in one burst before its first frame;
+# 2,000 kept on each side lose none of it while the planner is busy (100 lost all but the
+# last 100 of such a burst to a reader that took nothing meanwhile).
+ODOMETRY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2000,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.VOLATILE)
 
