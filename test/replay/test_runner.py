@@ -170,3 +170,33 @@ def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_ap
         assert replay.confirm_camera_reader(timeout_s=0.0)
     finally:
         replay.close()
+
+
+def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
+    """wait_passed_on: at once without a segment node; with one, until the frame's stamp was
+    passed on (then forgotten) or answered, else the deadline; a dead graph raises."""
+    from sensor_msgs.msg import Image
+
+    from offemma_msgs_py import topics
+    from offemma_planner.replay.runner import ReplayError, _key
+
+    stamp = 1600000002.5
+    node.wait_passed_on(stamp, time.monotonic() + 5.0)   # no segment node: no wait
+    segment = node.node.create_publisher(Image, topics.SEGMENTATION_LABELS, 1)
+    try:
+        deadline = time.monotonic() + 10.0
+        while not node.segmentation_subs[-1].get_publisher_count():
+            assert time.monotonic() < deadline, 'the labels publisher never matched'
+            time.sleep(0.05)
+        started = time.monotonic()
+        node.wait_passed_on(stamp, time.monotonic() + 0.3)
+        assert time.monotonic() - started >= 0.3             # not passed on: the deadline
+        node.segmented.add(_key(stamp))
+        node.wait_passed_on(stamp, time.monotonic() + 5.0)
+        assert node.segmented == set()                        # passed on, then forgotten
+        node.abort_check = lambda: 'the graph died'
+        with pytest.raises(ReplayError, match='the graph died'):
+            node.wait_passed_on(stamp + 1.0, time.monotonic() + 5.0)
+    finally:
+        node.abort_check = lambda: None
+        node.node.destroy_publisher(segment)

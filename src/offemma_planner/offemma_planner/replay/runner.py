@@ -506,18 +506,24 @@ class ReplayNode:
         or the deadline; at once when no segment node runs (the planner takes the camera)."""
         if not any(sub.get_publisher_count() for sub in self.segmentation_subs):
             return
-        key = _key(stamp)
+        near = {_key(stamp) - 1, _key(stamp), _key(stamp) + 1}
         with self._cond:
-            while not ({key - 1, key, key + 1} & self.segmented) \
-                    and not any(k in self.reasoning for k in (key - 1, key, key + 1)):
-                why = self.abort_check()
-                if why:
-                    raise ReplayError(why)
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return
-                self._cond.wait(min(remaining, 0.2))
-            self.segmented -= {key - 1, key, key + 1}
+            if self._wait_locked(lambda: bool(near & self.segmented)
+                                 or any(k in self.reasoning for k in near), deadline):
+                self.segmented -= near
+
+    def _wait_locked(self, done: Callable[[], bool], deadline: float) -> bool:
+        """With self._cond held: until done() or the wall deadline (False then); a graph
+        that died meanwhile (abort_check) raises ReplayError."""
+        while not done():
+            why = self.abort_check()
+            if why:
+                raise ReplayError(why)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self._cond.wait(min(remaining, 0.2))
+        return True
 
     def _on_reasoning(self, msg: Any) -> None:
         try:
@@ -630,17 +636,9 @@ class ReplayNode:
         if not self.config.segment_node and \
                 not any(sub.get_publisher_count() for sub in self.segmentation_subs):
             return True
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self.camera_publishers_matched is None or self.camera_publishers_matched == 0:
-                why = self.abort_check()
-                if why:
-                    raise ReplayError(why)
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(min(remaining, 0.2))
-        return True
+        with self._cond:   # -1: a node that does not report the count
+            return self._wait_locked(lambda: self.camera_publishers_matched not in (None, 0),
+                                     time.monotonic() + timeout_s)
 
     def wait_for_graph(self, timeout_s: float) -> None:
         """Until the graph's endpoints have matched ours: its subscriptions to our camera and
