@@ -350,7 +350,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             config = replace(settings.runner, odometry_lead_s=float(
                 job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)),
                 segmentation_topics=_segmentation_topics(job.planner),
-                segment_node=_segment_prompt(job.planner) is not None)
+                segment_node=(not settings.external_graph
+                              and _segment_prompt(job.planner) is not None))
             node = ReplayNode(config, recorder)
             if graph is not None:
                 node.abort_check = graph.death

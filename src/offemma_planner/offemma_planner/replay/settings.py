@@ -99,8 +99,9 @@ class RunnerConfig:
     # frames the segment node keeps for its worker (its queue_size): with fewer than
     # in_flight, each frame waits until the segment node has passed the one before it on
     segment_queue: int = 1
-    # a segment node takes the camera (the planner's visual prompt is its output): the first
-    # frame waits for its report that its camera reader has matched the replay's writer
+    # a segment node takes the camera (the graph the replay started gives the planner its
+    # output): the first frame waits for its report that its camera reader has matched the
+    # replay's writer; an external graph's segment node is known by its outputs' publishers
     segment_node: bool = False
     prefetch_frames: int = 16          # frames read from the bag ahead of the loop
     # odometry sent before the first frame: the planner keeps history.buffer_s of it at most
