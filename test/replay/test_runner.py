@@ -150,6 +150,9 @@ def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
         assert node.confirm_camera_reader(timeout_s=0.0)
         node._on_diagnostics(_segment_report(camera, None))   # a node without the count
         assert node.confirm_camera_reader(timeout_s=0.0)
+        node._on_diagnostics(_segment_report(camera, '0'))
+        node._on_diagnostics(_segment_report(camera, 'many'))   # not a count: not waited on
+        assert node.confirm_camera_reader(timeout_s=0.0)
     finally:
         node.node.destroy_publisher(segment)
 
