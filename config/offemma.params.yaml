@@ -40,6 +40,7 @@ planner_node:
     history.steps: 5
     history.min_speed_mps: 0.3      # below it curvature is taken as 0
     history.wait_s: 0.5             # how long a frame waits for odometry to cover its stamp
+    history.wait_past_stamp: false  # wait for odometry past the stamp, not within 0.1 s of it
     history.buffer_s: 30.0
     # method
     method: cot-sc                  # zero-shot | cot | cot-sc | openemma | lightemma

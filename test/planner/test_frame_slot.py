@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 from offemma_msgs_py.ego import EgoState
 from offemma_planner.frame_slot import Frame, FrameSlot
@@ -13,6 +14,12 @@ from offemma_planner.planner_config import PlannerConfig
 
 def frame(stamp: float) -> Frame:
     return Frame(msg=None, stamp=stamp, received=time.monotonic(), epoch=0)
+
+
+def waiting(wait_s: float, past_stamp: bool = False) -> Callable[[], PlannerConfig]:
+    """take()'s configuration: history.wait_s and history.wait_past_stamp."""
+    cfg = PlannerConfig(history_wait_s=wait_s, history_wait_past_stamp=past_stamp)
+    return lambda: cfg
 
 
 def test_a_newer_frame_supersedes_and_drop_empties_the_slot() -> None:
@@ -29,7 +36,7 @@ def test_take_waits_for_the_wait_time_when_odometry_never_covers_the_frame() -> 
     with slot.cond:
         slot.put(frame(5.0))
         started = time.monotonic()
-        taken = slot.take(lambda: 0.2)
+        taken = slot.take(waiting(0.2))
     assert taken is not None and taken.stamp == 5.0
     assert time.monotonic() - started >= 0.15
     assert slot.pending is None
@@ -50,11 +57,11 @@ def test_take_returns_as_soon_as_odometry_covers_the_stamp_and_none_once_stopped
     threading.Thread(target=odometry_arrives).start()
     with slot.cond:
         started = time.monotonic()
-        taken = slot.take(lambda: 5.0)
+        taken = slot.take(waiting(5.0))
     assert taken is not None and time.monotonic() - started < 2.0
     with slot.cond:
         slot.stop()
-        assert slot.take(lambda: 5.0) is None
+        assert slot.take(waiting(5.0)) is None
 
 
 class CountingCondition(threading.Condition):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 import pytest
 
@@ -19,6 +20,12 @@ from offemma_planner.planner_config import PlannerConfig, declared_value
 
 def frame(stamp: float) -> Frame:
     return Frame(msg=None, stamp=stamp, received=time.monotonic(), epoch=0)
+
+
+def waiting(wait_s: float, past_stamp: bool = False) -> Callable[[], PlannerConfig]:
+    """take()'s configuration: history.wait_s and history.wait_past_stamp."""
+    cfg = PlannerConfig(history_wait_s=wait_s, history_wait_past_stamp=past_stamp)
+    return lambda: cfg
 
 
 def state(stamp: float) -> EgoState:
@@ -42,7 +49,7 @@ def test_k_frames_wait_oldest_first_and_only_the_k_plus_first_supersedes() -> No
         frames = [frame(float(i)) for i in range(4)]
         assert [slot.put(f) for f in frames[:3]] == [None, None, None]
         assert slot.put(frames[3]) is frames[0]
-        assert [slot.take(lambda: 0.0) for _ in range(3)] == frames[1:]
+        assert [slot.take(waiting(0.0)) for _ in range(3)] == frames[1:]
         assert slot.pending is None
 
 
@@ -53,7 +60,7 @@ def test_k_workers_take_k_frames_at_once_once_odometry_covers_them() -> None:
 
     def worker() -> None:
         with slot.cond:
-            got = slot.take(lambda: 10.0)
+            got = slot.take(waiting(10.0))
         if got is not None:
             with slot.cond:
                 taken.append(got.stamp)
@@ -107,15 +114,16 @@ def test_base_url_takes_a_list() -> None:
     assert pool is not None and pool.urls == tuple(f'{url}/chat/completions' for url in urls)
 
 
-def test_with_frames_in_flight_a_frame_waits_for_odometry_past_its_stamp() -> None:
+def test_with_frames_in_flight_or_asked_a_frame_waits_for_odometry_past_its_stamp() -> None:
     """Odometry up to 0.05 s before the stamp covers it (tolerance) for the vehicle's slot;
-    with frames in flight the slot waits (up to wait_s) for the sample after the stamp."""
-    for capacity, waits in ((1, False), (4, True)):
+    with frames in flight or history.wait_past_stamp (a lockstep replay, whose odometry runs
+    ahead of its frames) the slot waits (up to wait_s) for the sample after the stamp."""
+    for capacity, past_stamp, waits in ((1, False, False), (1, True, True), (4, False, True)):
         odometry = OdometryBuffer(30.0)
         odometry.extend(state(0.1 * i) for i in range(20))  # up to 1.9 s
         slot = FrameSlot(odometry, capacity=capacity)
         with slot.cond:
             slot.put(frame(1.95))
             started = time.monotonic()
-            assert slot.take(lambda: 0.3) is not None
-        assert (time.monotonic() - started >= 0.25) is waits, capacity
+            assert slot.take(waiting(0.3, past_stamp)) is not None
+        assert (time.monotonic() - started >= 0.25) is waits, (capacity, past_stamp)

@@ -1,4 +1,4 @@
-"""What --in-flight K sets on the graph the replay starts."""
+"""What --in-flight K and lockstep pacing set on the graph the replay starts."""
 
 from __future__ import annotations
 
@@ -55,3 +55,17 @@ def test_batching_stops_at_the_parameters_range():
 def test_frames_in_flight_need_lockstep():
     with pytest.raises(cli.UsageError, match='lockstep'):
         _sets('--in-flight', '2', '--mode', 'rate')
+
+
+def _lockstep_sets(*argv: str) -> tuple[str, ...]:
+    args = cli.build_parser().parse_args(['a.bag', '--out', 'out', *argv])
+    return cli._lockstep_sets(args, cli._settings(args))
+
+
+def test_a_lockstep_replay_has_its_planner_wait_for_odometry_past_each_stamp():
+    wait = ('planner_node:history.wait_past_stamp=true',)
+    assert _lockstep_sets() == wait
+    assert _lockstep_sets('--in-flight', '4') == wait
+    assert _lockstep_sets('--mode', 'rate') == ()          # odometry on the bag's timeline
+    assert _lockstep_sets('--external-graph') == ()        # its own parameters
+    assert _lockstep_sets('--set', 'planner_node:history.wait_past_stamp=false') == ()

@@ -2,11 +2,13 @@
 
 By default one slot: a newer frame supersedes the one waiting (the node plans the newest
 frame). With max_in_flight K > 1 (an evaluation keeping a model server busy) up to K frames
-wait, oldest first, for the K workers; only a frame beyond K supersedes the oldest, and a
-frame waits for odometry past its stamp, not merely near it. A worker
-takes a frame once odometry covers its stamp, or once the frame has waited history.wait_s,
-so that a frame is planned on the history it needs or skipped for want of it, never held
-forever. The slot's condition is the node's one lock: callers hold it.
+wait, oldest first, for the K workers; only a frame beyond K supersedes the oldest. A
+worker takes a frame once odometry covers its stamp, or once the frame has waited
+history.wait_s, so that a frame is planned on the history it needs or skipped for want of
+it, never held forever. Covering means odometry within 0.1 s of the stamp
+(STAMP_TOLERANCE_S: a camera and odometry on different clocks), or past it with
+history.wait_past_stamp or frames in flight, where odometry runs ahead of the frames. The
+slot's condition is the node's one lock: callers hold it.
 """
 
 from __future__ import annotations
@@ -79,21 +81,24 @@ class FrameSlot:
         self.stopping = True
         self.cond.notify_all()
 
-    def take(self, wait_s: Callable[[], float]) -> Frame | None:
+    def take(self, config: Callable[[], PlannerConfig]) -> Frame | None:
         """Block until a frame is there and odometry covers its stamp, or it has waited
-        wait_s() since it arrived; it then leaves the slot. None once stopping."""
+        config().history_wait_s since it arrived; it then leaves the slot. None once
+        stopping."""
         while True:
             while not self._waiting and not self.stopping:
                 self.cond.wait()
             if self.stopping:
                 return None
             frame = self._waiting[0]
-            deadline = frame.received + wait_s()
-            # With frames in flight the odometry after a frame is sent before the next frames,
-            # so wait for the sample past the stamp (interpolation, not the last state held):
-            # the history is then the one a frame planned alone gets, however late DDS
-            # delivers odometry behind a burst of images.
-            tolerance = None if self.capacity == 1 else 0.0
+            cfg = config()
+            deadline = frame.received + cfg.history_wait_s
+            # Where odometry runs ahead of the frames (a lockstep replay; frames in flight,
+            # whose odometry is sent before the next frames), wait for the sample past the
+            # stamp (interpolation, not the last state held): the history is then the same
+            # however late DDS delivers odometry behind a burst of it or of images.
+            past_stamp = cfg.history_wait_past_stamp or self.capacity > 1
+            tolerance = 0.0 if past_stamp else None
             while (not self.stopping and self.pending is frame
                    and not self._covered(frame.stamp, tolerance)):
                 remaining = deadline - time.monotonic()

@@ -54,6 +54,7 @@ class PlannerConfig:
     history_steps: int = 5
     history_min_speed_mps: float = 0.3
     history_wait_s: float = 0.5
+    history_wait_past_stamp: bool = False
     history_buffer_s: float = 30.0
     method: str = 'cot-sc'
     samples: int = 5
@@ -163,6 +164,10 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
           (0.0, 10.0)),
     _spec('history.wait_s', 'How long a frame waits for odometry to cover its stamp (s)',
           (0.0, 10.0)),
+    _spec('history.wait_past_stamp', 'Wait (up to history.wait_s) for odometry at or past a '
+          "frame's stamp, so that its history is interpolated at the stamp, instead of "
+          'planning it once odometry is within 0.1 s of it (a camera and odometry stamped by '
+          'different clocks); lockstep replays set it, and max_in_flight > 1 implies it'),
     _spec('history.buffer_s', 'Seconds of odometry kept', (1.0, 3600.0)),
     _spec('method', f'Planning method: {_choices(METHODS)} (cot and zero-shot sample 1 chain)'),
     _spec('samples', 'N chains sampled per frame for cot-sc', (1, 64)),

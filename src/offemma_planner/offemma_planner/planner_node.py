@@ -290,7 +290,7 @@ class PlannerNode(Node):
         odometry covers its stamp or history.wait_s passed, with its history, the planner to
         plan it and the retired planners no other worker still uses; None: stopping."""
         with self._cond:
-            frame = self._slot.take(lambda: self._planners.current.config.history_wait_s)
+            frame = self._slot.take(lambda: self._planners.current.config)
             if frame is None:
                 return None
             history = self._slot.history(frame.stamp, self._planners.current.config)

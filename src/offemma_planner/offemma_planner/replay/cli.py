@@ -189,6 +189,19 @@ def _segment_queue(args: argparse.Namespace) -> int:
     return min(args.in_flight, MAX_SEGMENT_QUEUE)
 
 
+def _lockstep_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
+    """What a lockstep replay sets on the graph it starts: its odometry always runs ahead of
+    each frame, so the planner waits for the sample past the frame's stamp and interpolates
+    there. The vehicle's default (plan on odometry within 0.1 s of the stamp) would plan a
+    frame that overtakes the end of a burst on the last sample it holds, and a replay's
+    first frames, which follow history.buffer_s of odometry, would score differently from
+    run to run."""
+    if settings.runner.mode is not Pacing.LOCKSTEP or args.external_graph \
+            or _user_set(args, 'planner_node:history.wait_past_stamp'):
+        return ()
+    return ('planner_node:history.wait_past_stamp=true',)
+
+
 def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
     """The settings --in-flight K needs (a graph the replay starts plans K at once, and its
     segment node keeps the K frames sent ahead)."""
@@ -298,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
         base = RunSpec(params_file=args.config, method=args.method, samples=args.samples,
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
                        backend=args.backend, model=args.model,
-                       sets=(*sets, *_in_flight_sets(args, settings)))
+                       sets=(*sets, *_lockstep_sets(args, settings),
+                             *_in_flight_sets(args, settings)))
         rows = load_matrix(args.matrix, base) if args.matrix else None
         for spec in rows or [base]:
             spec.planner_params(settings.namespace)   # a bad --set fails before any row runs
