@@ -203,3 +203,18 @@ def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
     finally:
         node.abort_check = lambda: None
         node.node.destroy_publisher(segment)
+
+
+def test_the_replay_takes_the_visual_prompt_image_only_where_it_records_it():
+    """A 6.9 MB overlay taken every frame and then dropped (--record-images none or off)
+    costs both processes CPU; the labels still tell which frames were passed on."""
+    from offemma_msgs_py import topics
+    from offemma_planner.replay.session import _segmentation_topics
+
+    labels = topics.SEGMENTATION_LABELS
+    assert _segmentation_topics({}, 'jpeg') == (topics.SEGMENTATION_OVERLAY, labels)
+    assert _segmentation_topics({'visual_prompt': 'mask'}, 'raw') == \
+        (topics.SEGMENTATION_MASK, labels)
+    assert _segmentation_topics({'visual_prompt': 'raw'}, 'jpeg') == \
+        (topics.SEGMENTATION_OVERLAY, labels)   # a guard's segment node: its overlay is seen
+    assert _segmentation_topics({}, 'none') == _segmentation_topics({}, 'off') == (labels,)

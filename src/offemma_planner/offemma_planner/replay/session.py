@@ -313,9 +313,13 @@ def _segment_prompt(planner: dict[str, Any]) -> str | None:
                                 topic_names.SEGMENTATION_OVERLAY) else None
 
 
-def _segmentation_topics(planner: dict[str, Any]) -> tuple[str, ...]:
-    """The segment node's images worth recording: the visual prompt the planner is given
-    (the overlay unless it takes the mask) and the labels."""
+def _segmentation_topics(planner: dict[str, Any], record_images: str) -> tuple[str, ...]:
+    """The segment node's images the replay takes: the labels (they tell which frames it has
+    passed on), and the visual prompt the planner is given (the overlay unless it takes the
+    mask) where replay.mcap keeps colour images. Taking a 6.9 MB image nobody records costs
+    the replay and the segment node CPU every frame."""
+    if record_images in ('none', 'off'):
+        return (topic_names.SEGMENTATION_LABELS,)
     return (_segment_prompt(planner) or topic_names.SEGMENTATION_OVERLAY,
             topic_names.SEGMENTATION_LABELS)
 
@@ -349,7 +353,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             # changes nothing
             config = replace(settings.runner, odometry_lead_s=float(
                 job.planner.get('history.buffer_s', settings.runner.odometry_lead_s)),
-                segmentation_topics=_segmentation_topics(job.planner),
+                segmentation_topics=_segmentation_topics(job.planner, settings.record_images),
                 segment_node=(not settings.external_graph
                               and _segment_prompt(job.planner) is not None))
             node = ReplayNode(config, recorder)
