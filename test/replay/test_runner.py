@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -124,22 +126,35 @@ def _segment_report(topic: str, publishers: str | None) -> object:
                                                     values=values)])
 
 
-def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
-    """With a segment node in the graph (a publisher of its outputs), the first frame waits
-    until the node reports our camera writer matched on its side; no segment node, or one
-    that does not report the count, is no wait; a node that never reports it is False."""
+@contextlib.contextmanager
+def _a_segment_node_publishing_labels(node: ReplayNode) -> Iterator[None]:
+    """A publisher of the segment node's labels, matched to the replay's reader: to the
+    replay, a segment node runs in the graph."""
     from sensor_msgs.msg import Image
 
     from offemma_msgs_py import topics
 
-    camera = node.resolved(topics.CAMERA_IMAGE)
-    assert node.confirm_camera_reader(timeout_s=0.0)   # no segment node: at once
     segment = node.node.create_publisher(Image, topics.SEGMENTATION_LABELS, 1)
     try:
         deadline = time.monotonic() + 10.0
         while not node.segmentation_subs[-1].get_publisher_count():
             assert time.monotonic() < deadline, 'the labels publisher never matched'
             time.sleep(0.05)
+        yield
+    finally:
+        node.node.destroy_publisher(segment)
+
+
+def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
+    """With a segment node in the graph (a publisher of its outputs), the first frame waits
+    until the node reports our camera writer matched on its side; no segment node, or one
+    that does not report the count, is no wait; a node that never reports it is False."""
+
+    from offemma_msgs_py import topics
+
+    camera = node.resolved(topics.CAMERA_IMAGE)
+    assert node.confirm_camera_reader(timeout_s=0.0)   # no segment node: at once
+    with _a_segment_node_publishing_labels(node):
         started = time.monotonic()
         assert not node.confirm_camera_reader(timeout_s=0.3)   # no report yet
         assert time.monotonic() - started >= 0.3
@@ -153,8 +168,6 @@ def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
         node._on_diagnostics(_segment_report(camera, '0'))
         node._on_diagnostics(_segment_report(camera, 'many'))   # not a count: not waited on
         assert node.confirm_camera_reader(timeout_s=0.0)
-    finally:
-        node.node.destroy_publisher(segment)
 
 
 def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_appear():
@@ -178,19 +191,12 @@ def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_ap
 def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
     """wait_passed_on: at once without a segment node; with one, until the frame's stamp was
     passed on (then forgotten) or answered, else the deadline; a dead graph raises."""
-    from sensor_msgs.msg import Image
 
-    from offemma_msgs_py import topics
     from offemma_planner.replay.runner import ReplayError, _key
 
     stamp = 1600000002.5
     node.wait_passed_on(stamp, time.monotonic() + 5.0)   # no segment node: no wait
-    segment = node.node.create_publisher(Image, topics.SEGMENTATION_LABELS, 1)
-    try:
-        deadline = time.monotonic() + 10.0
-        while not node.segmentation_subs[-1].get_publisher_count():
-            assert time.monotonic() < deadline, 'the labels publisher never matched'
-            time.sleep(0.05)
+    with _a_segment_node_publishing_labels(node):
         started = time.monotonic()
         node.wait_passed_on(stamp, time.monotonic() + 0.3)
         assert time.monotonic() - started >= 0.3             # not passed on: the deadline
@@ -198,11 +204,11 @@ def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
         node.wait_passed_on(stamp, time.monotonic() + 5.0)
         assert node.segmented == set()                        # passed on, then forgotten
         node.abort_check = lambda: 'the graph died'
-        with pytest.raises(ReplayError, match='the graph died'):
-            node.wait_passed_on(stamp + 1.0, time.monotonic() + 5.0)
-    finally:
-        node.abort_check = lambda: None
-        node.node.destroy_publisher(segment)
+        try:
+            with pytest.raises(ReplayError, match='the graph died'):
+                node.wait_passed_on(stamp + 1.0, time.monotonic() + 5.0)
+        finally:
+            node.abort_check = lambda: None
 
 
 def test_the_replay_takes_the_visual_prompt_image_only_where_it_records_it():
