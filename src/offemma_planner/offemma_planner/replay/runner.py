@@ -504,13 +504,17 @@ class ReplayNode:
         """With frames in flight: until the segment node has passed this frame on (it keeps
         only the newest frame, so the next one must wait for that), the frame is answered,
         or the deadline; at once when no segment node runs (the planner takes the camera)."""
-        if not any(sub.get_publisher_count() for sub in self.segmentation_subs):
+        if not self._segment_outputs_published():
             return
         near = {_key(stamp) - 1, _key(stamp), _key(stamp) + 1}
         with self._cond:
             if self._wait_locked(lambda: bool(near & self.segmented)
                                  or any(k in self.reasoning for k in near), deadline):
                 self.segmented -= near
+
+    def _segment_outputs_published(self) -> bool:
+        """Whether a segment node's outputs have matched the replay's readers (one runs)."""
+        return any(sub.get_publisher_count() for sub in self.segmentation_subs)
 
     def _wait_locked(self, done: Callable[[], bool], deadline: float) -> bool:
         """With self._cond held: until done() or the wall deadline (False then); a graph
@@ -633,8 +637,7 @@ class ReplayNode:
         runs where config.segment_node says so or its outputs have a publisher. True at once
         when none runs (the planner takes the camera; the odometry handshake covers its
         participant) or it does not report the count; False on timeout."""
-        if not self.config.segment_node and \
-                not any(sub.get_publisher_count() for sub in self.segmentation_subs):
+        if not self.config.segment_node and not self._segment_outputs_published():
             return True
         with self._cond:   # -1: a node that does not report the count
             return self._wait_locked(lambda: self.camera_publishers_matched not in (None, 0),
