@@ -127,3 +127,9 @@ def test_with_frames_in_flight_or_asked_a_frame_waits_for_odometry_past_its_stam
             started = time.monotonic()
             assert slot.take(waiting(0.3, past_stamp)) is not None
         assert (time.monotonic() - started >= 0.25) is waits, (capacity, past_stamp)
+
+
+def test_wait_past_stamp_takes_a_boolean_only() -> None:
+    assert PlannerConfig.from_params({'history.wait_past_stamp': True}).history_wait_past_stamp
+    with pytest.raises(ValueError, match=r'history\.wait_past_stamp must be true or false'):
+        PlannerConfig.from_params({'history.wait_past_stamp': 'maybe'}, strict=True)
