@@ -27,6 +27,7 @@ segment_node:
     oracle_labels_topic: ''         # ground-truth labels replacing stage 1 where given ('' = off)
     oracle_wait_s: 1.0              # how long a frame waits for its oracle labels
     queue_size: 1                   # frames kept for the worker (1: the newest only)
+    opencv_threads: 1               # OpenCV's threads in this process (0: one per core)
 
 planner_node:
   ros__parameters:

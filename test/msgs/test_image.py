@@ -135,3 +135,23 @@ def test_full_resolution_rgb8_converts_fast_enough_to_matter():
     msg = numpy_to_image(types, rgb, 'rgb8', make_header(types, 0.0, 'cam'))
     assert len(msg.data) == 1920 * 1200 * 3
     np.testing.assert_array_equal(image_to_rgb(msg), rgb)
+
+
+def test_use_opencv_threads_sets_the_count_and_zero_gives_back_the_default() -> None:
+    """1 keeps OpenCV on the calling thread; 0 returns to its own default (one per core);
+    a negative count is refused rather than passed on (cv2 reads it as the default)."""
+    import cv2
+
+    from offemma_msgs_py.image import use_opencv_threads
+
+    before = cv2.getNumThreads()
+    try:
+        assert use_opencv_threads(1) == 1 == cv2.getNumThreads()
+        cv2.setNumThreads(-1)
+        default = cv2.getNumThreads()
+        use_opencv_threads(1)
+        assert use_opencv_threads(0) == default == cv2.getNumThreads()
+        with pytest.raises(ValueError, match='>= 0'):
+            use_opencv_threads(-1)
+    finally:
+        cv2.setNumThreads(before)

@@ -371,6 +371,34 @@ def test_slow_frames_are_dropped_beyond_the_queue(queue_size: int, dropped: int,
         rclpy.try_shutdown(context=context)
 
 
+@pytest.mark.parametrize('opencv_threads', [None, 0, 2])
+def test_opencv_threads_are_set_at_start_and_reported(opencv_threads: int | None) -> None:
+    """One OpenCV thread unless the parameter says otherwise (0: OpenCV's own default), in
+    the process and in the diagnostics."""
+    import cv2
+    from rclpy.parameter import Parameter
+
+    from offemma_segment.segment_node import SegmentNode
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(-1)
+    default = cv2.getNumThreads()
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    overrides = [] if opencv_threads is None else [Parameter('opencv_threads',
+                                                             value=opencv_threads)]
+    node = SegmentNode(context=context, parameter_overrides=overrides)
+    try:
+        expected = {None: 1, 0: default, 2: 2}[opencv_threads]
+        assert cv2.getNumThreads() == expected
+        assert node.status()['values']['opencv_threads'] == expected
+    finally:
+        node.stop()
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+        cv2.setNumThreads(before)
+
+
 def test_a_frame_whose_segmentation_fails_is_passed_on_with_its_header() -> None:
     """The planner answers such a frame at once: the bad-frame image carries its stamp."""
     from offemma_segment.segment_node import SegmentNode

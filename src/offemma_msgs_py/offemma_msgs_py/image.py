@@ -169,3 +169,13 @@ def rgb_to_compressed(types: MsgTypes, rgb: np.ndarray, header: Any, fmt: str = 
         raise ImageConversionError(f'could not encode a {rgb.shape} image as {fmt}')
     return types.CompressedImage(header=header, format=fmt,
                                  data=byte_field(types, encoded.tobytes()))
+
+
+def use_opencv_threads(count: int) -> int:
+    """Give OpenCV `count` worker threads in this process (0: its default, one per core);
+    returns how many it now uses. A node that already runs beside others gains little from
+    OpenCV splitting each call, and its idle workers spin on the cores the others need."""
+    if count < 0:
+        raise ValueError(f'OpenCV threads must be >= 0 (0: one per core), got {count}')
+    cv2.setNumThreads(count if count > 0 else -1)
+    return int(cv2.getNumThreads())

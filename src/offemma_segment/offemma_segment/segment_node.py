@@ -43,6 +43,7 @@ from offemma_msgs_py.image import (
     compressed_to_rgb,
     image_to_numpy,
     image_to_rgb,
+    use_opencv_threads,
 )
 from offemma_msgs_py.image_wire import decode_image, encode_bad_frame, encode_image
 from offemma_msgs_py.parameters import parameter_descriptor
@@ -85,6 +86,7 @@ class SegmentNode(Node):
         transport = str(params['image_transport'])
         if transport not in ('raw', 'compressed'):
             raise ValueError(f'image_transport {transport!r} must be raw or compressed')
+        self.opencv_threads = use_opencv_threads(int(params['opencv_threads']))
         self.pipeline = VisualPromptPipeline(PipelineConfig.from_params(params))
         self._warm_up()
         self.types = rclpy_types()
@@ -268,6 +270,7 @@ class SegmentNode(Node):
                 'frames_processed': self.processed,
                 'frames_dropped': self.dropped,
                 'queue_size': self._frames.capacity,
+                'opencv_threads': self.opencv_threads,
                 'frames_queued': len(self._frames),
                 'frames_bad': self.bad,
                 'last_latency_ms': latency,

@@ -84,6 +84,10 @@ PARAMETERS: dict[str, Param] = {
     'queue_size': Param(1, 'Camera frames kept for the worker, oldest first, and the image '
                         'QoS depth; 1: the newest frame only (a vehicle); offemma-replay '
                         '--in-flight K sets K so that none of its frames is dropped.', (1, 64)),
+    'opencv_threads': Param(1, "OpenCV's worker threads in this process (cv2.setNumThreads); "
+                            "0: OpenCV's default, one per core. With one, a 1920x1200 frame "
+                            'took about 4 ms longer and 25 ms less CPU on a 2-core machine: '
+                            "the graph's nodes already work in parallel.", (0, 256)),
     'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
     'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
