@@ -373,6 +373,8 @@ def test_segment_parameters_are_checked_against_their_table() -> None:
      "segment_node has no parameter 'stage2.clusterz'"),
     (['--set', 'segment_node:stage2.clusters=99'], 'stage2.clusters = 99 is out of range'),
     (['--set', 'segment_node:image_transport=theora'], "'theora' is not one of raw, compressed"),
+    (['--set', 'segment_node:opencv_threads=-1'], 'opencv_threads = -1 is out of range'),
+    (['--set', 'segment_node:opencv_threads=two'], "'opencv_threads' takes an integer, got 'two'"),
 ])
 def test_graph_refuses_values_its_nodes_would_refuse(
         argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:

@@ -149,7 +149,8 @@ def _coerce(node: str, name: str, value: Any) -> Any:
     if wanted is str and not isinstance(value, str):
         return str(value) if value is not None else ''
     if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
-        raise UsageError(f'{node}: parameter {name!r} takes a {wanted.__name__}, got {value!r}')
+        kind = segment_params.KIND_NAMES.get(wanted, f'a {wanted.__name__}')
+        raise UsageError(f'{node}: parameter {name!r} takes {kind}, got {value!r}')
     return value
 
 

@@ -104,7 +104,8 @@ def unknown_parameters(names: Mapping[str, Any]) -> list[str]:
                   and not name.startswith('qos_overrides.'))
 
 
-_KINDS = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
+#: how an error names the type a parameter takes
+KIND_NAMES = {bool: 'true or false', int: 'an integer', float: 'a number', str: 'a string'}
 
 
 def value_problem(name: str, value: Any) -> str | None:
@@ -114,7 +115,7 @@ def value_problem(name: str, value: Any) -> str | None:
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if type(value) is not kind:
-        return f'{name} takes {_KINDS[kind]}, got {value!r}'
+        return f'{name} takes {KIND_NAMES[kind]}, got {value!r}'
     if param.choices and value not in param.choices:
         return f'{name} = {value!r} is not one of {", ".join(param.choices)}'
     if param.range is not None:
