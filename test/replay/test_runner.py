@@ -149,7 +149,6 @@ def test_the_camera_is_confirmed_by_the_segment_nodes_report(node: ReplayNode):
     """With a segment node in the graph (a publisher of its outputs), the first frame waits
     until the node reports our camera writer matched on its side; no segment node, or one
     that does not report the count, is no wait; a node that never reports it is False."""
-
     from offemma_msgs_py import topics
 
     camera = node.resolved(topics.CAMERA_IMAGE)
@@ -191,7 +190,6 @@ def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_ap
 def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
     """wait_passed_on: at once without a segment node; with one, until the frame's stamp was
     passed on (then forgotten) or answered, else the deadline; a dead graph raises."""
-
     from offemma_planner.replay.runner import ReplayError, _key
 
     stamp = 1600000002.5
