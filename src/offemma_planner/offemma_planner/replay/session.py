@@ -247,7 +247,8 @@ def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIn
 class _OverlayWriter:
     """The camera overlays (camera_<index>.png), drawn and written on a thread of their own:
     a 1920x1200 one takes about 80 ms to draw and write (backends/png.py), which the replay
-    loop would otherwise wait with frames in flight. A frame that cannot be drawn is reported, not raised."""
+    loop would otherwise wait with frames in flight. A frame that cannot be drawn is
+    reported, not raised."""
 
     def __init__(self, job: Prepared) -> None:
         self._job = job
