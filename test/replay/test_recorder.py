@@ -132,15 +132,15 @@ def test_bytes_that_came_off_the_wire_are_recorded_as_they_came(tmp_path):
     recorder.write('/labels', labels, 5, serialized=wire)
     # a colour image becomes a JPEG: the bytes given are not what is recorded
     recorder.write('/camera', camera, 5, serialized=encode_image_message(camera))
-    recorder.write_cdr('/odometry', 'nav_msgs/msg/Odometry',
-                       serialize_message_of_odometry(), 7)
+    odometry = serialize_message_of_odometry()   # once: rclpy leaves CDR padding unset
+    recorder.write_cdr('/odometry', 'nav_msgs/msg/Odometry', odometry, 7)
     assert recorder.close() == path
     with AnyReader([path]) as reader:
         raw = {conn.topic: (conn.msgtype, data, log_ns)
                for conn, log_ns, data in reader.messages()}
     assert raw['/labels'] == ('sensor_msgs/msg/Image', wire, 5)
     assert raw['/camera/compressed'][0] == 'sensor_msgs/msg/CompressedImage'
-    assert raw['/odometry'] == ('nav_msgs/msg/Odometry', serialize_message_of_odometry(), 7)
+    assert raw['/odometry'] == ('nav_msgs/msg/Odometry', odometry, 7)
 
 
 def serialize_message_of_odometry() -> bytes:
