@@ -149,7 +149,6 @@ class VisualPromptPipeline:
             self._group_lut[index] = self.legend.by_name(GROUP_LABELS[group]).id
         self._surface_ids = np.array([self.legend.by_name(s).id for s in SURFACES],
                                      dtype=np.uint8)
-        self._palette = self.legend.palette
         self._display_names = {label.id: label.name.replace('_', ' ')
                                for label in self.legend.labels}
         # legend id -> stage-1 group index, for oracle labels (UNKNOWN: no group, keep)
@@ -208,7 +207,7 @@ class VisualPromptPipeline:
         timings['stage1'] = _ms_since(start)
 
         start = time.perf_counter()
-        labels_small = self._group_lut[groups]
+        labels_small = cv2.LUT(groups, self._group_lut)   # a copy; stage 2 writes into it
         clusters: tuple[tuple[Any, str], ...] = ()
         if cfg.stage2_enabled:
             split = split_surfaces(small, groups == TRAVERSABLE, cfg.stage2_clusters,
@@ -220,7 +219,7 @@ class VisualPromptPipeline:
 
         start = time.perf_counter()
         labels = upscale_nearest(labels_small, (width, height))
-        mask = upscale_nearest(self._palette[labels_small], (width, height))
+        mask = upscale_nearest(self.legend.colorize(labels_small), (width, height))
         overlay = cv2.addWeighted(rgb, 1.0 - cfg.overlay_alpha, mask, cfg.overlay_alpha, 0.0)
         if cfg.overlay_names:
             self._draw_names(overlay, labels_small, width / work_size[0])

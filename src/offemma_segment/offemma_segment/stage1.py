@@ -99,7 +99,7 @@ class BuiltinHeuristic:
         lab = rgb_to_lab(small) if lab is None else lab
         light, a, b = lab[..., 0], lab[..., 1], lab[..., 2]
         chroma = np.hypot(a, b)
-        hue = np.degrees(np.arctan2(b, a)) % 360.0
+        hue = hue_degrees(a, b)
 
         sky_like = (((light > 72) & (chroma < 25)) | ((light > 50) & (b < -15))) & (texture < 45)
         sky = _connected_to_top(sky_like)
@@ -125,6 +125,19 @@ class BuiltinHeuristic:
         groups[(groups == TRAVERSABLE) & ~below] = NON_TRAVERSABLE
         _ground_patches(groups, horizon + 0.15 * (h - horizon))
         return groups
+
+
+#: numpy's rad2deg for float32: x * (180f / pi_f), which np.degrees itself computes
+_DEGREES_PER_RADIAN = np.float32(180.0) / np.float32(np.pi)
+
+
+def hue_degrees(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The Lab hue angle in [0, 360): np.degrees(np.arctan2(b, a)) % 360, the same float32
+    values in a third of the time (numpy's float remainder and rad2deg are slow here)."""
+    hue = np.arctan2(b, a)
+    hue *= _DEGREES_PER_RADIAN
+    np.add(hue, 360.0, out=hue, where=hue < 0)   # arctan2 gives (-180, 180] degrees
+    return hue
 
 
 def shrink(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -165,17 +178,18 @@ def _ground_patches(groups: np.ndarray, top_row: float) -> None:
         (groups == NON_TRAVERSABLE).astype(np.uint8), connectivity=4)
     low = np.zeros(count, dtype=bool)
     low[1:] = stats[1:, cv2.CC_STAT_TOP] > top_row
-    groups[low[components]] = TRAVERSABLE
+    groups[np.take(low, components)] = TRAVERSABLE
 
 
 def _connected_to_top(mask: np.ndarray) -> np.ndarray:
-    count, components = cv2.connectedComponents(mask.astype(np.uint8), connectivity=4)
+    count, found = cv2.connectedComponents(mask.astype(np.uint8), connectivity=4)
+    components = np.asarray(found, dtype=np.int32)   # OpenCV's labels are int32: no copy
     if count <= 1:
         return np.zeros_like(mask, dtype=bool)
     touches_top = np.zeros(count, dtype=bool)
     touches_top[components[0][mask[0]]] = True
     touches_top[0] = False  # the background
-    return touches_top[components]
+    return np.take(touches_top, components)
 
 
 def _horizon_row(sky: np.ndarray, height: int) -> float:

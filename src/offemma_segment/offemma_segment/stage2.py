@@ -65,16 +65,28 @@ def name_surface(stats: ClusterStats) -> str:
     return OTHER
 
 
+def _lab_scale() -> np.ndarray:
+    """OpenCV's 8-bit Lab (each channel 0-255) -> L 0-100 and a, b centred on 0, as a
+    256x1x3 float32 table: float32(v) * float32(100 / 255) and float32(v) - 128."""
+    values = np.arange(256, dtype=np.float32)
+    table = np.stack([values * np.float32(100.0 / 255.0), values - 128.0, values - 128.0],
+                     axis=1).astype(np.float32)
+    return np.ascontiguousarray(table.reshape(256, 1, 3))
+
+
+_LAB_SCALE = _lab_scale()
+
+
 def rgb_to_lab(rgb: np.ndarray) -> np.ndarray:
     """uint8 RGB (any shape ...x3) -> float32 Lab with L in 0-100 and a, b centred on 0.
 
     The pixels go to OpenCV as one row: as one column (N x 1) its per-row overhead made
-    the conversion of a 320x200 image about 20 times slower."""
+    the conversion of a 320x200 image about 20 times slower. The scaling is a table
+    lookup (cv2.LUT): numpy's in-place scaling of the channels took 2.6 ms for 320x200,
+    its innermost loop being the two a, b values of a pixel; the table gives the same
+    float32 values in a tenth of the time."""
     flat = np.ascontiguousarray(rgb.reshape(1, -1, 3), dtype=np.uint8)
-    lab = cv2.cvtColor(flat, cv2.COLOR_RGB2LAB).reshape(rgb.shape).astype(np.float32)
-    lab[..., 0] *= 100.0 / 255.0
-    lab[..., 1:] -= 128.0
-    return lab
+    return cv2.LUT(cv2.cvtColor(flat, cv2.COLOR_RGB2LAB), _LAB_SCALE).reshape(rgb.shape)
 
 
 def kmeans(points: np.ndarray, clusters: int, seed: int, iterations: int = 20) -> np.ndarray:
