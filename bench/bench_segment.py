@@ -3,7 +3,10 @@ SegFormer-b0-sized network (random weights, SegformerConfig defaults) at its usu
 input, as the pipeline runs them. Prints a Markdown table of medians.
 
     .venv/bin/python bench/bench_segment.py [--runs 15] [--image FRAME.jpg] [--no-segformer]
-                                            [--node SECONDS [--rate HZ]]
+                                            [--opencv-threads N] [--node SECONDS [--rate HZ]]
+
+`--opencv-threads 1` times it as segment_node runs it by default (its `opencv_threads`);
+the CPU column is the process's CPU time per frame, OpenCV's worker threads included.
 
 Without --image it uses the RELLIS-3D example frame where present, else a synthetic scene.
 """
@@ -27,6 +30,8 @@ os.environ.setdefault('HF_HUB_OFFLINE', '1')
 import cv2
 import numpy as np
 
+from offemma_msgs_py.image import use_opencv_threads
+from offemma_msgs_py.memory import keep_large_buffers
 from offemma_segment.pipeline import PipelineConfig, VisualPromptPipeline
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,11 +61,12 @@ def time_pipeline(pipeline: VisualPromptPipeline, rgb: np.ndarray, runs: int
                   ) -> dict[str, float]:
     pipeline.segment(rgb)  # warm-up (first calls allocate, torch builds kernels)
     samples: dict[str, list[float]] = {stage: [] for stage in STAGES}
-    samples['wall'] = []
+    samples['wall'], samples['cpu'] = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         result = pipeline.segment(rgb)
         samples['wall'].append((time.perf_counter() - start) * 1000.0)
+        samples['cpu'].append((time.process_time() - cpu_start) * 1000.0)
         for stage in STAGES:
             samples[stage].append(result.timings_ms[stage])
     return {key: statistics.median(values) for key, values in samples.items()}
@@ -161,11 +167,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--runs', type=int, default=15)
     parser.add_argument('--image', default=None)
     parser.add_argument('--no-segformer', action='store_true')
+    parser.add_argument('--opencv-threads', type=int, default=None, metavar='N',
+                        help="cv2.setNumThreads(N) first (segment_node's default: 1; "
+                             "0: OpenCV's default, one per core)")
     parser.add_argument('--node', type=float, default=0.0, metavar='SECONDS',
                         help='also run segment_node over DDS for this long (0: skip)')
     parser.add_argument('--rate', type=float, default=10.0, help='camera rate for --node')
     args = parser.parse_args(argv)
     import torch
+
+    keep_large_buffers()   # as segment_node does: freed frame-size buffers are reused
+
+    if args.opencv_threads is not None:
+        if args.opencv_threads < 0:
+            parser.error('--opencv-threads takes a count >= 0')
+        use_opencv_threads(args.opencv_threads)
 
     rgb, source = load_frame(args.image)
     rows = []
@@ -180,14 +196,15 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(('SegFormer-b0 (random weights), 512x512 input',
                          time_pipeline(network, rgb, max(3, args.runs // 3))))
     print(f'Input: {source}, 1920x1200 RGB; {os.cpu_count()} CPU cores, torch threads '
-          f'{torch.get_num_threads()}, CUDA {"available" if torch.cuda.is_available() else "none"}'
+          f'{torch.get_num_threads()}, OpenCV threads {cv2.getNumThreads()}, CUDA '
+          f'{"available" if torch.cuda.is_available() else "none"}'
           f'; median of {args.runs} runs (SegFormer: {max(3, args.runs // 3)}).')
     print()
-    print('| stage 1 | stage 1 ms | stage 2 ms | render ms | total ms | frames/s |')
-    print('|---|---|---|---|---|---|')
+    print('| stage 1 | stage 1 ms | stage 2 ms | render ms | total ms | CPU ms | frames/s |')
+    print('|---|---|---|---|---|---|---|')
     for name, medians in rows:
         print(f'| {name} | {medians["stage1"]:.1f} | {medians["stage2"]:.1f} | '
-              f'{medians["render"]:.1f} | {medians["wall"]:.1f} | '
+              f'{medians["render"]:.1f} | {medians["wall"]:.1f} | {medians["cpu"]:.1f} | '
               f'{1000.0 / medians["wall"]:.1f} |')
     if args.node > 0:
         bench_node(rgb, args.node, args.rate)
