@@ -62,3 +62,5 @@ def test_colorize_is_the_palette_indexed() -> None:
     wider = ids.astype(np.int64)   # other dtypes and shapes index the palette as before
     assert np.array_equal(legend.colorize(wider), legend.palette[wider])
     assert np.array_equal(legend.colorize(ids[0]), legend.palette[ids[0]])
+    for view in (ids.T, ids[::2, ::3]):   # views that are not contiguous
+        assert np.array_equal(legend.colorize(view), legend.palette[view])
