@@ -179,9 +179,10 @@ def main(argv: list[str] | None = None) -> int:
     keep_large_buffers()   # as segment_node does: freed frame-size buffers are reused
 
     if args.opencv_threads is not None:
-        if args.opencv_threads < 0:
-            parser.error('--opencv-threads takes a count >= 0')
-        use_opencv_threads(args.opencv_threads)
+        try:
+            use_opencv_threads(args.opencv_threads)
+        except ValueError as exc:   # a negative count
+            parser.error(f'--opencv-threads: {exc}')
 
     rgb, source = load_frame(args.image)
     rows = []

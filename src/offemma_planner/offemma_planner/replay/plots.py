@@ -174,7 +174,7 @@ def save_camera_overlay(rgb: np.ndarray, camera: CameraModel, record: dict[str, 
 def _write_png(rgb: np.ndarray, path: Path) -> Path:
     """A camera-size PNG with the model image's encoder: about 70 ms at 1920x1200 against
     OpenCV's 180, and the overlays are drawn while frames are in flight."""
-    Path(path).write_bytes(encode_png(np.ascontiguousarray(rgb)))
+    Path(path).write_bytes(encode_png(rgb))
     return path
 
 
