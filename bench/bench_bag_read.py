@@ -24,8 +24,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from offemma_planner.replay.bags import index_bags, iter_frames
-from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.bags import index_bags, iter_frames
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 
 
 def sample_spec(compression: str, frames: int) -> BagSpec:

@@ -39,7 +39,7 @@ def request(samples: int, seed: int, max_new_tokens: int) -> Any:
     import numpy as np
 
     from offemma_planner.backends.base import GenerationRequest
-    from offemma_planner.history import EgoHistory
+    from offemma_planner.core.history import EgoHistory
 
     image = np.random.default_rng(0).integers(0, 256, size=(240, 320, 3), dtype=np.uint8)
     history = EgoHistory(times=(-2.0, -1.0, 0.0), speeds=(2.0, 2.2, 2.4),

@@ -58,8 +58,8 @@ from offemma_msgs_py.legend import load_legend
 from offemma_planner.backends.base import GenerationRequest
 from offemma_planner.backends.images import DEFAULT_MAX_PIXELS, fitted_size, to_pil
 from offemma_planner.backends.transformers_backend import TransformersBackend
-from offemma_planner.history import EgoHistory
-from offemma_planner.prompts import build_prompt, load_templates
+from offemma_planner.core.history import EgoHistory
+from offemma_planner.planning.prompts import build_prompt, load_templates
 
 REPO = Path(__file__).resolve().parents[1]
 os.environ.setdefault('HF_HUB_OFFLINE', '1')

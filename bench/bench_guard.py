@@ -21,13 +21,13 @@ import time
 import numpy as np
 
 from offemma_msgs_py.legend import load_legend
-from offemma_planner.camera import CameraModel, ground_under_pixels
-from offemma_planner.cot_sc import fuse_cot_sc
-from offemma_planner.guard import GuardMode, PlanGuard, load_guard_config
-from offemma_planner.guarded_plan import guard_plan
-from offemma_planner.kinematics import integrate_actions
-from offemma_planner.planner import ChainResult, PlanResult
-from offemma_planner.planner_config import PlannerConfig
+from offemma_planner.core.camera import CameraModel, ground_under_pixels
+from offemma_planner.core.cot_sc import fuse_cot_sc
+from offemma_planner.core.kinematics import integrate_actions
+from offemma_planner.guard.plan_guard import GuardMode, PlanGuard, load_guard_config
+from offemma_planner.planning.guarded_plan import guard_plan
+from offemma_planner.planning.planner import ChainResult, PlanResult
+from offemma_planner.planning.planner_config import PlannerConfig
 
 SKY, GRASS, DIRT, PUDDLE, NON_TRAVERSABLE, OBSTACLE = 1, 2, 3, 4, 6, 7
 

@@ -61,7 +61,7 @@ def replay(out: Path, k: int, urls: list[str], args: argparse.Namespace,
 
 def sample_like_bag(path: Path, frames: int) -> Path:
     """A bag like bags/rellis_like_arc.bag (see bags/README.md) with `frames` frames."""
-    from offemma_planner.replay.make_bag import BagSpec, make_bag
+    from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 
     spec = BagSpec(fmt='ros1', frames=frames, rate_hz=10.0, drive='arc', curvature=0.05,
                    seed=3, lead_in_s=2.0, tail_s=3.5, compression='lz4')

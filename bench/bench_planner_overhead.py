@@ -28,7 +28,7 @@ import numpy as np
 from offemma_msgs_py import EgoState
 from offemma_planner import OdometryBuffer, Planner, PlannerConfig
 from offemma_planner.backends import GenerationRequest
-from offemma_planner.planner import TIMING_KEYS
+from offemma_planner.planning.planner import TIMING_KEYS
 
 REASONING = """**Step 1. Scene description**
 The vehicle is on a brown dirt track through green grass; purple trees line both sides and a

@@ -317,7 +317,7 @@ def run_graph_variant(profile: str, segment: bool, args: argparse.Namespace,
     env = _role_env(profile, domain)
     env['FASTRTPS_DEFAULT_PROFILES_FILE'] = str(xml)
     env['PYTHONUNBUFFERED'] = '1'
-    graph_args = [sys.executable, '-m', 'offemma_planner.graph', '--backend', 'kinematic',
+    graph_args = [sys.executable, '-m', 'offemma_planner.launcher.graph', '--backend', 'kinematic',
                   '--set', 'planner_node:samples=1', '--log-level', 'warn']
     if not segment:
         graph_args += ['--no-segment', '--set', 'planner_node:visual_prompt=raw']

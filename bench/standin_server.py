@@ -22,7 +22,7 @@ import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
-from offemma_planner.parsing import format_actions
+from offemma_planner.core.parsing import format_actions
 
 STEPS = 5  # the horizon of config/offemma.params.yaml (5 s at 1 s steps)
 

@@ -1,4 +1,5 @@
-"""Test-wide settings: an isolated ROS 2 domain and the path of the shared RELLIS frame."""
+"""Test-wide settings: an isolated ROS 2 domain, the path of the shared RELLIS frame and the
+small generated bags that the evaluation and replay tests share (240x150 for speed)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_EXAMPLE = REPO.parent / 'shared' / 'data' / 'rellis3d-example'
+SMALL_BAG = {'width': 240, 'height': 150}
 
 
 
@@ -57,3 +59,21 @@ def rellis_example() -> Path:
 @pytest.fixture(scope='session')
 def repo_root() -> Path:
     return REPO
+
+
+@pytest.fixture(scope='session')
+def bag_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return tmp_path_factory.mktemp('bags')
+
+
+@pytest.fixture(scope='session')
+def small_ros1_bag(bag_dir: Path) -> Path:
+    from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+    return make_bag(bag_dir / 'small.bag', BagSpec(fmt='ros1', frames=6, compression='lz4',
+                                                   **SMALL_BAG)).path
+
+
+@pytest.fixture(scope='session')
+def small_mcap_bag(bag_dir: Path) -> Path:
+    from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+    return make_bag(bag_dir / 'small_mcap', BagSpec(fmt='mcap', frames=6, **SMALL_BAG)).path

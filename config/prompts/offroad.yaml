@@ -1,4 +1,4 @@
-# Prompt templates of the OFF-EMMA planner (read by offemma_planner.prompts).
+# Prompt templates of the OFF-EMMA planner (read by offemma_planner.planning.prompts).
 # Placeholders are string.Template names ($name or ${name}); a literal dollar is $$.
 # Nothing here is ever evaluated. Filled in per frame:
 #   $legend        the colour legend, one line per label (config/legend.yaml)

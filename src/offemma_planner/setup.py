@@ -23,10 +23,10 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'planner_node = offemma_planner.planner_node:main',
-            'offemma-graph = offemma_planner.graph:main',
+            'planner_node = offemma_planner.node.planner_node:main',
+            'offemma-graph = offemma_planner.launcher.graph:main',
             'offemma-replay = offemma_planner.replay.cli:main',
-            'offemma-make-bag = offemma_planner.replay.make_bag:main',
+            'offemma-make-bag = offemma_planner.evaluation.make_bag:main',
             'offemma-scenario = offemma_planner.scenario.cli:main',
         ],
     },

@@ -3,7 +3,7 @@
 A `RosProbe` is this process's own rclpy context with a node spinning on a background
 thread; it publishes camera images, odometry and /clock like the vehicle stack or the
 replay tool would, and collects what the graph answers. `GraphProcess` runs
-`python -m offemma_planner.graph ...` and keeps every line it prints.
+`python -m offemma_planner.launcher.graph ...` and keeps every line it prints.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 from offemma_msgs_py import decode_reasoning, sec_to_sec_nanosec, stamp_to_sec
-from offemma_planner.graph import READY_LINE
+from offemma_planner.launcher.graph import READY_LINE
 
 START_TIMEOUT_S = 60.0
 WAIT_S = 20.0
@@ -37,7 +37,7 @@ class GraphProcess:
         self.lines: list[str] = []
         self._cond = threading.Condition()
         self.process = subprocess.Popen(
-            [sys.executable, '-m', 'offemma_planner.graph', *args],
+            [sys.executable, '-m', 'offemma_planner.launcher.graph', *args],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             env={**os.environ, 'PYTHONUNBUFFERED': '1', 'OFFEMMA_GRAPH_STOP_GRACE_S': '5'})
         self._reader = threading.Thread(target=self._read, daemon=True)

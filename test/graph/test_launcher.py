@@ -21,7 +21,7 @@ from std_msgs.msg import String
 
 from offemma_msgs_py import decode_reasoning, path_to_trajectory
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
-from offemma_planner import graph as launcher
+from offemma_planner.launcher import graph as launcher
 
 from .conftest import (
     GraphProcess,
@@ -313,7 +313,7 @@ def test_planner_node_alone_exits_0_on_signal(sig: int) -> None:
     import sys
 
     process = subprocess.Popen(
-        [sys.executable, '-m', 'offemma_planner.planner_node', '--ros-args',
+        [sys.executable, '-m', 'offemma_planner.node.planner_node', '--ros-args',
          '--params-file', str(PARAMS), '-p', 'visual_prompt:=raw', '-r', '__ns:=/alone'],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:

@@ -22,8 +22,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 from offemma_msgs_py import decode_reasoning, path_to_trajectory
 from offemma_msgs_py.diagnostics import ERROR, WARN
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
-from offemma_planner.camera import CameraModel, ground_under_pixels
-from offemma_planner.chain_markers import UNSAFE_COLOUR
+from offemma_planner.core.camera import CameraModel, ground_under_pixels
+from offemma_planner.node.chain_markers import UNSAFE_COLOUR
 
 from .conftest import (
     GraphProcess,

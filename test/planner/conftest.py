@@ -10,6 +10,7 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from fake_openai import fake_server  # noqa: F401 - the fixture, for the backends and planning tests
 from tiny_models import build_tiny_mllama, build_tiny_qwen2_5_vl
 
 

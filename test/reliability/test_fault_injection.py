@@ -19,8 +19,8 @@ from typing import Any
 
 import pytest
 
-from offemma_planner.graph import STOP_GRACE_S
-from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+from offemma_planner.launcher.graph import STOP_GRACE_S
 from offemma_planner.replay.runner import GraphProcess, graphs_running
 
 from .faults import break_frames, empty_jpeg, garbage_jpeg, short_data, zero_size

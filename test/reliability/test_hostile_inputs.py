@@ -15,8 +15,8 @@ import pytest
 from offemma_planner import parse_actions
 from offemma_planner.backends.base import GenerationRequest
 from offemma_planner.backends.kinematic import KinematicBackend
-from offemma_planner.history import EgoHistory
-from offemma_planner.parsing import ActionLimits, ParseFailure
+from offemma_planner.core.history import EgoHistory
+from offemma_planner.core.parsing import ActionLimits, ParseFailure
 
 
 def _request(speed: float, curvature: float, limits: ActionLimits | None = None
@@ -62,8 +62,8 @@ def test_kinematic_backend_clamps_to_the_limits_and_says_so() -> None:
 
 def test_kinematic_row_on_a_tight_skid_steer_turn_has_no_failures() -> None:
     """Through the whole planner: a curvature of 2 1/m is a plan, not a parse failure."""
-    from offemma_planner.planner import Planner
-    from offemma_planner.planner_config import PlannerConfig
+    from offemma_planner.planning.planner import Planner
+    from offemma_planner.planning.planner_config import PlannerConfig
 
     planner = Planner(PlannerConfig(backend='kinematic', method='zero-shot',
                                     visual_prompt='none'), KinematicBackend())
@@ -84,8 +84,8 @@ def _odometry_bag(path: Path, samples: list[tuple[float, float]], frames: list[f
     from rosbags.typesys import Stores, get_typestore
 
     from offemma_msgs_py import make_header, numpy_to_image, typestore_types
-    from offemma_planner.camera import CameraModel
-    from offemma_planner.replay.make_bag import camera_info_msg, odometry_msg
+    from offemma_planner.core.camera import CameraModel
+    from offemma_planner.evaluation.make_bag import camera_info_msg, odometry_msg
 
     store = get_typestore(Stores.ROS2_JAZZY)
     types = typestore_types(store)
@@ -115,8 +115,8 @@ def _odometry_bag(path: Path, samples: list[tuple[float, float]], frames: list[f
 
 def test_odometry_jumping_back_is_found_and_no_frame_is_scored_across_it(tmp_path: Path
                                                                          ) -> None:
-    from offemma_planner.replay.bags import index_bags
-    from offemma_planner.replay.scoring import NO_GT_JUMP, Prediction, aggregate, score_frame
+    from offemma_planner.evaluation.bags import index_bags
+    from offemma_planner.evaluation.scoring import NO_GT_JUMP, Prediction, aggregate, score_frame
 
     # 0..10 s at 10 Hz, then the stamps restart at 4 s and run to 14 s (a clock reset), the
     # vehicle 50 m further on: sorted together, the two would zig-zag between the timelines
@@ -147,7 +147,7 @@ def test_odometry_jumping_back_is_found_and_no_frame_is_scored_across_it(tmp_pat
 
 def test_the_same_bag_given_twice_is_a_jump_and_parts_out_of_order_are_not(tmp_path: Path
                                                                            ) -> None:
-    from offemma_planner.replay.bags import index_bags
+    from offemma_planner.evaluation.bags import index_bags
 
     early = _odometry_bag(tmp_path / 'a', [(i / 10, i / 5) for i in range(51)], [1.0])
     late = _odometry_bag(tmp_path / 'b', [(5.1 + i / 10, 10.2 + i / 5) for i in range(50)],
@@ -163,7 +163,7 @@ def test_the_same_bag_given_twice_is_a_jump_and_parts_out_of_order_are_not(tmp_p
 
 def test_a_corrupt_middle_line_of_frames_jsonl_keeps_the_records_after_it(tmp_path: Path
                                                                           ) -> None:
-    from offemma_planner.replay.report import read_frames
+    from offemma_planner.evaluation.report import read_frames
 
     path = tmp_path / 'frames.jsonl'
     lines = [json.dumps({'index': i, 'status': 'ok'}).encode() + b'\n' for i in range(5)]
@@ -264,8 +264,8 @@ def test_a_deeply_nested_server_reply_is_one_line_not_a_traceback(
     from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
     from offemma_planner.backends.openai_backend import OpenAIBackend
-    from offemma_planner.planner import Planner
-    from offemma_planner.planner_config import PlannerConfig
+    from offemma_planner.planning.planner import Planner
+    from offemma_planner.planning.planner_config import PlannerConfig
 
     body = b'{"choices": ' + b'[' * 10_000 + b']' * 10_000 + b'}'
 
@@ -310,14 +310,14 @@ def test_a_deeply_nested_server_reply_is_one_line_not_a_traceback(
     ((1.0,), 0.0, 'failure_l2_m'), ((1.0,), math.inf, 'failure_l2_m')])
 def test_scoring_config_refuses_what_cannot_score(horizons: tuple[float, ...],
                                                   failure_l2: float, message: str) -> None:
-    from offemma_planner.replay.scoring import ScoringConfig
+    from offemma_planner.evaluation.scoring import ScoringConfig
 
     with pytest.raises(ValueError, match=message):
         ScoringConfig(horizons=horizons, failure_l2_m=failure_l2)
 
 
 def test_failure_kinds_count_reasons_that_differ_only_in_detail() -> None:
-    from offemma_planner.replay.scoring import aggregate
+    from offemma_planner.evaluation.scoring import aggregate
 
     records = [{'index': i, 'status': 'failure', 'failure': f} for i, f in enumerate(
         ['bad_image: image has zero size (0x0)', 'bad_image: truncated image data',
@@ -378,7 +378,7 @@ def test_segment_parameters_are_checked_against_their_table() -> None:
 ])
 def test_graph_refuses_values_its_nodes_would_refuse(
         argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:
-    from offemma_planner.graph import EXIT_USAGE, main
+    from offemma_planner.launcher.graph import EXIT_USAGE, main
 
     assert main(argv) == EXIT_USAGE
     err = capsys.readouterr().err
@@ -387,7 +387,7 @@ def test_graph_refuses_values_its_nodes_would_refuse(
 
 def test_graph_says_a_params_directory_is_no_file(tmp_path: Path,
                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    from offemma_planner.graph import EXIT_USAGE, main
+    from offemma_planner.launcher.graph import EXIT_USAGE, main
 
     assert main(['--params', str(tmp_path)]) == EXIT_USAGE
     assert 'is a directory, not a file' in capsys.readouterr().err
@@ -399,7 +399,7 @@ def test_graph_does_not_start_for_a_parent_that_is_gone() -> None:
     import sys
 
     # its own process: the death signal it sets must not land on this test process
-    result = subprocess.run([sys.executable, '-m', 'offemma_planner.graph', '--parent-pid',
+    result = subprocess.run([sys.executable, '-m', 'offemma_planner.launcher.graph', '--parent-pid',
                              str(os.getpid() + 1_000_000)], capture_output=True, text=True,
                             timeout=60, check=False)
     assert result.returncode == 0, result.stderr

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from offemma_planner.planner_config import PlannerConfig
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.scoring import aggregate, guard_of
+from offemma_planner.planning.planner_config import PlannerConfig
 from offemma_planner.replay import cli
-from offemma_planner.replay import report as rep
-from offemma_planner.replay.scoring import aggregate, guard_of
 
 
 def reasoning(verdict: str, action: str = 'none', mode: str = 'stop') -> dict:

@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 
 from offemma_msgs_py.stamps import stamp_to_ns
-from offemma_planner.replay.bags import index_bags
+from offemma_planner.evaluation.bags import index_bags
 from offemma_planner.replay.runner import RunnerConfig, read_ahead, run_frames, warm_up
 
 

@@ -24,8 +24,8 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from offemma_msgs_py import image_to_numpy, make_header, rclpy_types
 from offemma_msgs_py.image_wire import encode_image_message, wire_pixels
+from offemma_planner.evaluation.bags import index_bags
 from offemma_planner.replay import cli
-from offemma_planner.replay.bags import index_bags
 from offemma_planner.replay.recorder import McapRecorder
 from offemma_planner.replay.runner import first_marker_stamp_ns, odometry_cdr
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 from offemma_planner.replay.runner import GraphProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

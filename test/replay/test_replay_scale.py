@@ -18,8 +18,8 @@ from typing import Any
 
 import pytest
 
-from offemma_planner.replay.make_bag import BagSpec, make_bag
-from offemma_planner.replay.report import read_frames
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.report import read_frames
 from offemma_planner.replay.runner import GraphProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from test_replay_e2e import SMALL, replay_cmd, run_replay
 
-from offemma_planner.replay.make_bag import BagSpec, make_bag
-from offemma_planner.replay.report import read_frames
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.report import read_frames
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from offemma_planner.replay import report as rep
+from offemma_planner.evaluation import report as rep
 from offemma_planner.replay.matrix import load_matrix
 from offemma_planner.replay.settings import RunSpec, UsageError
 
@@ -100,7 +100,7 @@ def test_bad_matrix_files(tmp_path: Path, text: str, message: str):
 
 
 def test_stride_and_max_frames():
-    from offemma_planner.replay.bags import FrameRef, select_frames
+    from offemma_planner.evaluation.bags import FrameRef, select_frames
 
     frames = [FrameRef(index=i, stamp_ns=i, log_ns=i) for i in range(10)]
     assert [f.index for f in select_frames(frames, 3)] == [0, 3, 6, 9]
@@ -110,7 +110,7 @@ def test_stride_and_max_frames():
 
 
 def test_resume_refuses_other_settings(small_ros1_bag: Path, tmp_path: Path):
-    from offemma_planner.replay.bags import index_bags
+    from offemma_planner.evaluation.bags import index_bags
     from offemma_planner.replay.session import check_out as _check_out
     from offemma_planner.replay.settings import RUN_FILE, ReplaySettings
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from offemma_msgs_py import encode_reasoning, rclpy_types, trajectory_to_path
-from offemma_planner.replay.bags import FrameRef
+from offemma_planner.evaluation.bags import FrameRef
 from offemma_planner.replay.runner import (
     ReplayNode,
     RunnerConfig,

@@ -10,9 +10,9 @@ from typing import Any
 
 import pytest
 
-from offemma_planner.replay import report as rep
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.scoring import aggregate
 from offemma_planner.replay.merge import merge
-from offemma_planner.replay.scoring import aggregate
 from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, UsageError
 from offemma_planner.replay.shards import Shard, parse_shard
 

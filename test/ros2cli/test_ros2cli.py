@@ -22,9 +22,9 @@ from catkin_pkg.package import parse_package
 from ros2_tools import Ros2, Ros2Process, colcon_workspace, process_environment
 
 from offemma_msgs_py import topics
-from offemma_planner.node_params import planner_node_parameters
-from offemma_planner.planner_node import READY_MESSAGE
-from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+from offemma_planner.node.params import planner_node_parameters
+from offemma_planner.node.planner_node import READY_MESSAGE
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from offemma_planner.replay.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 from offemma_planner.scenario.cli import main as scenario_main
 
 

@@ -11,9 +11,9 @@ from rosbags.highlevel import AnyReader
 
 from offemma_msgs_py import image_to_numpy, stamp_to_ns
 from offemma_msgs_py.legend import load_legend
-from offemma_planner.replay.bags import index_bags
-from offemma_planner.replay.make_bag import BagSpec, make_bag
-from offemma_planner.replay.scoring import ego_ground_truth
+from offemma_planner.evaluation.bags import index_bags
+from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+from offemma_planner.evaluation.scoring import ego_ground_truth
 from offemma_planner.scenario.builder import camera_for
 from offemma_planner.scenario.cli import main as scenario_main
 from offemma_planner.scenario.model import load_manifest

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 from test_success import SETTINGS, STRAIGHT, SWERVE, case, record, straight_track
 
-from offemma_planner.camera import CameraModel
-from offemma_planner.replay import report as rep
-from offemma_planner.replay.plots import plot_obstacle_birdseye, save_obstacle_overlay
+from offemma_planner.core.camera import CameraModel
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.plots import plot_obstacle_birdseye, save_obstacle_overlay
 from offemma_planner.scenario.success import birdseye_panel, footprint_outline, score_case
 from offemma_planner.scenario.success import table2 as table2_rows
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from offemma_planner.camera import CameraModel
+from offemma_planner.core.camera import CameraModel
 from offemma_planner.scenario.model import Obstacle
 from offemma_planner.scenario.sprites import (
     draw,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from offemma_planner.replay.scoring import OdometryTrack
+from offemma_planner.evaluation.scoring import OdometryTrack
 from offemma_planner.scenario.model import Case, Obstacle, ScenarioSettings
 from offemma_planner.scenario.success import score_case, table2
 

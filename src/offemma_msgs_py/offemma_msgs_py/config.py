@@ -30,7 +30,7 @@ def config_dir() -> Path:
         tried.append(parent / 'share' / 'offemma_msgs_py' / 'config')
     tried.append(Path(sys.prefix) / 'share' / 'offemma_msgs_py' / 'config')
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415 - colcon only
 
         tried.append(Path(get_package_share_directory('offemma_msgs_py')) / 'config')
     except Exception:  # noqa: BLE001 - ament index absent or package not registered

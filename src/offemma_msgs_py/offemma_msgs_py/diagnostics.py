@@ -10,7 +10,7 @@ LEVEL_NAMES = {OK: 'OK', WARN: 'WARN', ERROR: 'ERROR', STALE: 'STALE'}
 
 def make_diagnostic_array(stamp: Any, statuses: list[dict[str, Any]]) -> Any:
     """A DiagnosticArray; each status is a dict with name, level, message, hardware_id, values."""
-    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: PLC0415 - nodes only
 
     array = DiagnosticArray()
     array.header.stamp = stamp

@@ -7,9 +7,12 @@ tool passes `typestore_types(typestore)` when it writes messages into a bag.
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
+
+import numpy as np
 
 _NAMES = {
     'Time': 'builtin_interfaces/msg/Time',
@@ -59,8 +62,6 @@ class MsgTypes:
 @lru_cache(maxsize=1)
 def rclpy_types() -> MsgTypes:
     """The rclpy (generated Python) message classes."""
-    import importlib
-
     classes = {}
     for short, full in _NAMES.items():
         pkg, _, name = full.split('/')
@@ -77,7 +78,5 @@ def typestore_types(typestore: Any) -> MsgTypes:
 def byte_field(types: MsgTypes, data: bytes | memoryview) -> Any:
     """A uint8[] field value the target library accepts (numpy for rosbags, bytes for rclpy)."""
     if types.from_typestore:
-        import numpy as np
-
         return np.frombuffer(data, dtype=np.uint8)
     return bytes(data)

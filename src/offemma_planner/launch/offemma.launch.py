@@ -29,8 +29,8 @@ from launch_ros.actions import Node
 
 from offemma_msgs_py import topics
 from offemma_msgs_py.config import config_path
-from offemma_planner.graph import build_node_params, transport_environment
-from offemma_planner.node_params import planner_node_parameters
+from offemma_planner.launcher.graph import build_node_params, transport_environment
+from offemma_planner.node.params import planner_node_parameters
 
 ARGUMENTS = {
     'namespace': ('', 'namespace of both nodes'),

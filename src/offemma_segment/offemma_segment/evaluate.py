@@ -165,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         small = cv2.resize(result.overlay, (args.overlay_width, height),
                            interpolation=cv2.INTER_AREA)
         if 2 <= args.overlay_colours <= 256:
-            from PIL import Image
+            from PIL import Image  # noqa: PLC0415 - quantised overlay only
 
             Image.fromarray(small).quantize(args.overlay_colours).save(args.overlay,
                                                                        optimize=True)

@@ -207,7 +207,7 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 def _torch_device(device: str) -> Any:
-    import torch
+    import torch  # noqa: PLC0415 - optional (torch)
 
     try:
         resolved = torch.device(device)
@@ -219,7 +219,7 @@ def _torch_device(device: str) -> Any:
 
 
 def _logits_to_groups(logits: Any, class_map: ClassMap, size: tuple[int, int]) -> np.ndarray:
-    import torch
+    import torch  # noqa: PLC0415 - optional (torch)
 
     logits = torch.nn.functional.interpolate(logits.float(), size=(size[1], size[0]),
                                              mode='bilinear', align_corners=False)
@@ -237,7 +237,7 @@ class SegformerStage1:
         if not weights or not path.is_dir():
             raise Stage1Error(f'stage1.weights {weights!r}: no such checkpoint directory '
                               '(stage1.backend segformer needs a save_pretrained folder)')
-        from transformers import AutoImageProcessor, AutoModelForSemanticSegmentation
+        from transformers import AutoImageProcessor, AutoModelForSemanticSegmentation  # noqa: PLC0415 - optional
 
         self.device = _torch_device(device)
         try:
@@ -250,7 +250,7 @@ class SegformerStage1:
         self.name = f'segformer {path.name} ({type(self.model).__name__}, {self.device})'
 
     def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        import torch
+        import torch  # noqa: PLC0415 - optional (torch)
 
         target = getattr(self.processor, 'size', None)
         if isinstance(target, dict) and {'height', 'width'} <= set(target):
@@ -278,7 +278,7 @@ class TorchScriptStage1:
         path = Path(weights)
         if not weights or not path.is_file():
             raise Stage1Error(f'stage1.weights {weights!r}: no such TorchScript file')
-        import torch
+        import torch  # noqa: PLC0415 - optional (torch)
 
         self.device = _torch_device(device)
         try:
@@ -295,7 +295,7 @@ class TorchScriptStage1:
         self.name = f'torchscript {path.name} ({self.device})'
 
     def segment(self, rgb: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-        import torch
+        import torch  # noqa: PLC0415 - optional (torch)
 
         resized = cv2.resize(rgb, self.input_size, interpolation=cv2.INTER_AREA)
         tensor = torch.from_numpy(resized).permute(2, 0, 1)[None].float() / 255.0

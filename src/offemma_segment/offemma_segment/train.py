@@ -79,7 +79,7 @@ def load_pair(sample: Sample, size: tuple[int, int], class_map: ClassMap
 
 def make_config(arch: str) -> Any:
     """A fresh SegformerConfig for the four groups: b0 (the paper-sized defaults) or tiny."""
-    from transformers import SegformerConfig
+    from transformers import SegformerConfig  # noqa: PLC0415 - optional (torch)
 
     labels: dict[str, Any] = {'num_labels': len(GROUPS), 'id2label': dict(enumerate(GROUPS)),
               'label2id': {g: i for i, g in enumerate(GROUPS)},
@@ -156,8 +156,8 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     val_set = read_split(args.val_list, args.data_root)
     load_pair(train_set[0], size, class_map)  # fail early on an unreadable first pair
 
-    import torch
-    from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor
+    import torch  # noqa: PLC0415 - optional (torch)
+    from transformers import SegformerForSemanticSegmentation, SegformerImageProcessor  # noqa: PLC0415 - optional
 
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)

@@ -11,11 +11,11 @@ import json
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-from .base import Backend, BackendError, GenerationRequest
-from .kinematic import KinematicBackend
+from offemma_planner.backends.base import Backend, BackendError, GenerationRequest
+from offemma_planner.backends.kinematic import KinematicBackend
 
 if TYPE_CHECKING:
-    from ..planner_config import PlannerConfig
+    from offemma_planner.planning.planner_config import PlannerConfig
 
 __all__ = ['BACKEND_FACTORIES', 'KNOWN_BACKENDS', 'Backend', 'BackendError',
            'GenerationRequest', 'KinematicBackend', 'make_backend', 'parse_extra_body']
@@ -36,7 +36,7 @@ def parse_extra_body(text: str) -> dict[str, Any] | None:
 
 
 def _transformers(config: PlannerConfig) -> Backend:
-    from .transformers_backend import TransformersBackend  # noqa: PLC0415 - optional (torch)
+    from offemma_planner.backends.transformers_backend import TransformersBackend  # noqa: PLC0415 - optional (torch)
 
     return TransformersBackend(
         model=config.model, dtype=config.transformers_dtype,
@@ -48,7 +48,7 @@ def _transformers(config: PlannerConfig) -> Backend:
 
 
 def _openai(config: PlannerConfig) -> Backend:
-    from .openai_backend import OpenAIBackend  # noqa: PLC0415 - only when chosen
+    from offemma_planner.backends.openai_backend import OpenAIBackend  # noqa: PLC0415 - only when chosen
 
     return OpenAIBackend(
         base_url=config.openai_base_url, model=config.model,
@@ -63,7 +63,7 @@ def _kinematic(config: PlannerConfig) -> Backend:
 
 
 def _recorded(config: PlannerConfig) -> Backend:
-    from .recorded import RecordedBackend  # noqa: PLC0415 - only when chosen
+    from offemma_planner.backends.recorded import RecordedBackend  # noqa: PLC0415 - only when chosen
 
     return RecordedBackend(path=config.recorded_path)
 
@@ -87,7 +87,7 @@ def make_backend(config: PlannerConfig) -> Backend:
                          f'{", ".join(KNOWN_BACKENDS)}')
     backend = factory(config)
     if config.record_path:
-        from .recorded import RecordingBackend  # noqa: PLC0415 - only when chosen
+        from offemma_planner.backends.recorded import RecordingBackend  # noqa: PLC0415 - only when chosen
 
         return RecordingBackend(backend, config.record_path)  # type: ignore[no-any-return]
     return backend

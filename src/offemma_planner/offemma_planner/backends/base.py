@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from ..history import EgoHistory
+from offemma_planner.core.history import EgoHistory
 
 
 class BackendError(RuntimeError):

@@ -15,8 +15,8 @@ import cv2
 import numpy as np
 from PIL import Image
 
-from .base import BackendError
-from .png import encode_png
+from offemma_planner.backends.base import BackendError
+from offemma_planner.backends.png import encode_png
 
 DEFAULT_MAX_PIXELS = 1003520
 IMAGE_FORMATS = ('png', 'jpeg')

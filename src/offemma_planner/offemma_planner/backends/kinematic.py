@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 
-from ..parsing import DEFAULT_LIMITS, ActionLimits, format_actions
-from .base import BackendError, GenerationRequest
+from offemma_planner.backends.base import BackendError, GenerationRequest
+from offemma_planner.core.parsing import DEFAULT_LIMITS, ActionLimits, format_actions
 
 
 def clamp_to_limits(speed: float, curvature: float, limits: ActionLimits

@@ -30,9 +30,9 @@ from concurrent.futures import ThreadPoolExecutor
 from http.client import HTTPException
 from typing import Any
 
-from .base import BackendError, GenerationRequest
-from .images import DEFAULT_MAX_PIXELS, to_data_url
-from .server_pool import ServerPool, split_urls
+from offemma_planner.backends.base import BackendError, GenerationRequest
+from offemma_planner.backends.images import DEFAULT_MAX_PIXELS, to_data_url
+from offemma_planner.backends.server_pool import ServerPool, split_urls
 
 LOGGER = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ import threading
 from pathlib import Path
 from typing import IO, Any
 
-from .base import Backend, BackendError, GenerationRequest
+from offemma_planner.backends.base import Backend, BackendError, GenerationRequest
 
 RecordKey = tuple[int, str, str, int]
 

@@ -34,9 +34,9 @@ from collections.abc import Hashable
 from pathlib import Path
 from typing import Any, NamedTuple
 
-from .base import BackendError, GenerationRequest
-from .frame_batcher import FrameBatcher
-from .images import DEFAULT_MAX_PIXELS, to_pil
+from offemma_planner.backends.base import BackendError, GenerationRequest
+from offemma_planner.backends.frame_batcher import FrameBatcher
+from offemma_planner.backends.images import DEFAULT_MAX_PIXELS, to_pil
 
 LOGGER = logging.getLogger(__name__)
 
@@ -121,8 +121,8 @@ class TransformersBackend:
         self._closed = False
 
         try:
-            import torch
-            import transformers
+            import torch  # noqa: PLC0415 - optional (torch)
+            import transformers  # noqa: PLC0415 - optional (torch)
         except ImportError as exc:  # pragma: no cover - both are in requirements.txt
             raise BackendError(f'transformers backend needs torch and transformers: {exc}') from exc
         self._torch = torch
@@ -208,7 +208,7 @@ class TransformersBackend:
         if _looks_like_path(model):
             raise BackendError(f"model directory '{path}' does not exist")
         if _offline():
-            from huggingface_hub import try_to_load_from_cache
+            from huggingface_hub import try_to_load_from_cache  # noqa: PLC0415 - offline only
 
             try:
                 cached = try_to_load_from_cache(repo_id=model, filename='config.json')

@@ -24,16 +24,14 @@ from dataclasses import replace
 from pathlib import Path
 
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
-from offemma_segment.segment_params import PARAMETERS as SEGMENT_PARAMETERS
-
-from ..planner_config import PLANNER_PARAMETERS
-from . import report as rep
-from .bags import BagError, TopicSelection, bag_topics, index_bags
-from .matrix import load_matrix, run_matrix
-from .merge import merge
-from .scoring import ScoringConfig
-from .session import replay_one
-from .settings import (
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.bags import BagError, TopicSelection, bag_topics, index_bags
+from offemma_planner.evaluation.scoring import ScoringConfig
+from offemma_planner.planning.planner_config import PLANNER_PARAMETERS
+from offemma_planner.replay.matrix import load_matrix, run_matrix
+from offemma_planner.replay.merge import merge
+from offemma_planner.replay.session import replay_one
+from offemma_planner.replay.settings import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_USAGE,
@@ -45,8 +43,9 @@ from .settings import (
     UsageError,
     vp_to_visual_prompt,
 )
-from .shards import parse_shard
-from .suite import load_suite, run_suite
+from offemma_planner.replay.shards import parse_shard
+from offemma_planner.replay.suite import load_suite, run_suite
+from offemma_segment.segment_params import PARAMETERS as SEGMENT_PARAMETERS
 
 #: The ground-truth labels topic of offemma-scenario's case bags (--oracle-labels).
 ORACLE_LABELS_TOPIC = '/offemma/scenario/labels'

@@ -16,11 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from offemma_msgs_py.config import load_yaml
-
-from . import report as rep
-from .bags import BagIndex
-from .session import replay_one
-from .settings import EXIT_OK, METHODS, ReplaySettings, RunSpec, UsageError, vp_to_visual_prompt
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.bags import BagIndex
+from offemma_planner.replay.session import replay_one
+from offemma_planner.replay.settings import (
+    EXIT_OK,
+    METHODS,
+    ReplaySettings,
+    RunSpec,
+    UsageError,
+    vp_to_visual_prompt,
+)
 
 ROW_KEYS = {'name', 'method', 'vp', 'visual_prompt', 'samples', 'backend', 'model', 'set',
             'config'}

@@ -16,11 +16,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from . import report as rep
-from .plots import plot_birdseye, plot_l2_over_time
-from .scoring import aggregate
-from .session import row_of
-from .settings import RUN_FILE, ReplaySettings, UsageError
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time
+from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.replay.session import row_of
+from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, UsageError
 
 
 @dataclass(frozen=True)

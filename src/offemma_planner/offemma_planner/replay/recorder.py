@@ -30,7 +30,11 @@ from pathlib import Path
 from typing import Any
 
 import cv2
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 
+from offemma_msgs_py import image_to_rgb, rclpy_types, rgb_to_compressed
 from offemma_msgs_py.image import BAD_FRAME_ENCODING, ImageConversionError
 from offemma_msgs_py.image_wire import IMAGE_TYPE, WireImage, encode_image_message
 from offemma_msgs_py.typestore import ROS2_STORE
@@ -90,9 +94,6 @@ class McapRecorder:
     """Thread-safe recorder; write() from any callback, close() once at the end."""
 
     def __init__(self, path: Path, image_mode: str = 'jpeg', jpeg_width: int = 0) -> None:
-        from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-
         if image_mode not in IMAGE_MODES:
             raise ValueError(f'image mode {image_mode!r} (one of {", ".join(IMAGE_MODES)})')
         self.path = Path(path)
@@ -167,15 +168,11 @@ class McapRecorder:
 
 
 def _serialize(msg: Any) -> bytes:
-    from rclpy.serialization import serialize_message
-
     return encode_image_message(msg) if isinstance(msg, WireImage) else \
         serialize_message(msg)
 
 
 def _to_jpeg(msg: Any, width: int) -> Any:
-    from offemma_msgs_py import image_to_rgb, rclpy_types, rgb_to_compressed
-
     rgb = image_to_rgb(msg)
     if 0 < width < rgb.shape[1]:
         height = max(1, round(rgb.shape[0] * width / rgb.shape[1]))

@@ -71,10 +71,7 @@ from offemma_msgs_py.image_wire import (
 from offemma_msgs_py.memory import keep_large_buffers
 from offemma_msgs_py.qos import CAMERA_INFO_QOS, ODOMETRY_QOS, PLAN_QOS, image_qos_keeping
 from offemma_msgs_py.typestore import ROS2_STORE as _ROS2
-
-from ..child_processes import READY_LINE, stop_ladder
-from ..graph import transport_environment
-from .bags import (
+from offemma_planner.evaluation.bags import (
     ODOMETRY_TYPE,
     BagIndex,
     FrameRef,
@@ -82,10 +79,12 @@ from .bags import (
     iter_frames,
     messages_by_stamp,
 )
-from .prefetch import Prefetcher
-from .recorder import McapRecorder
-from .scoring import Prediction
-from .settings import Pacing, RunnerConfig
+from offemma_planner.evaluation.scoring import Prediction
+from offemma_planner.launcher.child_processes import READY_LINE, stop_ladder
+from offemma_planner.launcher.graph import transport_environment
+from offemma_planner.replay.prefetch import Prefetcher
+from offemma_planner.replay.recorder import McapRecorder
+from offemma_planner.replay.settings import Pacing, RunnerConfig
 
 
 class ReplayError(RuntimeError):
@@ -121,7 +120,7 @@ class GraphProcess:
 
     def __init__(self, args: Sequence[str], log_path: Path, env: dict[str, str] | None = None
                  ) -> None:
-        self.args = [sys.executable, '-m', 'offemma_planner.graph', *args,
+        self.args = [sys.executable, '-m', 'offemma_planner.launcher.graph', *args,
                      '--parent-pid', str(os.getpid())]
         self.log_path = Path(log_path)
         self.env = env
@@ -197,8 +196,8 @@ class GraphProcess:
                 log.close()
 
 
-_GRAPH_MODULES = {'offemma_planner.graph': 'offemma-graph',
-                  'offemma_planner.planner_node': 'planner_node',
+_GRAPH_MODULES = {'offemma_planner.launcher.graph': 'offemma-graph',
+                  'offemma_planner.node.planner_node': 'planner_node',
                   'offemma_segment.segment_node': 'segment_node'}
 _GRAPH_SCRIPTS = {'offemma-graph': 'offemma-graph', 'planner_node': 'planner_node',
                   'segment_node': 'segment_node'}

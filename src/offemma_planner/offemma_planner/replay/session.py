@@ -27,15 +27,22 @@ from tqdm import tqdm
 
 from offemma_msgs_py import topics as topic_names
 from offemma_msgs_py.config import config_path
-
-from ..backends.kinematic import KinematicBackend
-from ..camera import CameraModel
-from . import report as rep
-from .bags import BagIndex, FrameRef, camera_info_field, select_frames
-from .plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
-from .prefetch import Prefetcher
-from .recorder import McapRecorder
-from .runner import (
+from offemma_planner.backends.kinematic import KinematicBackend
+from offemma_planner.core.camera import CameraModel
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.bags import BagIndex, FrameRef, camera_info_field, select_frames
+from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
+from offemma_planner.evaluation.scoring import (
+    ScoringConfig,
+    aggregate,
+    ego_ground_truth,
+    guard_of,
+    is_parse_failure,
+    score_frame,
+)
+from offemma_planner.replay.prefetch import Prefetcher
+from offemma_planner.replay.recorder import McapRecorder
+from offemma_planner.replay.runner import (
     FrameOutcome,
     GraphProcess,
     ReplayError,
@@ -46,15 +53,7 @@ from .runner import (
     use_graph_transport,
     warm_up,
 )
-from .scoring import (
-    ScoringConfig,
-    aggregate,
-    ego_ground_truth,
-    guard_of,
-    is_parse_failure,
-    score_frame,
-)
-from .settings import (
+from offemma_planner.replay.settings import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
     EXIT_OK,

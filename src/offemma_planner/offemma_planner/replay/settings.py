@@ -13,13 +13,12 @@ from typing import Any
 
 from offemma_msgs_py import topics as topic_names
 from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_params
-
-from .. import graph as launcher
-from ..errors import UsageError
-from ..planner_config import METHODS
-from .bags import TopicSelection
-from .scoring import ScoringConfig
-from .shards import Shard
+from offemma_planner.core.errors import UsageError
+from offemma_planner.evaluation.bags import TopicSelection
+from offemma_planner.evaluation.scoring import ScoringConfig
+from offemma_planner.launcher import graph as launcher
+from offemma_planner.planning.planner_config import METHODS
+from offemma_planner.replay.shards import Shard
 
 __all__ = ['EXIT_FAILED', 'EXIT_INTERRUPTED', 'EXIT_OK', 'EXIT_USAGE', 'METHODS', 'RUN_FILE',
            'Pacing', 'ReplaySettings', 'RunSpec', 'RunnerConfig', 'UsageError',

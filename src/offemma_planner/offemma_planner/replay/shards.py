@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TypeVar
 
-from ..errors import UsageError
+from offemma_planner.core.errors import UsageError
 
 T = TypeVar('T')
 

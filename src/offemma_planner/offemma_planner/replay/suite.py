@@ -16,8 +16,13 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from ..scenario.model import Manifest, ManifestError, load_manifest
-from ..scenario.suite import (
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.bags import BagError, BagIndex, index_bags
+from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.replay.session import replay_one, row_of
+from offemma_planner.replay.settings import EXIT_OK, ReplaySettings, RunSpec, UsageError
+from offemma_planner.scenario.model import Manifest, ManifestError, load_manifest
+from offemma_planner.scenario.suite import (
     CaseRun,
     case_dir,
     score_runs,
@@ -25,11 +30,6 @@ from ..scenario.suite import (
     suite_report,
     write_case_plots,
 )
-from . import report as rep
-from .bags import BagError, BagIndex, index_bags
-from .scoring import aggregate
-from .session import replay_one, row_of
-from .settings import EXIT_OK, ReplaySettings, RunSpec, UsageError
 
 
 def load_suite(path: Path, settings: ReplaySettings) -> tuple[Manifest, dict[str, BagIndex]]:

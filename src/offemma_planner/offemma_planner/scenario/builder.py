@@ -28,9 +28,8 @@ from offemma_msgs_py import compressed_to_rgb, image_to_rgb, numpy_to_image, top
 from offemma_msgs_py.legend import load_legend
 from offemma_msgs_py.odometry import yaw_to_quaternion
 from offemma_msgs_py.types import MsgTypes, typestore_types
-
-from ..camera import CameraModel
-from ..replay.bags import (
+from offemma_planner.core.camera import CameraModel
+from offemma_planner.evaluation.bags import (
     BagError,
     BagIndex,
     FrameRef,
@@ -39,8 +38,8 @@ from ..replay.bags import (
     index_bags,
     iter_frames,
 )
-from ..replay.make_bag import BagSpec, _open_writer, camera_info_msg, odometry_msg
-from .model import (
+from offemma_planner.evaluation.make_bag import BagSpec, _open_writer, camera_info_msg, odometry_msg
+from offemma_planner.scenario.model import (
     MANIFEST_FILE,
     SCENE_TYPES,
     Case,
@@ -48,8 +47,14 @@ from .model import (
     Obstacle,
     ScenarioSettings,
 )
-from .placement import PlacementError, place
-from .sprites import Sprite, SpriteError, draw, person_sprite, procedural_sprite
+from offemma_planner.scenario.placement import PlacementError, place
+from offemma_planner.scenario.sprites import (
+    Sprite,
+    SpriteError,
+    draw,
+    person_sprite,
+    procedural_sprite,
+)
 
 MARKER_NS = 'offemma_scenario'
 CASE_COMPRESSION = {'ros1': 'lz4', 'mcap': 'zstd'}   # fast to write, small

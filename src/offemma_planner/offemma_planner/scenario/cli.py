@@ -17,10 +17,16 @@ from dataclasses import replace
 from pathlib import Path
 
 from offemma_msgs_py.config import load_yaml
-
-from ..replay.bags import TopicSelection
-from .builder import BuildError, BuildRequest, build_suite, rebuild_suite
-from .model import FORMATS, SCENE_TYPES, Manifest, ManifestError, load_manifest, load_settings
+from offemma_planner.evaluation.bags import TopicSelection
+from offemma_planner.scenario.builder import BuildError, BuildRequest, build_suite, rebuild_suite
+from offemma_planner.scenario.model import (
+    FORMATS,
+    SCENE_TYPES,
+    Manifest,
+    ManifestError,
+    load_manifest,
+    load_settings,
+)
 
 EXIT_OK, EXIT_USAGE = 0, 2
 

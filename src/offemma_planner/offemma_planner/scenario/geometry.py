@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import Case, Obstacle
+from offemma_planner.scenario.model import Case, Obstacle
 
 
 @dataclass(frozen=True)

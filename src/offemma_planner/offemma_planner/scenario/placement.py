@@ -18,10 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..replay.bags import FrameRef
-from ..replay.scoring import OdometryTrack
-from .geometry import decides
-from .model import Obstacle, ScenarioSettings
+from offemma_planner.evaluation.bags import FrameRef
+from offemma_planner.evaluation.scoring import OdometryTrack
+from offemma_planner.scenario.geometry import decides
+from offemma_planner.scenario.model import Obstacle, ScenarioSettings
 
 DEFAULT_SIZES = {'rock': {'radius_m': (0.4, 0.8), 'height_m': (0.5, 1.0)},
                  'pole': {'radius_m': (0.12, 0.2), 'height_m': (1.8, 2.5)},

@@ -25,8 +25,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..camera import CameraModel
-from .model import Obstacle
+from offemma_planner.core.camera import CameraModel
+from offemma_planner.scenario.model import Obstacle
 
 PIXELS_PER_METRE = 96
 NEAR_M = 0.5   # bodies closer to the camera than this are not drawn

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from ..replay.scoring import OdometryTrack
-from .geometry import Sweep, clearance, is_decision_frame, sweep_plan
-from .model import SCENE_TYPES, Case, ScenarioSettings
+from offemma_planner.evaluation.scoring import OdometryTrack
+from offemma_planner.scenario.geometry import Sweep, clearance, is_decision_frame, sweep_plan
+from offemma_planner.scenario.model import SCENE_TYPES, Case, ScenarioSettings
 
 #: frame failures that still come with a valid plan (it is only far from the recorded path)
 PLAN_KEEPING_FAILURES = (None, 'l2_above_threshold')

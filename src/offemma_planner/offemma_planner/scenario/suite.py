@@ -16,14 +16,19 @@ from typing import Any
 import numpy as np
 
 from offemma_msgs_py import compressed_to_rgb, image_to_rgb
-
-from ..replay import report as rep
-from ..replay.bags import BagIndex, iter_frames
-from ..replay.plots import plot_obstacle_birdseye, save_obstacle_overlay
-from .builder import camera_for
-from .model import Case, Manifest
-from .sprites import to_base
-from .success import CaseScore, birdseye_panel, footprint_outline, score_case, table2
+from offemma_planner.evaluation import report as rep
+from offemma_planner.evaluation.bags import BagIndex, iter_frames
+from offemma_planner.evaluation.plots import plot_obstacle_birdseye, save_obstacle_overlay
+from offemma_planner.scenario.builder import camera_for
+from offemma_planner.scenario.model import Case, Manifest
+from offemma_planner.scenario.sprites import to_base
+from offemma_planner.scenario.success import (
+    CaseScore,
+    birdseye_panel,
+    footprint_outline,
+    score_case,
+    table2,
+)
 
 CASES_DIR = 'cases'
 SUCCESS_DEFINITION = (

@@ -1,0 +1,491 @@
+"""The plan guard: each chain and the fused path checked against the VP-Block's own labels.
+
+The paper shows the segmentation to the model only as a picture, so a hallucinated plan
+into a tree or a puddle would go out as it is. The guard uses the same labels a second
+time, as a map of the ground: it sweeps the vehicle's footprint along a trajectory in the
+base frame, samples it every `sampling.step_m` metres along the path and at
+`sampling.lateral_points` points across its width, projects the samples onto the image
+through the camera model under a flat-ground assumption, and reads the label under each.
+
+Every sample lands in one of these classes: a legend label (grass, dirt_mud, puddle, ...,
+non_traversable, obstacle), `outside_image` (off the image's sides or top, or behind the
+camera), `beyond_range` (farther than `max_range_m`), or `below_view` (ground nearer than
+the image's bottom edge, or under the vehicle now: this frame cannot see it; it is left out
+of the verdict, because the vehicle saw it in earlier frames as it drove up). Which labels
+are unsafe (and so whether puddles or mud count) and which count as unseen is
+configuration (config/guard.yaml), not code.
+
+A step is unsafe when at least `min_unsafe_samples` of its samples are on unsafe labels;
+else unseen when more than `max_unseen_fraction` of its judged samples are unseen. The
+trajectory is unsafe if any step is, else unseen if any step is, else ok. Without labels the
+verdict is unseen, never ok. Plain numpy, no ROS: the node and the replay share it.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from offemma_msgs_py.config import load_yaml
+from offemma_msgs_py.legend import Legend
+from offemma_planner.core.camera import CameraModel
+
+DEFAULT_GUARD_FILE = 'guard.yaml'
+
+# Sample classes that are not legend labels; codes after the 256 label ids.
+# PADDING fills the rows a short path has in a batch with longer ones.
+OUTSIDE_IMAGE, BEYOND_RANGE, BELOW_VIEW, PADDING = 256, 257, 258, 259
+_CODES = 260
+_PLACE_NAMES = {OUTSIDE_IMAGE: 'outside_image', BEYOND_RANGE: 'beyond_range',
+                BELOW_VIEW: 'below_view'}
+
+
+class Verdict(str, enum.Enum):
+    """What the guard says about one trajectory."""
+
+    OK = 'ok'
+    UNSAFE = 'unsafe'
+    UNSEEN = 'unseen'
+
+
+class GuardMode(str, enum.Enum):
+    """What the planner does with the verdicts (parameter guard.mode)."""
+
+    OFF = 'off'          # no check
+    REPORT = 'report'    # verdicts in the record and diagnostics only
+    CHAINS = 'chains'    # unsafe chains are left out before fusion
+    STOP = 'stop'        # an unsafe fused path is replaced by a stop plan
+
+
+GUARD_MODES = tuple(mode.value for mode in GuardMode)
+
+
+class LabelsError(ValueError):
+    """The labels image cannot be read as this camera's label ids."""
+
+
+@dataclass(frozen=True)
+class GuardConfig:
+    """config/guard.yaml, checked. Distances in metres."""
+
+    unsafe_labels: tuple[str, ...] = ('non_traversable', 'obstacle')
+    unseen_labels: tuple[str, ...] = ('unknown', 'sky')
+    half_width_m: float = 0.7
+    front_m: float = 0.76
+    margin_m: float = 0.2
+    max_range_m: float = 30.0
+    step_m: float = 0.25
+    lateral_points: int = 7
+    min_unsafe_samples: int = 2
+    max_unseen_fraction: float = 0.5
+    camera_mount: Mapping[str, float] = field(
+        default_factory=lambda: {'x': 0.3, 'y': 0.0, 'z': 0.7, 'pitch': 0.0})
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], source: str = 'guard config'
+                     ) -> GuardConfig:
+        """Build from the YAML's tree; a wrong key or value is a ValueError naming it."""
+        known = {'unsafe_labels', 'unseen_labels', 'footprint', 'max_range_m', 'sampling',
+                 'min_unsafe_samples', 'max_unseen_fraction', 'camera_mount'}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f'{source}: unknown key(s) {", ".join(unknown)} '
+                             f'(known: {", ".join(sorted(known))})')
+        footprint = _section(data, 'footprint', source)
+        sampling = _section(data, 'sampling', source)
+        mount = _section(data, 'camera_mount', source)
+        default = cls()
+        try:
+            config = cls(
+                unsafe_labels=_names(data.get('unsafe_labels', default.unsafe_labels)),
+                unseen_labels=_names(data.get('unseen_labels', default.unseen_labels)),
+                half_width_m=float(footprint.get('half_width_m', default.half_width_m)),
+                front_m=float(footprint.get('front_m', default.front_m)),
+                margin_m=float(footprint.get('margin_m', default.margin_m)),
+                max_range_m=float(data.get('max_range_m', default.max_range_m)),
+                step_m=float(sampling.get('step_m', default.step_m)),
+                lateral_points=int(sampling.get('lateral_points', default.lateral_points)),
+                min_unsafe_samples=int(data.get('min_unsafe_samples',
+                                                default.min_unsafe_samples)),
+                max_unseen_fraction=float(data.get('max_unseen_fraction',
+                                                   default.max_unseen_fraction)),
+                camera_mount={**default.camera_mount,
+                              **{str(k): float(v) for k, v in mount.items()}})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'{source}: {exc}') from exc
+        config.check(source)
+        return config
+
+    def check(self, source: str = 'guard config') -> None:
+        """Raise ValueError for a value the guard cannot work with."""
+        positive = {'footprint.half_width_m': self.half_width_m,
+                    'max_range_m': self.max_range_m, 'sampling.step_m': self.step_m}
+        for name, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f'{source}: {name} must be > 0, got {value!r}')
+        for name, value in {'footprint.front_m': self.front_m,
+                            'footprint.margin_m': self.margin_m}.items():
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f'{source}: {name} must be >= 0, got {value!r}')
+        if self.lateral_points < 2:
+            raise ValueError(f'{source}: sampling.lateral_points must be >= 2 (both edges), '
+                             f'got {self.lateral_points}')
+        if self.min_unsafe_samples < 1:
+            raise ValueError(f'{source}: min_unsafe_samples must be >= 1')
+        if not 0.0 <= self.max_unseen_fraction <= 1.0:
+            raise ValueError(f'{source}: max_unseen_fraction must be in [0, 1]')
+        both = sorted(set(self.unsafe_labels) & set(self.unseen_labels))
+        if both:
+            raise ValueError(f'{source}: {", ".join(both)} both unsafe and unseen')
+
+
+def _section(data: Mapping[str, Any], key: str, source: str) -> Mapping[str, Any]:
+    value = data.get(key) or {}
+    if not isinstance(value, Mapping):
+        raise ValueError(f'{source}: {key} must be a mapping, got {value!r}')
+    return value
+
+
+def _names(value: Any) -> tuple[str, ...]:
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise ValueError(f'expected a list of label names, got {value!r}')
+    return tuple(str(v) for v in value)
+
+
+def load_guard_config(path: str | os.PathLike[str] = DEFAULT_GUARD_FILE) -> GuardConfig:
+    """Read config/guard.yaml (or another file); errors name the file."""
+    data = load_yaml(path) or {}
+    if not isinstance(data, Mapping):
+        raise ValueError(f'{path}: the guard config is a mapping of settings')
+    return GuardConfig.from_mapping(data, source=str(path))
+
+
+@dataclass(frozen=True)
+class StepCheck:
+    """One horizon step: how many footprint samples fell in each class, and its verdict."""
+
+    step: int                      # 1-based, as the plan's points
+    t_s: float                     # time at the end of the step
+    verdict: Verdict
+    classes: dict[str, int]
+
+    def to_record(self) -> dict[str, Any]:
+        return {'step': self.step, 't_s': self.t_s, 'verdict': self.verdict.value,
+                'classes': dict(self.classes)}
+
+
+@dataclass(frozen=True)
+class GuardResult:
+    """The guard's answer for one trajectory. first_unsafe_t_s and _distance_m say when and
+    after how many metres of driving (base_link) the footprint's front reaches unsafe ground."""
+
+    verdict: Verdict
+    reason: str
+    steps: tuple[StepCheck, ...] = ()
+    first_unsafe_step: int | None = None
+    first_unsafe_t_s: float | None = None
+    first_unsafe_distance_m: float | None = None
+    traversable_fraction: float = 0.0
+    seen_fraction: float = 0.0
+
+    @classmethod
+    def unseen(cls, reason: str) -> GuardResult:
+        """The answer where nothing could be checked (no labels, a broken labels image)."""
+        return cls(Verdict.UNSEEN, reason)
+
+    def to_record(self) -> dict[str, Any]:
+        return {'verdict': self.verdict.value, 'reason': self.reason,
+                'first_unsafe_step': self.first_unsafe_step,
+                'first_unsafe_t_s': self.first_unsafe_t_s,
+                'first_unsafe_distance_m': self.first_unsafe_distance_m,
+                'traversable_fraction': self.traversable_fraction,
+                'seen_fraction': self.seen_fraction,
+                'steps': [s.to_record() for s in self.steps]}
+
+
+@dataclass(frozen=True)
+class FootprintSamples:
+    """The swept footprints of T trajectories of n steps, padded to M rows each: (T, M, k, 2)
+    ground points in the base frame (M along each path, k across it); per row (T, M) the
+    path distance s, the base_link distance driven when the footprint's front reaches the
+    row, the row's 0-based step and time, and whether it is a real row or padding."""
+
+    points: np.ndarray
+    s: np.ndarray
+    base_distance: np.ndarray
+    step: np.ndarray
+    t_s: np.ndarray
+    valid: np.ndarray
+
+
+class PlanGuard:
+    """Checks trajectories against a labels image, with one config and one legend."""
+
+    def __init__(self, config: GuardConfig, legend: Legend) -> None:
+        self.config = config
+        self.legend = legend
+        names = [f'id_{i}' for i in range(256)] + ['', '', '', 'padding']
+        for label in legend.labels:
+            names[label.id] = label.name
+        for code, name in _PLACE_NAMES.items():
+            names[code] = name
+        self._names = names
+        known = {label.name for label in legend.labels}
+        for key, wanted in (('unsafe_labels', config.unsafe_labels),
+                            ('unseen_labels', config.unseen_labels)):
+            missing = sorted(set(wanted) - known)
+            if missing:
+                raise ValueError(f'guard config {key}: {", ".join(missing)} not in the legend '
+                                 f'(have: {", ".join(sorted(known))})')
+        # Lookup tables over the codes: which are unsafe, unseen, judged, seen, traversable.
+        unsafe = np.zeros(_CODES, dtype=bool)
+        unseen = np.zeros(_CODES, dtype=bool)
+        traversable = np.zeros(_CODES, dtype=bool)
+        unseen[:256] = True            # ids the legend does not have
+        for label in legend.labels:
+            unseen[label.id] = label.name in config.unseen_labels
+            unsafe[label.id] = label.name in config.unsafe_labels
+            traversable[label.id] = label.group == 'traversable'
+        unseen[[OUTSIDE_IMAGE, BEYOND_RANGE]] = True
+        judged = np.ones(_CODES, dtype=bool)
+        judged[[BELOW_VIEW, PADDING]] = False
+        seen = judged & ~unseen
+        self._unsafe = unsafe
+        # (codes, 5) columns: unsafe, judged, unseen, seen, seen and traversable
+        self._tables = np.stack([unsafe, judged, unseen, seen, seen & traversable],
+                                axis=1).astype(float)
+        self._unsafe_codes = frozenset(np.flatnonzero(unsafe).tolist())
+        self._unseen_codes = frozenset(np.flatnonzero(unseen).tolist())
+        self._traversable_codes = frozenset(np.flatnonzero(seen & traversable).tolist())
+        half = config.half_width_m + config.margin_m
+        self._lateral = np.linspace(-half, half, config.lateral_points)
+
+    def camera_for(self, labels: np.ndarray) -> CameraModel:
+        """The RELLIS camera scaled to the labels' size, on the configured mount (for when
+        no camera_info is at hand)."""
+        height, width = np.asarray(labels).shape[:2]
+        return CameraModel.from_mount(self.config.camera_mount,
+                                      CameraModel.rellis(int(width), int(height)))
+
+    def footprint(self, trajectory: np.ndarray, dt_s: float) -> FootprintSamples:
+        """The swept footprint of one (n, 2) path (T = 1)."""
+        return self.footprints(np.asarray(trajectory, dtype=float).reshape(1, -1, 2), dt_s)
+
+    def footprints(self, trajectories: np.ndarray, dt_s: float) -> FootprintSamples:
+        """Sweep the footprint along each (n, 2) path of a (T, n, 2) stack, from the origin,
+        out to the front of the vehicle at the path's end."""
+        cfg = self.config
+        xy = np.asarray(trajectories, dtype=float)
+        count, n = xy.shape[:2]
+        path = np.zeros((count, n + 1, 2))
+        path[:, 1:] = xy
+        seg = path[:, 1:] - path[:, :-1]
+        seg_len = np.hypot(seg[..., 0], seg[..., 1])
+        cum = np.zeros((count, n + 1))
+        np.cumsum(seg_len, axis=1, out=cum[:, 1:])
+        rows = np.arange(count)[:, None]
+        # A segment with no length keeps the heading before it (0 at the start).
+        last = np.maximum.accumulate(np.where(seg_len > 1e-9, np.arange(n), -1), axis=1)
+        heading = np.arctan2(seg[..., 1], seg[..., 0])[rows, np.maximum(last, 0)]
+        heading[last < 0] = 0.0
+        front = cfg.front_m + cfg.margin_m
+        end = cum[:, -1:] + front
+        grid = np.arange(int(float(end.max()) / cfg.step_m + 1e-9) + 2) * cfg.step_m
+        # rows every step_m up to the end, then one row at the end itself
+        valid = (grid <= end + 1e-9) | (grid - cfg.step_m < end - 1e-9)
+        s = np.minimum(grid, end)
+        seg_index = (cum[:, None, 1:-1] <= s[..., None]).sum(axis=2)
+        h = heading[rows, seg_index]
+        along = s - cum[rows, seg_index]
+        cos_h, sin_h = np.cos(h), np.sin(h)
+        points = np.empty((*s.shape, len(self._lateral), 2))
+        points[..., 0] = (path[rows, seg_index, 0] + along * cos_h)[..., None]
+        points[..., 0] -= self._lateral * sin_h[..., None]
+        points[..., 1] = (path[rows, seg_index, 1] + along * sin_h)[..., None]
+        points[..., 1] += self._lateral * cos_h[..., None]
+        base = np.maximum(s - front, 0.0)
+        step = (cum[:, None, 1:-1] < base[..., None] - 1e-9).sum(axis=2)
+        fraction = np.clip((base - cum[rows, step]) / np.maximum(seg_len[rows, step], 1e-9),
+                           0.0, 1.0)
+        return FootprintSamples(points=points, s=s, base_distance=base, step=step,
+                                t_s=(step + fraction) * dt_s, valid=valid)
+
+    def sample_codes(self, labels: np.ndarray, camera: CameraModel,
+                     samples: FootprintSamples) -> np.ndarray:
+        """(T, M, k) class code of every sample: its label id, or OUTSIDE_IMAGE,
+        BEYOND_RANGE, BELOW_VIEW, PADDING."""
+        shape = samples.points.shape[:-1]
+        k = shape[-1]
+        flat = samples.points.reshape(-1, 2)
+        uv, in_front = camera.project(np.column_stack([flat, np.zeros(len(flat))]))
+        col = np.floor(uv[:, 0])
+        row = np.floor(uv[:, 1])
+        height, width = labels.shape
+        inside = in_front & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+        near = np.repeat((samples.s < self.config.front_m + self.config.margin_m).ravel(), k)
+        below = (in_front & (row >= height)) | (~in_front & near)
+        in_range = np.hypot(flat[:, 0], flat[:, 1]) <= self.config.max_range_m
+        codes = np.full(len(flat), OUTSIDE_IMAGE, dtype=np.int64)
+        seen = inside & in_range
+        codes[seen] = labels[row[seen].astype(np.intp), col[seen].astype(np.intp)]
+        codes[inside & ~in_range] = BEYOND_RANGE
+        codes[below] = BELOW_VIEW
+        codes[~np.repeat(samples.valid.ravel(), k)] = PADDING
+        return codes.reshape(shape)
+
+    def check(self, labels: np.ndarray | None, camera: CameraModel | None,
+              trajectory: np.ndarray | None, dt_s: float = 1.0) -> GuardResult:
+        """The guard's verdict on one (n, 2) trajectory (see check_many)."""
+        return self.check_many(labels, camera, [trajectory], dt_s)[0]
+
+    def check_many(self, labels: np.ndarray | None, camera: CameraModel | None,
+                   trajectories: Sequence[np.ndarray | None], dt_s: float = 1.0
+                   ) -> list[GuardResult]:
+        """Verdicts on the (n, 2) trajectories of one frame, swept, projected and looked up
+        together. No labels (None) or no trajectory gives unseen. Raises LabelsError for a
+        labels image that is not an HxW integer array of the camera's size. camera None:
+        camera_for(labels)."""
+        results: list[GuardResult | None] = [None] * len(trajectories)
+        groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+        for i, trajectory in enumerate(trajectories):
+            xy = None if trajectory is None else np.asarray(trajectory, dtype=float)
+            if xy is None:
+                results[i] = GuardResult.unseen('no trajectory')
+            elif xy.ndim != 2 or xy.shape[1] != 2 or len(xy) == 0:
+                results[i] = GuardResult.unseen(f'not an (n, 2) trajectory: shape {xy.shape}')
+            elif not np.all(np.isfinite(xy)):
+                results[i] = GuardResult.unseen('trajectory not finite')
+            elif labels is None:
+                results[i] = GuardResult.unseen('no labels for this frame')
+            else:
+                groups.setdefault(len(xy), []).append((i, xy))
+        if groups:
+            labels = check_labels(labels, camera)
+            camera = camera if camera is not None else self.camera_for(labels)
+            for n, members in groups.items():
+                samples = self.footprints(np.stack([xy for _, xy in members]), dt_s)
+                codes = self.sample_codes(labels, camera, samples)
+                for (i, _), result in zip(members, self._judge(codes, samples, n, dt_s),
+                                          strict=True):
+                    results[i] = result
+        return [r if r is not None else GuardResult.unseen('not checked') for r in results]
+
+    def _judge(self, codes: np.ndarray, samples: FootprintSamples, n: int,
+               dt_s: float) -> list[GuardResult]:
+        """The verdicts of T trajectories from their (T, M, k) sample codes. The arrays are
+        reduced first and turned into Python lists once: per-element numpy access would
+        cost more than the whole projection."""
+        cfg = self.config
+        count = codes.shape[0]
+        keys = (np.arange(count)[:, None] * n + samples.step)[..., None] * _CODES + codes
+        counts = np.bincount(keys.ravel(), minlength=count * n * _CODES).reshape(
+            count, n, _CODES)
+        counts[..., PADDING] = 0
+        per_step = counts.astype(float) @ self._tables      # (T, n, 5)
+        unsafe, judged, unseen = per_step[..., 0], per_step[..., 1], per_step[..., 2]
+        step_unsafe = unsafe >= cfg.min_unsafe_samples
+        step_unseen = ~step_unsafe & (unseen > cfg.max_unseen_fraction * np.maximum(judged, 1))
+        sums = per_step.sum(axis=1).tolist()                 # (T, 5)
+        hits = self._unsafe[codes].any(axis=2)               # (T, M) rows touching unsafe
+        names = self._names
+        classes: list[list[dict[str, int]]] = [[{} for _ in range(n)] for _ in range(count)]
+        totals: list[dict[int, int]] = [{} for _ in range(count)]
+        nz_t, nz_i, nz_c = np.nonzero(counts)
+        for t, i, code, value in zip(nz_t.tolist(), nz_i.tolist(), nz_c.tolist(),
+                                     counts[nz_t, nz_i, nz_c].tolist(), strict=True):
+            classes[t][i][names[code]] = value
+            totals[t][code] = totals[t].get(code, 0) + value
+        unsafe_steps, unseen_steps = step_unsafe.tolist(), step_unseen.tolist()
+        times = [round((i + 1) * dt_s, 6) for i in range(n)]
+        results = []
+        for t in range(count):
+            steps = tuple(StepCheck(step=i + 1, t_s=times[i],
+                                    verdict=(Verdict.UNSAFE if unsafe_steps[t][i] else
+                                             Verdict.UNSEEN if unseen_steps[t][i] else
+                                             Verdict.OK),
+                                    classes=classes[t][i]) for i in range(n))
+            judged_all, seen, traversable = sums[t][1], sums[t][3], sums[t][4]
+            traversable_fraction = round(traversable / seen, 4) if seen else 0.0
+            seen_fraction = round(seen / judged_all, 4) if judged_all else 0.0
+            fractions = (traversable_fraction, seen_fraction)
+            if True in unsafe_steps[t]:
+                first = unsafe_steps[t].index(True)
+                in_step = samples.step[t] == first
+                hit = hits[t] & in_step
+                row = int(np.argmax(hit if hit.any() else in_step))
+                t_s = round(float(samples.t_s[t, row]), 3)
+                distance = round(float(samples.base_distance[t, row]), 3)
+                in_first = counts[t, first]
+                what = self._top({c: int(in_first[c]) for c in self._unsafe_codes},
+                                 self._unsafe_codes)
+                reason = (f'{what} under the footprint in step {first + 1} '
+                          f'(front reaches it at t {t_s:.1f} s, after {distance:.1f} m)')
+                results.append(GuardResult(Verdict.UNSAFE, reason, steps, first + 1, t_s,
+                                           distance, *fractions))
+            elif True in unseen_steps[t]:
+                which = [i + 1 for i, flag in enumerate(unseen_steps[t]) if flag]
+                what = self._top(totals[t], self._unseen_codes)
+                reason = (f'step{"s" if len(which) > 1 else ""} {_spans(which)} not seen '
+                          f'({what}); {seen_fraction:.0%} of the footprint seen')
+                results.append(GuardResult(Verdict.UNSEEN, reason, steps, None, None, None,
+                                           *fractions))
+            else:
+                if not seen:
+                    reason = 'clear: the whole footprint is below the view (nothing to check)'
+                else:
+                    what = self._top(totals[t], self._traversable_codes)
+                    reason = (f'clear: {traversable_fraction:.0%} traversable '
+                              f'({what or "no traversable ground"})')
+                results.append(GuardResult(Verdict.OK, reason, steps, None, None, None,
+                                           *fractions))
+        return results
+
+    def _top(self, counts: Mapping[int, int], codes: frozenset[int], most: int = 3) -> str:
+        """'obstacle 12, non_traversable 3': the classes among codes in counts, most first."""
+        present = sorted((c for c in counts if c in codes and counts[c] > 0),
+                         key=lambda c: -counts[c])
+        return ', '.join(f'{self._names[c]} {counts[c]}' for c in present[:most])
+
+def check_labels(labels: Any, camera: CameraModel | None = None) -> np.ndarray:
+    """labels as an HxW array of label ids; LabelsError (one line) when it is not one."""
+    array = np.asarray(labels)
+    if array.ndim == 3 and array.shape[2] == 1:
+        array = array[..., 0]
+    if array.ndim != 2 or array.size == 0:
+        raise LabelsError(f'labels must be an HxW image of label ids, got shape {array.shape}')
+    if not np.issubdtype(array.dtype, np.integer):
+        raise LabelsError(f'labels must hold integer label ids, got {array.dtype}')
+    if camera is not None and array.shape != (camera.height, camera.width):
+        raise LabelsError(f'labels are {array.shape[1]}x{array.shape[0]}, the camera is '
+                          f'{camera.width}x{camera.height}')
+    if array.dtype != np.uint8:
+        if array.min() < 0 or array.max() > 255:
+            raise LabelsError('labels must be label ids 0-255')
+        array = array.astype(np.uint8)
+    return array
+
+
+def _spans(numbers: Sequence[int]) -> str:
+    """[1, 2, 3, 5] -> '1-3, 5'."""
+    spans: list[str] = []
+    start = prev = numbers[0]
+    for n in [*numbers[1:], None]:
+        if n is not None and n == prev + 1:
+            prev = n
+            continue
+        spans.append(str(start) if start == prev else f'{start}-{prev}')
+        if n is not None:
+            start = prev = n
+    return ', '.join(spans)
+
+
+__all__ = ['BELOW_VIEW', 'BEYOND_RANGE', 'DEFAULT_GUARD_FILE', 'GUARD_MODES', 'OUTSIDE_IMAGE',
+           'PADDING', 'FootprintSamples', 'GuardConfig', 'GuardMode', 'GuardResult',
+           'LabelsError', 'PlanGuard', 'StepCheck', 'Verdict', 'check_labels',
+           'load_guard_config']
