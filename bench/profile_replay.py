@@ -44,13 +44,13 @@ DEFAULT_BAG = REPO / 'bags' / 'rellis_like_arc.bag'
 # (step, the functions whose cumulative time it is); the first match in a file wins.
 STEPS = (
     ('read the frame from the bag (decompress, deserialise)', 'bags.py', 'iter_frames'),
-    ('publish odometry and /clock', 'runner.py', 'odometry_until'),
-    ('convert and publish the frame', 'runner.py', 'send_frame'),
-    ('wait for the segment node to pass the frame on (frames in flight)', 'runner.py',
+    ('publish odometry and /clock', 'feeder.py', 'odometry_until'),
+    ('convert and publish the frame', 'feeder.py', 'send_frame'),
+    ('wait for the segment node to pass the frame on (frames in flight)', 'replay_node.py',
      'wait_passed_on'),
-    ('wait for the answer', 'runner.py', 'take'),
-    ('score, write frames.jsonl, draw overlays', 'session.py', '__call__'),
-    ('the whole loop', 'runner.py', 'run_frames'),
+    ('wait for the answer', 'replay_node.py', 'take'),
+    ('score, write frames.jsonl, draw overlays', 'frame_scorer.py', '__call__'),
+    ('the whole loop', 'pacing.py', 'run_frames'),
 )
 
 

@@ -206,7 +206,7 @@ def test_zero_header_stamps_fall_back_to_log_time(small_mcap_bag: Path, tmp_path
     from nav_msgs.msg import Odometry
     from rclpy.serialization import deserialize_message
 
-    from offemma_planner.replay.runner import odometry_cdr, wire_image
+    from offemma_planner.replay.wire import odometry_cdr, wire_image
 
     store = get_typestore(Stores.ROS2_JAZZY)
     zeroed = tmp_path / 'zeroed'

@@ -21,7 +21,7 @@ import pytest
 
 from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 from offemma_planner.launcher.graph import STOP_GRACE_S
-from offemma_planner.replay.runner import GraphProcess, graphs_running
+from offemma_planner.replay.graph_process import GraphProcess, graphs_running
 
 from .faults import break_frames, empty_jpeg, garbage_jpeg, short_data, zero_size
 

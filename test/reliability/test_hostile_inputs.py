@@ -461,7 +461,7 @@ def test_a_corrupt_run_json_on_resume_is_one_line_and_exit_2(
 
 
 def test_a_kinematic_row_never_names_the_configured_model() -> None:
-    from offemma_planner.replay.session import Prepared
+    from offemma_planner.replay.job import Prepared
 
     job = Prepared(run=None, out=Path('.'), planner={'backend': 'kinematic',  # type: ignore[arg-type]
                                                      'model': 'Qwen/Qwen2.5-VL-7B-Instruct'},

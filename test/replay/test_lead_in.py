@@ -11,7 +11,9 @@ import pytest
 
 from offemma_msgs_py.stamps import stamp_to_ns
 from offemma_planner.evaluation.bags import index_bags
-from offemma_planner.replay.runner import RunnerConfig, read_ahead, run_frames, warm_up
+from offemma_planner.replay.pacing import read_ahead, run_frames
+from offemma_planner.replay.settings import RunnerConfig
+from offemma_planner.replay.wire import warm_up
 
 
 class RecordingNode:

@@ -27,7 +27,7 @@ from offemma_msgs_py.image_wire import encode_image_message, wire_pixels
 from offemma_planner.evaluation.bags import index_bags
 from offemma_planner.replay import cli
 from offemma_planner.replay.recorder import McapRecorder
-from offemma_planner.replay.runner import first_marker_stamp_ns, odometry_cdr
+from offemma_planner.replay.wire import first_marker_stamp_ns, odometry_cdr
 
 TYPES = rclpy_types()
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from offemma_planner.evaluation.make_bag import BagSpec, make_bag
-from offemma_planner.replay.runner import GraphProcess
+from offemma_planner.replay.graph_process import GraphProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -111,7 +111,7 @@ def test_stride_and_max_frames():
 
 def test_resume_refuses_other_settings(small_ros1_bag: Path, tmp_path: Path):
     from offemma_planner.evaluation.bags import index_bags
-    from offemma_planner.replay.session import check_out as _check_out
+    from offemma_planner.replay.out_dir import check_out as _check_out
     from offemma_planner.replay.settings import RUN_FILE, ReplaySettings
 
     index = index_bags([small_ros1_bag])

@@ -11,12 +11,9 @@ import pytest
 
 from offemma_msgs_py import encode_reasoning, rclpy_types, trajectory_to_path
 from offemma_planner.evaluation.bags import FrameRef
-from offemma_planner.replay.runner import (
-    ReplayNode,
-    RunnerConfig,
-    outcome_of,
-    prediction_of_path,
-)
+from offemma_planner.replay.outcome import outcome_of, prediction_of_path
+from offemma_planner.replay.replay_node import ReplayNode
+from offemma_planner.replay.settings import RunnerConfig
 
 pytestmark = pytest.mark.ros
 
@@ -190,7 +187,8 @@ def test_a_replay_that_expects_a_segment_node_waits_for_it_before_its_outputs_ap
 def test_waiting_for_the_segment_node_to_pass_a_frame_on(node: ReplayNode):
     """wait_passed_on: at once without a segment node; with one, until the frame's stamp was
     passed on (then forgotten) or answered, else the deadline; a dead graph raises."""
-    from offemma_planner.replay.runner import ReplayError, _key
+    from offemma_planner.replay.errors import ReplayError
+    from offemma_planner.replay.replay_node import _key
 
     stamp = 1600000002.5
     node.wait_passed_on(stamp, time.monotonic() + 5.0)   # no segment node: no wait

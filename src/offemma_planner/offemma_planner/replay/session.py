@@ -9,7 +9,6 @@ each.
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import signal
 import sys
@@ -17,168 +16,37 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from tqdm import tqdm
 
 from offemma_msgs_py import topics as topic_names
 from offemma_msgs_py.config import config_path
-from offemma_planner.backends.kinematic import KinematicBackend
 from offemma_planner.core.camera import CameraModel
 from offemma_planner.evaluation import report as rep
-from offemma_planner.evaluation.bags import BagIndex, FrameRef, camera_info_field, select_frames
-from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time, save_camera_overlay
-from offemma_planner.evaluation.scoring import (
-    ScoringConfig,
-    aggregate,
-    ego_ground_truth,
-    guard_of,
-    is_parse_failure,
-    score_frame,
-)
+from offemma_planner.evaluation.bags import BagIndex, camera_info_field, select_frames
+from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time
+from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.replay.errors import ReplayError
+from offemma_planner.replay.frame_scorer import FrameScorer, OverlayWriter
+from offemma_planner.replay.graph_process import GraphProcess, graphs_running, use_graph_transport
+from offemma_planner.replay.job import Prepared, RunResult
+from offemma_planner.replay.out_dir import check_out
+from offemma_planner.replay.pacing import read_ahead, run_frames
 from offemma_planner.replay.prefetch import Prefetcher
 from offemma_planner.replay.recorder import McapRecorder
-from offemma_planner.replay.runner import (
-    FrameOutcome,
-    GraphProcess,
-    ReplayError,
-    ReplayNode,
-    graphs_running,
-    read_ahead,
-    run_frames,
-    use_graph_transport,
-    warm_up,
-)
+from offemma_planner.replay.replay_node import ReplayNode
 from offemma_planner.replay.settings import (
     EXIT_FAILED,
     EXIT_INTERRUPTED,
-    EXIT_OK,
     RUN_FILE,
     ReplaySettings,
     RunSpec,
     UsageError,
 )
-
-
-@dataclass
-class Prepared:
-    """A replay ready to run: where it goes, what the planner runs, which frames are left."""
-
-    run: RunSpec
-    out: Path
-    planner: dict[str, Any]
-    identity: dict[str, Any]
-    selected: list[FrameRef]
-    previous: list[dict[str, Any]]
-    keep_rgb: set[int]
-    camera: CameraModel
-
-    @property
-    def done(self) -> set[int]:
-        return {int(r['index']) for r in self.previous}
-
-    @property
-    def todo(self) -> list[FrameRef]:
-        done = self.done
-        return [f for f in self.selected if f.index not in done]
-
-    @property
-    def run_info(self) -> dict[str, Any]:
-        """What the records say when the graph's own reasoning record does not."""
-        info = {key: self.planner.get(key) for key in ('backend', 'model', 'method', 'samples')}
-        if info['backend'] == KinematicBackend.name:   # it runs no model, whatever `model` says
-            info['model'] = KinematicBackend.model
-        return info
-
-
-@dataclass
-class RunResult:
-    """How the run step ended, and what it recorded."""
-
-    status: int = EXIT_OK
-    interrupted: bool = False
-    error: str | None = None
-    replay_s: float = 0.0
-    new_records: list[dict[str, Any]] = field(default_factory=list)
-    recording: Path | None = None
-
-
-def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
-              ) -> dict[str, Any]:
-    """Refuse to mix runs: an out dir with frames needs --resume and the same bags and run."""
-    run_fields: dict[str, Any] = {k: v for k, v in vars(run).items() if k != 'name'}
-    run_fields['sets'] = list(run.sets)
-    identity: dict[str, Any] = {'bags': [str(p.resolve()) for p in settings.bags],
-                                'run': run_fields,
-                                'stride': settings.stride, 'topics': vars(settings.topics).copy(),
-                                'frames_in_bags': len(index.frames)}
-    if settings.shard is not None:
-        identity['shard'] = settings.shard.to_json()
-    check_writable(out)
-    frames_file = out / rep.FRAMES_FILE
-    if frames_file.exists() and not settings.resume:
-        raise UsageError(f'{out} already holds a replay ({rep.FRAMES_FILE}); use --resume to '
-                         'continue it or another --out')
-    if settings.resume and (out / RUN_FILE).exists():
-        try:
-            previous = json.loads((out / RUN_FILE).read_text(encoding='utf-8'))
-        except (OSError, ValueError) as exc:
-            raise UsageError(f'{out / RUN_FILE}: not a run file this replay can check --resume '
-                             f'against ({exc}); remove it to resume anyway') from None
-        if not isinstance(previous, dict) or previous.get('identity') != identity:
-            raise UsageError(f'{out}: --resume with other bags or settings than the run it '
-                             f'holds ({out / RUN_FILE})')
-    return identity
-
-
-def check_writable(out: Path) -> None:
-    """--out must be a directory this process can write in (or one it can create): refused
-    in one line before anything starts, not a traceback after the graph did."""
-    if out.exists() and not out.is_dir():
-        raise UsageError(f'--out {out}: exists and is not a directory')
-    existing = next((p for p in (out, *out.parents) if p.exists()), None)
-    if existing is None or not existing.is_dir():
-        raise UsageError(f'--out {out}: {existing} is not a directory')
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise UsageError(f'--out {out}: {existing} is not writable')
-
-
-def frame_record(outcome: FrameOutcome, index: BagIndex, run_info: dict[str, Any],
-                 scoring: ScoringConfig, t_first: float) -> dict[str, Any]:
-    """A frame's line in frames.jsonl: its score, its plan, the ground truth, its timings."""
-    score = score_frame(index.odometry, outcome.stamp, outcome.prediction, outcome.failure,
-                        scoring)
-    pred = outcome.prediction
-    horizon = float(pred.offsets.max()) if pred is not None and len(pred.offsets) else 5.0
-    reach = min(max(horizon, *scoring.horizons), float(index.odometry.t[-1]) - outcome.stamp)
-    gt_path = None
-    if reach > 0.05:
-        offsets = np.arange(0.25, reach + 1e-9, 0.25)
-        gt = ego_ground_truth(index.odometry, outcome.stamp, offsets) if len(offsets) else None
-        gt_path = gt.tolist() if gt is not None else None
-    reasoning = outcome.reasoning or {}
-    return {
-        'index': outcome.ref.index, 'stamp': outcome.stamp,
-        't_rel': outcome.stamp - t_first, 'status': score['status'],
-        'no_gt_reason': score['no_gt_reason'],
-        'failure': score['failure'], 'parse_failure': is_parse_failure(score['failure']),
-        'l2': score['l2'], 'l2_mean': score['l2_mean'], 'l2_avg': score['l2_avg'],
-        'l2_mean_avg': score['l2_mean_avg'],
-        'pred': pred.xy.tolist() if pred is not None else None,
-        'pred_offsets': pred.offsets.tolist() if pred is not None else None,
-        'chains': outcome.chains, 'gt_path': gt_path,
-        'latency_s': outcome.latency_s,
-        'backend': reasoning.get('backend', run_info.get('backend')),
-        'model': reasoning.get('model', run_info.get('model')),
-        'method': reasoning.get('method', run_info.get('method')),
-        'samples': reasoning.get('samples', run_info.get('samples')),
-        'timings_ms': reasoning.get('timings_ms'),
-        'guard': guard_of(outcome.reasoning),
-    }
+from offemma_planner.replay.wire import warm_up
 
 
 def _most_common(records: list[dict[str, Any]], key: str, default: Any) -> Any:
@@ -241,61 +109,6 @@ def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIn
                                         int(info.height))
     return Prepared(run=run_spec, out=out, planner=planner, identity=identity, selected=selected,
                     previous=previous, keep_rgb=keep_rgb, camera=camera)
-
-
-class _OverlayWriter:
-    """The camera overlays (camera_<index>.png), drawn and written on a thread of their own:
-    a 1920x1200 one takes about 80 ms to draw and write (backends/png.py), which the replay
-    loop would otherwise wait with frames in flight. A frame that cannot be drawn is
-    reported, not raised."""
-
-    def __init__(self, job: Prepared) -> None:
-        self._job = job
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='replay-overlays')
-        self._pending: list[Future[Path]] = []
-
-    def put(self, rgb: np.ndarray, record: dict[str, Any]) -> None:
-        path = self._job.out / f'camera_{record["index"]:05d}.png'
-        self._pending.append(self._pool.submit(save_camera_overlay, rgb, self._job.camera,
-                                               record, path))
-
-    def close(self) -> None:
-        """Wait for the overlays queued."""
-        self._pool.shutdown(wait=True)
-        for error in filter(None, (future.exception() for future in self._pending)):
-            print(f'offemma-replay: warning: a camera overlay could not be written: {error}',
-                  file=sys.stderr)
-        self._pending.clear()
-
-
-class _Scorer:
-    """Scores each outcome as it comes: a line in frames.jsonl, the camera overlay (queued
-    to its writer), the progress bar."""
-
-    def __init__(self, settings: ReplaySettings, job: Prepared, index: BagIndex, *,
-                 log: rep.FrameLog, progress: tqdm, result: RunResult,
-                 overlays: _OverlayWriter) -> None:
-        self.settings, self.job, self.index = settings, job, index
-        self.log, self.progress, self.result = log, progress, result
-        self.overlays = overlays
-        self.t_first = index.frames[0].stamp
-        self.ok_l2: list[float] = [r['l2_avg'] for r in job.previous
-                                   if r.get('status') == 'ok' and r.get('l2_avg') is not None]
-        self.failed = sum(r.get('status') == 'failure' for r in job.previous)
-
-    def __call__(self, outcome: FrameOutcome) -> None:
-        record = frame_record(outcome, self.index, self.job.run_info, self.settings.scoring,
-                              self.t_first)
-        self.log.append(record)
-        self.result.new_records.append(record)
-        if record['status'] == 'ok' and record['l2_avg'] is not None:
-            self.ok_l2.append(record['l2_avg'])
-        self.failed += record['status'] == 'failure'
-        if outcome.rgb is not None:
-            self.overlays.put(outcome.rgb, record)
-        self.progress.set_postfix(L2avg=f'{np.mean(self.ok_l2):.2f}m' if self.ok_l2 else '-',
-                                  fail=self.failed, refresh=False)
-        self.progress.update(1)
 
 
 def _mcap_path(out: Path) -> Path:
@@ -369,12 +182,12 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                             unit='frame', desc=job.run.name, disable=not settings.progress,
                             file=sys.stderr, dynamic_ncols=True)
             log = rep.FrameLog(job.out / rep.FRAMES_FILE)
-            overlays = _OverlayWriter(job)
+            overlays = OverlayWriter(job)
             loop_started = time.monotonic()
             try:
                 handed, reading = reading, None   # run_frames closes it
                 run_frames(node, index, job.selected, done=job.done, config=config,
-                           on_outcome=_Scorer(settings, job, index, log=log, progress=progress,
+                           on_outcome=FrameScorer(settings, job, index, log=log, progress=progress,
                                               result=result, overlays=overlays),
                            keep_rgb=job.keep_rgb, reading=handed)
             finally:
