@@ -21,8 +21,9 @@ from offemma_planner.backends.server_pool import ServerPool, pool_of, split_urls
 from offemma_planner.core.history import EgoHistory
 from offemma_planner.core.parsing import parse_actions
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / 'bench'))
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / 'bench'))
 
+from fake_openai import FakeServer, Reply
 from standin_server import StandinServer
 
 HISTORY = EgoHistory(times=(-1.0, 0.0), speeds=(1.0, 1.2), curvatures=(0.0, 0.01), complete=True)
@@ -155,6 +156,42 @@ def test_dead_and_broken_servers_are_retried_on_another(
     assert (stats[alive.base_url].requests, stats[alive.base_url].failures) == (3, 0)
     assert alive.requests == 3 and broken.requests == 1
     assert backend.pool.diagnostic_values()['server_failures'] == '2'
+
+
+BAD_ANSWERS: dict[str, Reply] = {
+    'no choices': (200, {'choices': []}),
+    'not JSON': (200, b'<html>proxy error</html>'),
+    'not found': (404, {'error': 'no such route'}),
+}
+
+
+@pytest.mark.parametrize('kind', sorted(BAD_ANSWERS))
+def test_a_bad_answer_marks_its_server_and_another_answers(
+        kind: str, servers: Callable[..., StandinServer],
+        fake_server: Callable[..., FakeServer]) -> None:
+    """One server of two answering nonsense costs no frame: the request goes to the healthy
+    one, and only the bad server's counters say it failed."""
+    bad = fake_server(lambda body, number: BAD_ANSWERS[kind])
+    alive = servers(0.0)
+    backend = OpenAIBackend([bad.url, alive.base_url], 'standin', timeout_s=5, retries=0,
+                            use_n=False, max_concurrency=1)
+    for _ in range(10):
+        texts = backend.generate(make_request(samples=1))
+        assert len(texts) == 1 and parse_actions(texts[0], 5).ok
+    stats = {s.url.split('/chat')[0]: s for s in backend.pool.snapshot()}
+    assert stats[bad.url].failures >= 1 and stats[alive.base_url].failures == 0
+    assert alive.requests == 10
+
+
+@pytest.mark.parametrize('kind', sorted(BAD_ANSWERS))
+def test_with_no_server_left_the_error_names_the_bad_one(
+        kind: str, fake_server: Callable[..., FakeServer]) -> None:
+    bad = fake_server(lambda body, number: BAD_ANSWERS[kind])
+    backend = OpenAIBackend(bad.url, 'standin', timeout_s=5, retries=2, use_n=False)
+    with pytest.raises(BackendError) as caught:
+        backend.generate(make_request(samples=1))
+    assert str(caught.value).startswith(bad.url)
+    assert len(bad.bodies) == 1   # the same answer again would tell nothing new
 
 
 def test_every_server_down_is_one_backend_error() -> None:

@@ -44,6 +44,11 @@ class _RetryableError(Exception):
     """A failure worth another try: no connection, a timeout, a 5xx or 429 answer."""
 
 
+class _BadAnswerError(Exception):
+    """One server's answer is unusable (not JSON, no choices, a 404): another server of the
+    pool may still answer, but this one would say the same again."""
+
+
 class OpenAIBackend:
     """Replies from an OpenAI-compatible /chat/completions endpoint."""
 
@@ -178,6 +183,8 @@ class OpenAIBackend:
             message = f'HTTP {exc.code} {exc.reason}: {detail.strip()}'
             if exc.code >= 500 or exc.code == 429:
                 raise _RetryableError(message) from None
+            if exc.code != 400:   # 400: the request itself is refused, by any server alike
+                raise _BadAnswerError(message) from None
             raise BackendError(self._scrub(f'{endpoint}: {message}')) from None
         except (urllib.error.URLError, HTTPException, OSError) as exc:
             reason = getattr(exc, 'reason', exc)
@@ -187,19 +194,19 @@ class OpenAIBackend:
         try:
             data = json.loads(raw)
         except (ValueError, RecursionError) as exc:   # RecursionError: nested too deep
-            raise BackendError(
-                self._scrub(f'{endpoint}: the answer is not JSON ({exc}): {raw[:120]!r}')
-            ) from None
+            raise _BadAnswerError(f'the answer is not JSON ({exc}): {raw[:120]!r}') from None
         if not isinstance(data, dict):
-            raise BackendError(f'{endpoint}: the answer is not a JSON object')
+            raise _BadAnswerError('the answer is not a JSON object')
         return data
 
-    def _post(self, body: dict[str, Any], deadline: float) -> dict[str, Any]:
-        """One request with bounded retries; never runs past the deadline.
+    def _post(self, body: dict[str, Any], deadline: float) -> list[str]:
+        """One request's reply texts, with bounded retries; never runs past the deadline.
 
         Each attempt goes to the pool's least busy server, never back to one this request
         already failed on while another is left; with several servers each gets a try
-        before the retries count.
+        before the retries count. A server's unusable answer (not JSON, no choices, a 404)
+        marks that server and sends the request to another; with none left it is the error,
+        naming the server that gave it.
         """
         payload = json.dumps(body).encode('utf-8')
         attempts = self.retries + len(self.pool)
@@ -212,24 +219,27 @@ class OpenAIBackend:
                 break
             endpoint = self.pool.acquire(failed_on)
             try:
-                data = self._post_once(payload, min(self.timeout_s, remaining), endpoint)
-            except _RetryableError as exc:
-                last = str(exc)
-                self.pool.release(endpoint, self._scrub(last))
+                texts = _texts(self._post_once(payload, min(self.timeout_s, remaining),
+                                               endpoint))
+            except _BadAnswerError as exc:
+                last = self._scrub(f'{endpoint}: {exc}')
+                self.pool.release(endpoint, last)
                 failed_on.add(endpoint)
-                LOGGER.warning(
-                    '%s: attempt %d of %d failed: %s',
-                    endpoint,
-                    attempt + 1,
-                    attempts,
-                    self._scrub(last),
-                )
+                if len(failed_on) >= len(self.pool):
+                    raise BackendError(last) from None
+                LOGGER.warning('%s; trying another server', last)
+                continue
+            except _RetryableError as exc:
+                last = f'{endpoint}: {self._scrub(str(exc))}'
+                self.pool.release(endpoint, last)
+                failed_on.add(endpoint)
+                LOGGER.warning('attempt %d of %d failed: %s', attempt + 1, attempts, last)
             except BackendError as exc:
                 self.pool.release(endpoint, str(exc))
                 raise
             else:
                 self.pool.release(endpoint)
-                return data
+                return texts
             if len(failed_on) < len(self.pool):
                 continue  # another server is left: try it at once
             if attempt + 1 < attempts:
@@ -241,24 +251,6 @@ class OpenAIBackend:
                 f'{attempts} attempt(s) ({self.timeout_s:g} s timeout each): {last}'
             )
         )
-
-    def _texts(self, data: dict[str, Any]) -> list[str]:
-        choices = data.get('choices')
-        if not isinstance(choices, list) or not choices:
-            error = data.get('error')
-            raise BackendError(
-                self._scrub(
-                    f'{self.endpoint}: the answer has no choices'
-                    + (f' (error: {str(error)[:ERROR_BODY_CHARS]})' if error else '')
-                )
-            )
-        texts = []
-        for choice in sorted(choices, key=_choice_index):
-            message = choice.get('message') if isinstance(choice, dict) else None
-            if not isinstance(message, dict):
-                raise BackendError(f'{self.endpoint}: a choice has no message')
-            texts.append(_content_text(message.get('content')))
-        return texts
 
     # -- Backend -------------------------------------------------------------------------------
 
@@ -277,9 +269,8 @@ class OpenAIBackend:
         texts: list[str] = []
         if self.use_n and not self._n_unsupported and wanted > 1:
             try:
-                texts = self._texts(
-                    self._post(self._body(request, image_urls, wanted, request.seed), deadline)
-                )[:wanted]
+                texts = self._post(self._body(request, image_urls, wanted, request.seed),
+                                   deadline)[:wanted]
             except BackendError as exc:
                 if ': HTTP 400' not in str(exc):
                     raise
@@ -326,7 +317,7 @@ class OpenAIBackend:
         """One single-choice request per seed, all in flight at once (up to max_concurrency)."""
 
         def one(seed: int) -> str:
-            return self._texts(self._post(self._body(request, image_urls, 1, seed), deadline))[0]
+            return self._post(self._body(request, image_urls, 1, seed), deadline)[0]
 
         if len(seeds) == 1:
             return [one(seeds[0])]
@@ -338,6 +329,22 @@ class OpenAIBackend:
 
     def close(self) -> None:
         self._closed = True
+
+
+def _texts(data: dict[str, Any]) -> list[str]:
+    """The reply texts of a chat-completions answer, in choice order."""
+    choices = data.get('choices')
+    if not isinstance(choices, list) or not choices:
+        error = data.get('error')
+        raise _BadAnswerError('the answer has no choices'
+                         + (f' (error: {str(error)[:ERROR_BODY_CHARS]})' if error else ''))
+    texts = []
+    for choice in sorted(choices, key=_choice_index):
+        message = choice.get('message') if isinstance(choice, dict) else None
+        if not isinstance(message, dict):
+            raise _BadAnswerError('a choice has no message')
+        texts.append(_content_text(message.get('content')))
+    return texts
 
 
 def _choice_index(choice: Any) -> int:
