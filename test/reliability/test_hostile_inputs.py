@@ -516,3 +516,29 @@ def test_replay_checks_set_values_before_anything_runs(
     status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'), *argv)
     assert status == 2 and expected in err and err.count('\n') == 1, err
     assert not (tmp_path / 'out').exists()
+
+
+# -- issue 28 items 3 and 9: suites, shards and outputs that cannot be ---------------------
+
+def test_a_suite_is_not_sharded(tmp_path: Path, replay_main: Callable[..., tuple[int, str]]
+                                ) -> None:
+    status, err = replay_main('--suite', str(tmp_path / 'manifest.yaml'), '--shard', '0/2',
+                              '--out', str(tmp_path / 'out'))
+    assert status == 2 and '--suite with --shard' in err and err.count('\n') == 1, err
+    assert not (tmp_path / 'out').exists()
+
+
+def test_outputs_that_cannot_be_written_are_one_line_and_exit_2(
+        tiny_bag: Path, tmp_path: Path, replay_main: Callable[..., tuple[int, str]]) -> None:
+    """A file as a suite's --out or as --merge's OUT, and a directory where even root cannot
+    create one (/proc: os.access says yes to root, mkdir says no)."""
+    a_file = tmp_path / 'a_file'
+    a_file.write_text('x')
+    attempts = [('--suite', str(tmp_path / 'manifest.yaml'), '--out', str(a_file)),
+                ('--merge', str(a_file), str(tmp_path)),
+                ('--merge', str(a_file / 'below'), str(tmp_path)),
+                (str(tiny_bag), '--out', '/proc/offemma-cannot-be-here/x')]
+    for argv in attempts:
+        status, err = replay_main(*argv)
+        assert status == 2, (argv, err)
+        assert 'Traceback' not in err and err.count('\n') == 1, (argv, err)

@@ -6,14 +6,16 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import pytest
 
 from offemma_planner.evaluation import report as rep
-from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.evaluation.scoring import ScoringConfig, aggregate
 from offemma_planner.replay.merge import merge
-from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, UsageError
+from offemma_planner.replay.out_dir import check_out
+from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, RunSpec, UsageError
 from offemma_planner.replay.shards import Shard, parse_shard
 
 
@@ -137,3 +139,56 @@ def test_merge_refuses_other_runs_incomplete_shards_and_overlaps(tmp_path: Path)
         merge(tmp_path / 'm3', [a, overlap], settings)
     with pytest.raises(UsageError, match='not a finished replay'):
         merge(tmp_path / 'm4', [a, tmp_path / 'nowhere'], settings)
+
+
+@pytest.mark.parametrize(('key', 'mine', 'theirs'), [
+    ('max_frames', 10, 20),
+    ('scoring', {'horizons': [1.0, 2.0, 3.0], 'failure_l2_m': 10.0},
+     {'horizons': [1.0, 2.0, 3.0], 'failure_l2_m': 3.0}),
+])
+def test_merge_names_the_setting_that_differs(tmp_path: Path, key: str, mine: Any,
+                                              theirs: Any) -> None:
+    base = {'bags': ['a.bag'], 'stride': 1}
+    a = write_shard(tmp_path / 'a', 0, 2, [record(0, 0.1)], identity={**base, key: mine})
+    b = write_shard(tmp_path / 'b', 1, 2, [record(1, 0.1)], identity={**base, key: theirs})
+    with pytest.raises(UsageError, match=f'{key} differ'):
+        merge(tmp_path / 'merged', [a, b], ReplaySettings(bags=[], out=tmp_path))
+    assert not (tmp_path / 'merged').exists()
+
+
+def test_merge_scores_as_the_shards_did(tmp_path: Path) -> None:
+    """Shards run with --failure-l2 0.5 and two horizons merge with those, whatever the
+    merge's command line says: the report says which, and its table has their columns."""
+    scoring = {'horizons': [1.0, 2.0], 'failure_l2_m': 0.5}
+    identity = {'bags': ['a.bag'], 'stride': 1, 'scoring': scoring}
+    records = [record(0, 0.1), record(1, 0.4)]   # l2_avg 0.2 and 0.8
+    shards = [write_shard(tmp_path / f's{i}', i, 2, records[i:i + 1], identity=identity)
+              for i in range(2)]
+    report = merge(tmp_path / 'merged', shards, ReplaySettings(bags=[], out=tmp_path))
+    assert report['scoring'] == scoring
+    table = (tmp_path / 'merged' / rep.REPORT_MD).read_text()
+    assert 'L2(m) 2s' in table and 'L2(m) 3s' not in table
+
+
+def test_the_run_identity_holds_what_decides_the_scores(tmp_path: Path) -> None:
+    """--max-frames and the scoring are part of run.json's identity, so that shards and
+    resumed runs made with other values are told apart."""
+    index = SimpleNamespace(frames=list(range(5)))
+    run = RunSpec(params_file='offemma.params.yaml')
+    plain = check_out(ReplaySettings(bags=[], out=tmp_path / 'a'), tmp_path / 'a', run, index)
+    fewer = check_out(ReplaySettings(bags=[], out=tmp_path / 'b', max_frames=3),
+                      tmp_path / 'b', run, index)
+    stricter = check_out(ReplaySettings(bags=[], out=tmp_path / 'c',
+                                        scoring=ScoringConfig(failure_l2_m=2.0)),
+                         tmp_path / 'c', run, index)
+    assert plain not in (fewer, stricter)
+    assert fewer['max_frames'] == 3 and stricter['scoring']['failure_l2_m'] == 2.0
+
+
+def test_merge_out_that_is_a_file_or_under_one_is_one_usage_error(tmp_path: Path) -> None:
+    shard = write_shard(tmp_path / 's0', 0, 1, [record(0, 0.1)])
+    file = tmp_path / 'file'
+    file.write_text('x')
+    for out in (file, file / 'below'):
+        with pytest.raises(UsageError, match='--merge OUT'):
+            merge(out, [shard], ReplaySettings(bags=[], out=tmp_path))

@@ -30,6 +30,7 @@ from offemma_planner.evaluation.scoring import ScoringConfig
 from offemma_planner.planning.planner_config import PLANNER_PARAMETERS
 from offemma_planner.replay.matrix import load_matrix, run_matrix
 from offemma_planner.replay.merge import merge
+from offemma_planner.replay.out_dir import check_writable
 from offemma_planner.replay.session import replay_one
 from offemma_planner.replay.settings import (
     EXIT_INTERRUPTED,
@@ -238,7 +239,7 @@ def _merge(args: argparse.Namespace, settings: ReplaySettings) -> int:
     row = rep.TableRow(name=out.name, method=report['method'],
                        visual_prompt=str(report['visual_prompt']), backend=report['backend'],
                        model=report['model'], summary=report)
-    print(rep.table1([row], settings.scoring.horizons))
+    print(rep.table1([row], tuple(report['scoring']['horizons'])))
     print(f'offemma-replay: merged {len(shard_dirs)} shard(s): {report["frames_total"]} frames '
           f'({report["frames_scored"]} scored, {report["failures"]} failed); report in {out}')
     return EXIT_OK
@@ -322,6 +323,12 @@ def main(argv: list[str] | None = None) -> int:
                   'reasoning records', file=sys.stderr)
         if args.suite is not None and args.bags:
             raise UsageError('give BAG... or --suite, not both')
+        if args.suite is not None and settings.shard is not None:
+            raise UsageError('--suite with --shard would score each case on part of its '
+                             'frames; replay the suite whole (its cases are short) or shard '
+                             'the suite by building one suite per shard')
+        if args.suite is not None:
+            check_writable(settings.out)
         suite = load_suite(args.suite, settings) if args.suite is not None else None
         if suite is None:
             index = index_bags(settings.bags, settings.topics)

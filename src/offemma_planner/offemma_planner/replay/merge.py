@@ -12,13 +12,14 @@ from __future__ import annotations
 import json
 import shutil
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time
-from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.evaluation.scoring import ScoringConfig, aggregate
+from offemma_planner.replay.out_dir import check_writable
 from offemma_planner.replay.session import row_of
 from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, UsageError
 
@@ -64,9 +65,13 @@ def check_shards(shards: Sequence[ShardOutput]) -> None:
     first = shards[0]
     count = first.shard[1]
     for shard in shards[1:]:
-        if common(shard.identity) != common(first.identity):
+        mine, theirs = common(shard.identity), common(first.identity)
+        if mine != theirs:
+            differ = sorted(key for key in set(mine) | set(theirs)
+                            if mine.get(key) != theirs.get(key))
             raise UsageError(f'{shard.path} and {first.path} are replays of other bags or '
-                             'settings: only shards of one run merge')
+                             f'settings ({", ".join(differ)} differ): only shards of one run '
+                             'merge')
         if shard.shard[1] != count:
             raise UsageError(f'{shard.path} is shard {shard.shard[0]}/{shard.shard[1]}, '
                              f'{first.path} one of {count}')
@@ -91,11 +96,26 @@ def check_shards(shards: Sequence[ShardOutput]) -> None:
             seen[record['index']] = shard.path
 
 
+def shard_scoring(shard: ShardOutput, settings: ReplaySettings) -> ScoringConfig:
+    """The scoring the shards ran with (their run.json); a merge never rescores them another
+    way. Shards written before run.json recorded it take the command line's."""
+    recorded = shard.identity.get('scoring')
+    if not isinstance(recorded, dict):
+        return settings.scoring
+    try:
+        return ScoringConfig(horizons=tuple(float(h) for h in recorded['horizons']),
+                             failure_l2_m=float(recorded['failure_l2_m']))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise UsageError(f'{shard.path / RUN_FILE}: unreadable scoring ({exc})') from None
+
+
 def merge(out: Path, shard_dirs: Sequence[Path], settings: ReplaySettings) -> dict[str, Any]:
     """Write OUT's report.json, report.md, frames.jsonl, frames.csv and plots from the
-    shards; returns the report. settings gives the scoring (horizons, failure threshold)."""
+    shards; returns the report, scored as the shards were (horizons, failure threshold)."""
+    check_writable(out, '--merge OUT')
     shards = sorted((read_shard(Path(d)) for d in shard_dirs), key=lambda s: s.shard[0])
     check_shards(shards)
+    settings = replace(settings, scoring=shard_scoring(shards[0], settings))
     if out.resolve() in {shard.path.resolve() for shard in shards}:
         raise UsageError(f'--merge: OUT {out} is one of the shards')
     if (out / rep.FRAMES_FILE).exists():
@@ -113,6 +133,8 @@ def merge(out: Path, shard_dirs: Sequence[Path], settings: ReplaySettings) -> di
         'visual_prompt': row.visual_prompt,
         'l2_definition': first.get('l2_definition'),
         'configuration': configuration,
+        'scoring': {'horizons': list(settings.scoring.horizons),
+                    'failure_l2_m': settings.scoring.failure_l2_m},
         'bags': first.get('bags'),
         'versions': rep.versions(),
         'shards': [{'path': str(s.path), 'shard': s.shard[0], 'frames': len(s.records),

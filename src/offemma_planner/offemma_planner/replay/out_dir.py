@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,9 @@ def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
     identity: dict[str, Any] = {'bags': [str(p.resolve()) for p in settings.bags],
                                 'run': run_fields,
                                 'stride': settings.stride, 'topics': vars(settings.topics).copy(),
-                                'frames_in_bags': len(index.frames)}
+                                'frames_in_bags': len(index.frames),
+                                'max_frames': settings.max_frames,
+                                'scoring': scoring_identity(settings)}
     if settings.shard is not None:
         identity['shard'] = settings.shard.to_json()
     check_writable(out)
@@ -41,13 +44,27 @@ def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
     return identity
 
 
-def check_writable(out: Path) -> None:
-    """--out must be a directory this process can write in (or one it can create): refused
-    in one line before anything starts, not a traceback after the graph did."""
+def scoring_identity(settings: ReplaySettings) -> dict[str, Any]:
+    """How frames are scored (horizons, failure threshold): part of a run's identity, so that
+    --resume and --merge never mix frames scored two ways."""
+    return {'horizons': [float(h) for h in settings.scoring.horizons],
+            'failure_l2_m': float(settings.scoring.failure_l2_m)}
+
+
+def check_writable(out: Path, option: str = '--out') -> None:
+    """OUT must be a directory this process can write in (or one it can create): refused
+    in one line before anything starts, not a traceback after the graph did. The test is a
+    directory made and removed where OUT is to go, because os.access says yes to root
+    wherever it asks (/sys, /proc) and mkdir there fails later."""
     if out.exists() and not out.is_dir():
-        raise UsageError(f'--out {out}: exists and is not a directory')
+        raise UsageError(f'{option} {out}: exists and is not a directory')
     existing = next((p for p in (out, *out.parents) if p.exists()), None)
     if existing is None or not existing.is_dir():
-        raise UsageError(f'--out {out}: {existing} is not a directory')
+        raise UsageError(f'{option} {out}: {existing} is not a directory')
     if not os.access(existing, os.W_OK | os.X_OK):
-        raise UsageError(f'--out {out}: {existing} is not writable')
+        raise UsageError(f'{option} {out}: {existing} is not writable')
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix='.offemma-write-check-', dir=existing))
+    except OSError as exc:
+        raise UsageError(f'{option} {out}: cannot write in {existing} '
+                         f'({exc.strerror or exc})') from None
