@@ -29,7 +29,8 @@ from launch_ros.actions import Node
 
 from offemma_msgs_py import topics
 from offemma_msgs_py.config import config_path
-from offemma_planner.launcher.graph import build_node_params, transport_environment
+from offemma_planner.launcher.node_arguments import build_node_params
+from offemma_planner.launcher.transport import transport_environment
 from offemma_planner.node.params import planner_node_parameters
 
 ARGUMENTS = {

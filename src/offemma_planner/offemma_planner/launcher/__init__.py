@@ -1,3 +1,6 @@
-"""Starting the graph: `graph` is `offemma-graph` (and what the launch file calls), one child
-process per node with its readiness check; `child_processes` is the stop ladder they share
-with the replay. Imports the node's parameter table, never the node itself."""
+"""Starting the graph: `graph` is `offemma-graph` (one child process per node, their logs and
+their stop); `node_arguments` checks and builds what each node starts with (parameters,
+`--set`, remappings, argv), `transport` the Fast DDS environment, `readiness` the wait until
+every node subscribes to its image; `child_processes` is the stop ladder and ready line they
+share with the replay. The launch file uses `node_arguments` and `transport`. Imports the
+node's parameter table, never the node itself."""

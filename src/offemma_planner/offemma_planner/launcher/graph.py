@@ -18,37 +18,37 @@ own, 1 when a node did not stop cleanly after a requested stop.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import ctypes
 import os
-import re
 import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-import rclpy
 import yaml
-from rclpy.signals import SignalHandlerOptions
 
-from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_dir, config_path, load_node_params
+from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path
 from offemma_planner.core.errors import UsageError
 from offemma_planner.launcher.child_processes import READY_LINE, stop_ladder
-from offemma_planner.node.params import planner_node_parameters
-from offemma_planner.planning.planner_config import (
-    ROS_OWN_PARAMETERS,
-    PlannerConfig,
-    declared_value,
+from offemma_planner.launcher.node_arguments import (
+    NODES,
+    build_node_params,
+    check_namespace,
+    node_command,
+    parse_remap,
+    parse_set,
 )
-from offemma_segment import segment_params
+from offemma_planner.launcher.readiness import wait_until_ready
+from offemma_planner.launcher.transport import child_environment, transport_environment
 
-__all__ = ['READY_LINE', 'UsageError', 'build_node_params', 'main', 'parse_set']
+# The names the replay, the launch file and the tests import from here.
+__all__ = ['NODES', 'READY_LINE', 'UsageError', 'build_node_params', 'check_namespace',
+           'child_environment', 'main', 'node_command', 'parse_remap', 'parse_set',
+           'transport_environment']
 
 # Exit status when a node dies on its own: EXIT_CODES[name] when it exited (its own status is
 # printed), EXIT_CODES[name] + 1 when a signal killed it.
@@ -60,203 +60,6 @@ EXIT_UNCLEAN_STOP = 1
 STOP_GRACE_S = float(os.environ.get('OFFEMMA_GRAPH_STOP_GRACE_S', '10'))
 #: How long a log line waits for another thread's write before it is dropped (s).
 SAY_WAIT_S = 2.0
-
-# Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
-# shared memory with segments that hold whole raw camera frames (see the README, Transport).
-FASTDDS_PROFILE = 'fastdds_shm.xml'           # every peer on this host
-FASTDDS_NETWORK_PROFILE = 'fastdds_udp.xml'   # peers on other hosts too
-
-
-@dataclass(frozen=True)
-class NodeSpec:
-    name: str          # ROS node name, also the key of its section in the params file
-    module: str        # python -m module
-    script: str        # console script name
-
-
-NODES = (
-    NodeSpec('segment_node', 'offemma_segment.segment_node', 'segment_node'),
-    NodeSpec('planner_node', 'offemma_planner.node.planner_node', 'planner_node'),
-)
-NODE_NAMES = tuple(spec.name for spec in NODES)
-#: The declared type of each planner_node parameter.
-PLANNER_PARAMETER_TYPES = {spec.name: type(spec.default) for spec in planner_node_parameters()}
-
-
-def parse_set(text: str) -> tuple[str, str, str]:
-    """NODE:NAME=VALUE -> (node, name, value); raises UsageError saying what is wrong."""
-    node, sep, rest = text.partition(':')
-    if not sep or not node:
-        raise UsageError(f'--set {text!r}: expected NODE:NAME=VALUE (NODE one of '
-                         f'{", ".join(NODE_NAMES)})')
-    if node not in NODE_NAMES:
-        raise UsageError(f'--set {text!r}: unknown node {node!r} (one of {", ".join(NODE_NAMES)})')
-    name, eq, value = rest.partition('=')
-    name = name.strip()
-    if not eq or not name:
-        raise UsageError(f'--set {text!r}: expected NODE:NAME=VALUE')
-    if any(c.isspace() for c in name) or name.startswith('.') or name.endswith('.'):
-        raise UsageError(f'--set {text!r}: {name!r} is not a parameter name')
-    try:
-        yaml.safe_load(value)
-    except yaml.YAMLError as exc:
-        raise UsageError(f'--set {text!r}: value is not a YAML scalar: {exc}') from exc
-    return node, name, value
-
-
-_NAME_TOKEN = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
-
-
-def check_namespace(namespace: str) -> str:
-    """A ROS namespace ('car1', '/fleet/car1'); raises UsageError for one rcl would refuse."""
-    tokens = namespace.strip('/').split('/') if namespace.strip('/') else []
-    bad = [t for t in tokens if not _NAME_TOKEN.match(t)]
-    if bad:
-        raise UsageError(f'--namespace {namespace!r}: {bad[0]!r} is not a valid name (letters, '
-                         'digits and _, not starting with a digit)')
-    return namespace
-
-
-def parse_remap(text: str) -> str:
-    """FROM:=TO, checked; the remapping rule is passed to every node unchanged."""
-    source, sep, target = text.partition(':=')
-    if not sep or not source.strip() or not target.strip():
-        raise UsageError(f'--remap {text!r}: expected FROM:=TO')
-    return text
-
-
-def _is_planner_parameter(name: str) -> bool:
-    """Whether planner_node takes a parameter of this name (its own, rclpy's or a QoS one)."""
-    return (name in PLANNER_PARAMETER_TYPES or name in ROS_OWN_PARAMETERS
-            or name.startswith('qos_overrides.'))
-
-
-def _coerce(node: str, name: str, value: Any) -> Any:
-    """Give a value the type its parameter is declared with (1 -> 1.0 for a float).
-
-    ROS 2 refuses an integer for a double parameter at start-up; this turns the common slip
-    into the intended value and any real mismatch into a clear UsageError.
-    """
-    if node == 'planner_node':
-        wanted = PLANNER_PARAMETER_TYPES.get(name)
-    else:
-        declared = segment_params.PARAMETERS.get(name)
-        wanted = type(declared.default) if declared is not None else None
-    if wanted is None:
-        return value
-    value = declared_value(wanted(), value)
-    if wanted is float and isinstance(value, str):
-        # YAML 1.1 reads 1e-3 (no dot) as a string
-        with contextlib.suppress(ValueError):
-            return float(value)
-    if wanted is str and not isinstance(value, str):
-        return str(value) if value is not None else ''
-    if not isinstance(value, wanted) or (wanted is int and isinstance(value, bool)):
-        kind = segment_params.KIND_NAMES.get(wanted, f'a {wanted.__name__}')
-        raise UsageError(f'{node}: parameter {name!r} takes {kind}, got {value!r}')
-    return value
-
-
-def build_node_params(node: str, params_file: Path, namespace: str, *,
-                      sets: Sequence[tuple[str, str, str]] = (), use_sim_time: bool = False,
-                      backend: str | None = None) -> dict[str, Any]:
-    """The parameters one node starts with: its params-file section, then --set/--backend.
-
-    Resolved here, with the namespace, because a params-file section named `planner_node`
-    does not apply to `/ns/planner_node` in ROS 2; the launch file does the same.
-    """
-    params = dict(load_node_params(node, params_file, namespace))
-    unknown = sorted(name for name in params if not _is_parameter_of(node, name))
-    if unknown:
-        raise UsageError(f'{params_file}: {node} has no parameter(s) {", ".join(unknown)}')
-    overrides: list[tuple[str, str, str]] = []
-    if backend:
-        overrides.append(('planner_node', 'backend', backend))
-    overrides.extend(sets)
-    for target, name, text in overrides:
-        if target != node:
-            continue
-        if not _is_parameter_of(node, name):
-            raise UsageError(f'--set {target}:{name}=...: {node} has no parameter {name!r}')
-        params[name] = yaml.safe_load(text) if text.strip() else ''
-    if use_sim_time:
-        params['use_sim_time'] = True
-    resolved = {name: _coerce(node, name, value) for name, value in params.items()}
-    _check_values(node, resolved)
-    return resolved
-
-
-def _is_parameter_of(node: str, name: str) -> bool:
-    if node == 'planner_node':
-        return _is_planner_parameter(name)
-    return not segment_params.unknown_parameters({name: None})
-
-
-def _check_values(node: str, params: Mapping[str, Any]) -> None:
-    """Each value against its declared range and choices (and the planner's across-field
-    rules), so that a value the node would refuse fails here, before anything starts."""
-    if node == 'planner_node':
-        try:
-            PlannerConfig.from_params(params)
-        except ValueError as exc:
-            raise UsageError(f'planner_node: {exc}') from None
-        return
-    for name, value in params.items():
-        problem = segment_params.value_problem(name, value) \
-            if name in segment_params.PARAMETERS else None
-        if problem:
-            raise UsageError(f'segment_node: parameter {problem}')
-
-
-def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequence[str],
-                 log_level: str | None) -> list[str]:
-    """The argv of one node: its console script next to the interpreter, else -m."""
-    script = Path(sys.executable).with_name(spec.script)
-    head = [str(script)] if script.is_file() and os.access(script, os.X_OK) else [
-        sys.executable, '-m', spec.module]
-    argv = [*head, '--ros-args', '--params-file', str(params_path)]
-    if namespace.strip('/'):
-        argv += ['-r', f'__ns:=/{namespace.strip("/")}']
-    for rule in remaps:
-        argv += ['-r', rule]
-    if log_level:
-        argv += ['--log-level', log_level]
-    return argv
-
-
-def transport_environment(env: Mapping[str, str]) -> dict[str, str]:
-    """The variables to add to `env` for the graph's Fast DDS transport.
-
-    Nothing when the user chose a profile. Otherwise, where discovery stays on this host
-    (ROS_AUTOMATIC_DISCOVERY_RANGE unset or LOCALHOST), shared memory with segments that hold
-    whole raw frames and LOCALHOST discovery: with that profile and Jazzy's default SUBNET
-    discovery, raw frames arrived corrupt here ("sequence size exceeds remaining buffer").
-    Where the user asked for discovery beyond the host (SUBNET, SYSTEM_DEFAULT), the UDP plus
-    shared-memory profile, which peers on other hosts can reach.
-    """
-    if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
-        return {}
-    discovery = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
-    local = discovery in ('', 'LOCALHOST')
-    try:
-        profile = config_dir() / (FASTDDS_PROFILE if local else FASTDDS_NETWORK_PROFILE)
-    except FileNotFoundError:
-        return {}
-    if not profile.is_file():   # an install without it keeps Fast DDS's defaults
-        return {}
-    extra = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
-    if local:
-        extra['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    return extra
-
-
-def child_environment() -> dict[str, str]:
-    """The launcher's environment plus unbuffered output and the Fast DDS transport."""
-    env = dict(os.environ)
-    env['PYTHONUNBUFFERED'] = '1'
-    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
-    env.update(transport_environment(env))
-    return env
 
 
 def _die_with_parent() -> None:
@@ -349,6 +152,10 @@ class Graph:
         for raw in iter(process.stdout.readline, b''):
             self.say(f'[{name}] {raw.decode("utf-8", "replace").rstrip()}')
 
+    def running(self) -> bool:
+        """No stop requested and every child alive."""
+        return not self.stop_requested.is_set() and self.first_dead() is None
+
     def first_dead(self) -> tuple[str, int] | None:
         for name, process in self.children.items():
             code = process.poll()
@@ -375,49 +182,6 @@ def _describe(code: int) -> str:
         except ValueError:
             return f'killed by signal {-code}'
     return f'exited with status {code}'
-
-
-#: A node counts as started once it subscribes to an image: both nodes load their models
-#: first and subscribe last, so frames sent from then on are processed.
-READY_TOPIC_TYPES = frozenset({'sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage'})
-
-
-def wait_until_ready(graph: Graph, names: Sequence[str], namespace: str) -> bool:
-    """Block until every node is in the ROS graph and subscribes to an image; False when a
-    child died or a stop was requested first."""
-    ns = '/' + namespace.strip('/')
-    context = rclpy.Context()
-    # args: not the launcher's argv, whose --remap FROM:=TO rcl would take as its own.
-    rclpy.init(args=['offemma-graph'], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    probe = None
-    try:
-        probe = rclpy.create_node('offemma_graph_probe', context=context,
-                                  start_parameter_services=False, enable_rosout=False)
-
-        def ready(name: str) -> bool:
-            try:
-                subscriptions = probe.get_subscriber_names_and_types_by_node(name, ns)
-            except Exception:  # noqa: BLE001 - not discovered yet (NodeNameNonExistentError)
-                return False
-            return any(READY_TOPIC_TYPES.intersection(types) for _, types in subscriptions)
-
-        next_note = time.monotonic() + 30.0
-        while not graph.stop_requested.is_set() and graph.first_dead() is None:
-            missing = [name for name in names if not ready(name)]
-            if not missing:
-                return True
-            if time.monotonic() > next_note:
-                graph.say(f'offemma-graph: still waiting for {", ".join(missing)} '
-                          '(loading a model?)')
-                next_note = time.monotonic() + 30.0
-            graph.stop_requested.wait(0.1)
-        return False
-    finally:
-        if probe is not None:
-            with contextlib.suppress(Exception):
-                probe.destroy_node()
-        rclpy.shutdown(context=context)
 
 
 def make_parser() -> argparse.ArgumentParser:
@@ -497,9 +261,10 @@ def main(argv: list[str] | None = None) -> int:
                 graph.start(spec.name, node_command(spec, path, args.namespace, remaps,
                                                     args.log_level), env)
             graph.forward_logs()
-            if wait_until_ready(graph, [s.name for s in specs], args.namespace):
+            if wait_until_ready([s.name for s in specs], args.namespace, running=graph.running,
+                                pause=graph.stop_requested.wait, say=graph.say):
                 graph.say(READY_LINE)
-            while not graph.stop_requested.is_set() and graph.first_dead() is None:
+            while graph.running():
                 graph.stop_requested.wait(0.2)
                 if args.parent_pid is not None and os.getppid() != args.parent_pid:
                     # the starter is gone and no SIGTERM came (PR_SET_PDEATHSIG follows the

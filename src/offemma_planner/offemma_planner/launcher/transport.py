@@ -1,0 +1,52 @@
+"""The Fast DDS transport offemma-graph's nodes get (see the README, Transport), ROS-free.
+
+The replay's graph process and the launch file use the same environment, so that every
+process of one graph talks over the same profile.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+
+from offemma_msgs_py.config import config_dir
+
+# Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
+# shared memory with segments that hold whole raw camera frames (see the README, Transport).
+FASTDDS_PROFILE = 'fastdds_shm.xml'           # every peer on this host
+FASTDDS_NETWORK_PROFILE = 'fastdds_udp.xml'   # peers on other hosts too
+
+
+def transport_environment(env: Mapping[str, str]) -> dict[str, str]:
+    """The variables to add to `env` for the graph's Fast DDS transport.
+
+    Nothing when the user chose a profile. Otherwise, where discovery stays on this host
+    (ROS_AUTOMATIC_DISCOVERY_RANGE unset or LOCALHOST), shared memory with segments that hold
+    whole raw frames and LOCALHOST discovery: with that profile and Jazzy's default SUBNET
+    discovery, raw frames arrived corrupt here ("sequence size exceeds remaining buffer").
+    Where the user asked for discovery beyond the host (SUBNET, SYSTEM_DEFAULT), the UDP plus
+    shared-memory profile, which peers on other hosts can reach.
+    """
+    if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return {}
+    discovery = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper()
+    local = discovery in ('', 'LOCALHOST')
+    try:
+        profile = config_dir() / (FASTDDS_PROFILE if local else FASTDDS_NETWORK_PROFILE)
+    except FileNotFoundError:
+        return {}
+    if not profile.is_file():   # an install without it keeps Fast DDS's defaults
+        return {}
+    extra = {'FASTRTPS_DEFAULT_PROFILES_FILE': str(profile)}
+    if local:
+        extra['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return extra
+
+
+def child_environment() -> dict[str, str]:
+    """The launcher's environment plus unbuffered output and the Fast DDS transport."""
+    env = dict(os.environ)
+    env['PYTHONUNBUFFERED'] = '1'
+    env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
+    env.update(transport_environment(env))
+    return env
