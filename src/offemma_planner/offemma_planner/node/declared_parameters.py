@@ -1,24 +1,27 @@
 """How planner_node turns its parameter table (node_params) into ROS parameters and back.
 
 Kept out of the node so that what `ros2 param describe` shows, which start-up values are
-converted before they are declared, and which names the planner reads can be tested
-without starting a node. The one ROS import is the descriptor's message type, through the
-vocabulary's parameter_descriptor.
+converted before they are declared, which names the planner reads and what each node-only
+value is for can be tested without starting a node. The ROS imports are message and value
+types only (the descriptor, through the vocabulary's parameter_descriptor, and Parameter).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, MutableMapping
 from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.parameter import Parameter
 
+from offemma_msgs_py import topics
 from offemma_msgs_py.parameters import parameter_descriptor
 from offemma_planner.node.params import READ_ONLY_PARAMETERS, planner_node_parameters
 from offemma_planner.planning.planner_config import (
     PLANNER_PARAMETERS,
     ROS_OWN_PARAMETERS,
     ParameterSpec,
+    PlannerConfig,
     declared_value,
 )
 
@@ -66,3 +69,61 @@ def planner_changes(changes: Iterable[tuple[str, Any]]) -> dict[str, Any]:
     """The (name, value) changes a set-parameters request makes to the planner's parameters;
     the node's own ones are left out."""
     return {name: value for name, value in changes if name in PLANNER_PARAMETER_NAMES}
+
+
+def declare_parameters(declare: Callable[[str, Any, ParameterDescriptor], object],
+                       overrides: MutableMapping[str, Parameter]) -> list[str]:
+    """Declare every parameter of the table with its descriptor through `declare` (the node's
+    declare_parameter), first turning the start-up values in `overrides` (rclpy's, by name)
+    that ROS would refuse as the wrong type into the declared type; returns the start-up
+    names nothing declares, for the node to warn about."""
+    converted = converted_overrides({name: p.value for name, p in overrides.items()})
+    for name, value in converted.items():
+        overrides[name] = Parameter(name, value=value)
+    for spec in planner_node_parameters():
+        declare(spec.name, spec.default, descriptor(spec))
+    return unknown_overrides(overrides)
+
+
+class PlannerNodeParameters:
+    """planner_node's parameter values by what they are for, each read through value_of (the
+    node's get_parameter(name).value) when asked, so that a value set at run time is seen."""
+
+    def __init__(self, value_of: Callable[[str], Any]) -> None:
+        self._value_of = value_of
+
+    def planner_params(self) -> dict[str, Any]:
+        """PlannerConfig.from_params' input."""
+        return planner_params(self._value_of)
+
+    def planner_config(self) -> PlannerConfig:
+        return PlannerConfig.from_params(self.planner_params())
+
+    def image_topic(self, visual_prompt: str) -> str:
+        """The image the node plans on: the camera (image_topic) for raw, and for none, which
+        plans on the camera's stamps without sending the image; else the segment node's."""
+        if visual_prompt in ('raw', 'none'):
+            return str(self._value_of('image_topic'))
+        return topics.VISUAL_PROMPT_TOPICS[visual_prompt]
+
+    @property
+    def max_in_flight(self) -> int:
+        return int(self._value_of('max_in_flight'))
+
+    @property
+    def time_jump_tolerance_s(self) -> float:
+        return float(self._value_of('time_jump.tolerance_s'))
+
+    @property
+    def diagnostics_period_s(self) -> float:
+        return float(self._value_of('diagnostics.period_s'))
+
+    @property
+    def input_ages_s(self) -> tuple[float, float]:
+        """The ages (s) at which an input's status turns WARN and STALE."""
+        return (float(self._value_of('diagnostics.warn_age_s')),
+                float(self._value_of('diagnostics.stale_age_s')))
+
+    @property
+    def use_sim_time(self) -> bool:
+        return bool(self._value_of('use_sim_time'))

@@ -1,13 +1,14 @@
 """planner_node's /diagnostics statuses from its parts, ROS-free.
 
-The node gathers each part's status under its lock (the counters, the inputs, the plan
-guard); this puts them in the published order and adds what spans parts: the frames in
-flight, and the model servers' counters for an openai backend (also as a status of their
-own, WARN while one is failing).
+SharedState.statuses gathers each part's status under the node's lock (the counters, the
+inputs, the plan guard, InputTopics naming the topics); this puts them in the published
+order and adds what spans parts: the frames in flight, and the model servers' counters for
+an openai backend (also as a status of their own, WARN while one is failing).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 from offemma_planner.backends.server_pool import pool_of
@@ -30,3 +31,12 @@ def planner_node_statuses(name: str, stats: StatsSnapshot, planner: Planner, *, 
         planner_status['values'].update(servers['values'])
         statuses.append(servers)
     return statuses
+
+
+@dataclass(frozen=True)
+class InputTopics:
+    """The resolved names of the topics the statuses name (fixed once the node runs)."""
+
+    odometry: str
+    image: str
+    labels: str

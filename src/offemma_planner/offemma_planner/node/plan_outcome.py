@@ -4,6 +4,7 @@ A plan finishes while the world went on: time may have restarted since its frame
 (a bag replayed again), or, with one frame in flight, a newer frame's plan may already be
 out. settle() decides under the node's lock and does the bookkeeping that goes with the
 decision; the node then publishes, or publishes only the record, or nothing.
+plan_problems() says what the node logs of a published plan.
 """
 
 from __future__ import annotations
@@ -41,3 +42,15 @@ def settle(frame: Frame, guarded: GuardedPlan, latency_ms: float, *, timeline: T
     stats.planned(result, latency_ms)
     tally.add(guarded)
     return Outcome.PUBLISHED
+
+
+def plan_problems(guarded: GuardedPlan) -> tuple[str | None, str | None]:
+    """What the node logs of a published plan: a warning when the model's plan failed, an
+    error when the guard published the stop plan (None: nothing to log)."""
+    result = guarded.plan
+    warning = None if result.ok else f'frame {result.stamp:.3f}: {result.failure}'
+    error = None
+    if guarded.stopped:
+        why = guarded.fused.reason if guarded.fused else 'every chain was unsafe'
+        error = f'frame {result.stamp:.3f}: stop plan published (plan guard): {why}'
+    return warning, error
