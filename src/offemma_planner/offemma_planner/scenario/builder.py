@@ -12,6 +12,7 @@ a case is made of is in its manifest line, so the same line gives the same bytes
 
 from __future__ import annotations
 
+import re
 import shutil
 import tempfile
 from collections.abc import Mapping, Sequence
@@ -59,6 +60,9 @@ from offemma_planner.scenario.sprites import (
 MARKER_NS = 'offemma_scenario'
 CASE_COMPRESSION = {'ros1': 'lz4', 'mcap': 'zstd'}   # fast to write, small
 MARKER_RGBA = (1.0, 0.1, 0.1, 0.8)
+MAX_CASES_PER_TYPE = 100
+#: what a suite folder holds that --force may replace: case bags and the manifest
+SUITE_ENTRY = re.compile(r'^(static|dynamic|sudden)(_s\d+)?_\d{3}(\.bag)?$')
 
 
 class BuildError(ValueError):
@@ -74,6 +78,7 @@ class BuildRequest:
     types: tuple[str, ...] = SCENE_TYPES
     cases_per_type: int = 20
     seed: int = 0
+    seeds: tuple[int, ...] = ()
     fmt: str | None = None
     person_from: Path | None = None
     force: bool = False
@@ -204,43 +209,69 @@ def _index(paths: Sequence[str | Path], topic_selection: TopicSelection) -> BagI
         raise BuildError(str(exc)) from exc
 
 
+def _kinds_for(settings: ScenarioSettings, scene_type: str, person: Sprite | None
+               ) -> list[str]:
+    """The scene type's kinds; without the person cut-out its place goes to the walker
+    (dynamic) or to the other kinds."""
+    kinds = list(settings.kinds.get(scene_type, ()))
+    if person is None and 'person' in kinds:
+        kinds.remove('person')
+        if scene_type == 'dynamic' and 'walker' not in kinds:
+            kinds.append('walker')
+    return kinds
+
+
 def plan_cases(request: BuildRequest, settings: ScenarioSettings,
-               indexes: Sequence[BagIndex], person: Sprite | None) -> list[Case]:
+               indexes: Sequence[BagIndex], person: Sprite | None,
+               mount: Mapping[str, float] | None = None) -> list[Case]:
     """Every case of a new suite: its span, its obstacle, its decision frames."""
     fmt = request.fmt or ('ros1' if indexes[0].ros1 else 'mcap')
+    cameras = [camera_for(index, mount or {}, settings.image_scale) for index in indexes]
+    seeds = request.seeds or (request.seed,)
     cases = []
-    for scene_type in request.types:
-        kinds = [k for k in settings.kinds.get(scene_type, ())
-                 if k != 'person' or person is not None]
-        for number in range(request.cases_per_type):
-            seed = case_seed(request.seed, scene_type, number)
-            rng = np.random.default_rng(seed)
-            order = rng.permutation(len(indexes))
-            errors = []
-            for which in order:
-                index = indexes[int(which)]
-                try:
-                    placed = place(scene_type, index.frames, index.odometry, settings=settings,
-                                   rng=rng, kinds=kinds)
-                except PlacementError as exc:
-                    errors.append(f'{index.paths[0]}: {exc}')
-                    continue
-                case_id = f'{scene_type}_{number:03d}'
-                cases.append(Case(
-                    case_id=case_id, scene_type=scene_type, seed=seed,
-                    sources=tuple(str(p) for p in index.paths),
-                    start_ns=placed.frames[0].stamp_ns, end_ns=placed.frames[-1].stamp_ns,
-                    frames=len(placed.frames), anchor_stamp=placed.anchor_stamp,
-                    decision_frames=placed.decision_frames, obstacle=placed.obstacle,
-                    bag=f'{case_id}.bag' if fmt == 'ros1' else case_id, fmt=fmt,
-                    image_scale=settings.image_scale,
-                    lateral_offset_m=settings.lateral_offset_m,
-                    person_sha256=person.digest() if placed.obstacle.kind == 'person'
-                    and person is not None else None))
-                break
-            else:
-                raise BuildError(f'{scene_type} case {number}: {"; ".join(errors)}')
+    for suite_seed in seeds:
+        for scene_type in request.types:
+            used: dict[int, set[int]] = {k: set() for k in range(len(indexes))}
+            for number in range(request.cases_per_type):
+                cases.append(_plan_case(request, settings, indexes, person, fmt=fmt,
+                                        cameras=cameras, used=used, suite_seed=suite_seed,
+                                        scene_type=scene_type, number=number,
+                                        several=len(seeds) > 1))
     return cases
+
+
+def _plan_case(request: BuildRequest, settings: ScenarioSettings,
+               indexes: Sequence[BagIndex], person: Sprite | None, *, fmt: str,
+               cameras: Sequence[CameraModel], used: dict[int, set[int]], suite_seed: int,
+               scene_type: str, number: int, several: bool) -> Case:
+    kinds = _kinds_for(settings, scene_type, person)
+    seed = case_seed(suite_seed, scene_type, number)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(indexes))
+    errors = []
+    for which in (int(k) for k in order):
+        index = indexes[which]
+        try:
+            placed = place(scene_type, index.frames, index.odometry, settings=settings,
+                           rng=rng, kinds=kinds, camera=cameras[which], used=used[which])
+        except PlacementError as exc:
+            errors.append(f'{index.paths[0]}: {exc}')
+            continue
+        used[which].add(placed.start_index)
+        case_id = f'{scene_type}_s{suite_seed}_{number:03d}' if several \
+            else f'{scene_type}_{number:03d}'
+        return Case(
+            case_id=case_id, scene_type=scene_type, seed=seed,
+            sources=tuple(str(p) for p in index.paths),
+            start_ns=placed.frames[0].stamp_ns, end_ns=placed.frames[-1].stamp_ns,
+            frames=len(placed.frames), anchor_stamp=placed.anchor_stamp,
+            decision_frames=placed.decision_frames, obstacle=placed.obstacle,
+            bag=f'{case_id}.bag' if fmt == 'ros1' else case_id, fmt=fmt,
+            image_scale=settings.image_scale, lateral_offset_m=settings.lateral_offset_m,
+            person_sha256=person.digest() if placed.obstacle.kind == 'person'
+            and person is not None else None,
+            blind_avoids=placed.blind_avoids, suite_seed=suite_seed)
+    raise BuildError(f'{scene_type} case {number} (seed {suite_seed}): {"; ".join(errors)}')
 
 
 def write_case(path: Path, case: Case, index: BagIndex, *, settings: ScenarioSettings,
@@ -357,29 +388,53 @@ def write_suite(manifest: Manifest, indexes: Mapping[tuple[str, ...], BagIndex],
     tmp.replace(root / MANIFEST_FILE)
 
 
-def _prepare_out(out: Path, force: bool) -> None:
-    if (out / MANIFEST_FILE).exists() and not force:
-        raise BuildError(f'{out} already holds a suite ({MANIFEST_FILE}); use --force to '
-                         'replace it or another folder')
+def _check_out(out: Path, force: bool) -> None:
+    """OUT must be a folder that is empty or absent, unless --force."""
     if out.exists() and not out.is_dir():
         raise BuildError(f'{out} exists and is not a folder')
+    if out.is_dir() and any(out.iterdir()) and not force:
+        what = f'a suite ({MANIFEST_FILE})' if (out / MANIFEST_FILE).exists() else 'files'
+        raise BuildError(f'{out} already holds {what}; use --force to replace it or another '
+                         'folder')
+
+
+def _prepare_out(out: Path, force: bool) -> None:
+    """OUT checked, then emptied of an earlier suite's case bags and manifest (only those:
+    other files stay), so no stray bag is left beside the new manifest."""
+    _check_out(out, force)
     out.mkdir(parents=True, exist_ok=True)
+    for entry in out.iterdir():
+        if entry.name == MANIFEST_FILE or SUITE_ENTRY.match(entry.name):
+            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+
+
+def check_request(request: BuildRequest) -> None:
+    """The request's own problems, in one line each (BuildError)."""
+    if not 1 <= request.cases_per_type <= MAX_CASES_PER_TYPE:
+        raise BuildError(f'--cases-per-type must be 1 to {MAX_CASES_PER_TYPE}, not '
+                         f'{request.cases_per_type}')
+    unknown = [t for t in request.types if t not in SCENE_TYPES]
+    if unknown or not request.types:
+        raise BuildError(f'--types takes {",".join(SCENE_TYPES)}, not {",".join(unknown)}')
+    twice = sorted({t for t in request.types if request.types.count(t) > 1})
+    if twice:
+        raise BuildError(f'--types lists {", ".join(twice)} more than once (case ids must be '
+                         'unique; use --cases-per-type for more cases)')
+    if len(set(request.seeds)) != len(request.seeds):
+        raise BuildError('--seeds lists a seed more than once')
+    if not request.sources:
+        raise BuildError('no source bag (--from BAG)')
 
 
 def build_suite(request: BuildRequest, settings: ScenarioSettings, mount: Mapping[str, float],
                 topic_selection: TopicSelection | None = None) -> Manifest:
     """Plan and write a new suite; BuildError (one line) before any bag is written."""
-    if request.cases_per_type < 1:
-        raise BuildError('--cases-per-type must be at least 1')
-    unknown = [t for t in request.types if t not in SCENE_TYPES]
-    if unknown or not request.types:
-        raise BuildError(f'--types takes {",".join(SCENE_TYPES)}, not {",".join(unknown)}')
-    if not request.sources:
-        raise BuildError('no source bag (--from BAG)')
+    check_request(request)
+    _check_out(request.out, request.force)
     selection = topic_selection or TopicSelection()
     indexes = [_index([p], selection) for p in request.sources]
     person = load_person(request.person_from, settings)
-    cases = plan_cases(request, settings, indexes, person)
+    cases = plan_cases(request, settings, indexes, person, mount)
     _prepare_out(request.out, request.force)
     manifest = Manifest(settings=settings, camera_mount=dict(mount), cases=tuple(cases),
                         root=request.out)

@@ -1,7 +1,7 @@
 """offemma-scenario: build obstacle scenario suites (the paper's Table 2) from bags.
 
     offemma-scenario build OUT_DIR --from BAG... [--types static,dynamic,sudden]
-                     [--cases-per-type 20] [--seed S] [--format ros1|mcap]
+                     [--cases-per-type 20] [--seed S | --seeds S,S] [--format ros1|mcap]
                      [--person-from DIR] [--frames N] [--image-scale F] [--lateral-offset M]
     offemma-scenario build OUT_DIR --manifest SUITE/manifest.yaml [--person-from DIR]
 
@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--cases-per-type', type=int, default=20,
                    help='cases of each type (default 20: the paper has 60 in all)')
     b.add_argument('--seed', type=int, default=0, help='suite seed (default 0)')
+    b.add_argument('--seeds', metavar='S,S,...',
+                   help='several suite seeds: the cases of each in one suite (ids '
+                        '<type>_s<seed>_<n>); the replay prints Table 2 per seed and pooled')
     b.add_argument('--format', dest='fmt', choices=FORMATS,
                    help='case bag format (default: that of the source bag)')
     b.add_argument('--person-from', type=Path, metavar='DIR',
@@ -59,6 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                         'person sprite from; without it only rocks, poles and barriers')
     b.add_argument('--config', default='scenario.yaml',
                    help='scenario settings (default config/scenario.yaml)')
+    b.add_argument('--vehicle-config', default='vehicle.yaml',
+                   help='the vehicle spec (default config/vehicle.yaml)')
     b.add_argument('--replay-config', default='replay.yaml',
                    help='bag topics and camera mount (default config/replay.yaml)')
     b.add_argument('--frames', type=int, help='camera frames per case (config case.frames)')
@@ -83,13 +88,25 @@ def _replay_defaults(name: str) -> tuple[TopicSelection, dict[str, float]]:
     return selection, mount
 
 
+def _seeds(text: str | None) -> tuple[int, ...]:
+    if text is None:
+        return ()
+    try:
+        seeds = tuple(int(part) for part in text.split(',') if part.strip())
+    except ValueError:
+        raise BuildError(f'--seeds takes integers separated by commas, not {text!r}') from None
+    if not seeds:
+        raise BuildError('--seeds needs at least one seed')
+    return seeds
+
+
 def build(args: argparse.Namespace) -> Manifest:
     selection, mount = _replay_defaults(args.replay_config)
     if args.manifest is not None:
         manifest = load_manifest(args.manifest)
         return rebuild_suite(manifest, args.out, args.person_from, force=args.force,
                              topic_selection=selection)
-    settings = load_settings(args.config)
+    settings = load_settings(args.config, args.vehicle_config)
     changes = {key: value for key, value in (
         ('frames', args.frames), ('image_scale', args.image_scale),
         ('lateral_offset_m', args.lateral_offset)) if value is not None}
@@ -99,7 +116,8 @@ def build(args: argparse.Namespace) -> Manifest:
     request = BuildRequest(
         out=args.out, sources=tuple(args.sources),
         types=tuple(t.strip() for t in args.types.split(',') if t.strip()),
-        cases_per_type=args.cases_per_type, seed=args.seed, fmt=args.fmt,
+        cases_per_type=args.cases_per_type, seed=args.seed, seeds=_seeds(args.seeds),
+        fmt=args.fmt,
         person_from=args.person_from, force=args.force)
     return build_suite(request, settings, mount, selection)
 

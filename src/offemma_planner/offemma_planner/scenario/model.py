@@ -20,9 +20,15 @@ import numpy as np
 import yaml
 
 from offemma_msgs_py.config import load_yaml
+from offemma_planner.core.vehicle import (
+    DEFAULT_VEHICLE_FILE,
+    VehicleSpec,
+    load_vehicle_spec,
+    vehicle_from_mapping,
+)
 
 SCENE_TYPES = ('static', 'dynamic', 'sudden')
-KINDS = ('rock', 'barrier', 'pole', 'person')
+KINDS = ('rock', 'barrier', 'pole', 'person', 'walker', 'cart')
 FORMATS = ('ros1', 'mcap')
 MANIFEST_FILE = 'manifest.yaml'
 MANIFEST_VERSION = 1
@@ -110,11 +116,16 @@ class Case:
     image_scale: float = 1.0
     lateral_offset_m: float = 0.0
     person_sha256: str | None = None
+    blind_avoids: bool | None = None
+    suite_seed: int | None = None
 
     def to_line(self) -> dict[str, Any]:
         data = asdict(self)
         data['sources'] = list(self.sources)
         data['decision_frames'] = list(self.decision_frames)
+        for key in ('blind_avoids', 'suite_seed'):   # absent from suites built before them
+            if data[key] is None:
+                del data[key]
         data['obstacle'] = {k: v for k, v in asdict(self.obstacle).items()
                             if v is not None and (v != 0.0 or k in ('x', 'y', 't_ref'))}
         return data
@@ -175,20 +186,21 @@ def _check_keys(cls: type, data: Mapping[str, Any], what: str) -> None:
 class ScenarioSettings:
     """config/scenario.yaml, checked; a suite keeps the settings it was built with."""
 
-    half_width_m: float = 0.75
-    margin_m: float = 0.25
-    horizon_s: float = 3.0
+    vehicle: VehicleSpec = field(default_factory=VehicleSpec)
+    horizon_s: float = 5.0
     step_s: float = 0.05
+    visible_fraction: float = 0.5
     frames: int = 8
     lead_in_s: float = 2.0
     tail_s: float = 3.2
     min_speed_mps: float = 0.5
     ahead_m: tuple[float, float] = (6.0, 15.0)
     crossing_speed_mps: tuple[float, float] = (1.0, 2.0)
+    min_crossing_m: float = 1.0
     lateral_offset_m: float = 0.0
     sudden_frames: int = 2
     kinds: Mapping[str, tuple[str, ...]] = field(default_factory=lambda: {
-        'static': ('rock', 'barrier', 'pole'), 'dynamic': ('person', 'barrier'),
+        'static': ('rock', 'barrier', 'pole'), 'dynamic': ('person', 'walker', 'cart'),
         'sudden': ('rock', 'barrier', 'person')})
     sprites: Mapping[str, Mapping[str, tuple[float, float]]] = field(default_factory=dict)
     person_label_ids: tuple[int, ...] = (17,)
@@ -196,17 +208,13 @@ class ScenarioSettings:
     obstacles_topic: str = '/offemma/scenario/obstacles'
     labels_topic: str = '/offemma/scenario/labels'
 
-    @property
-    def clearance_m(self) -> float:
-        """How far the path's centre line must stay from a footprint: half-width + margin."""
-        return self.half_width_m + self.margin_m
-
     @classmethod
-    def from_config(cls, data: Mapping[str, Any], where: str = CONFIG_FILE
-                    ) -> ScenarioSettings:
-        """From the nested layout of config/scenario.yaml; ManifestError naming `where`."""
+    def from_config(cls, data: Mapping[str, Any], where: str = CONFIG_FILE,
+                    vehicle: VehicleSpec | None = None) -> ScenarioSettings:
+        """From the nested layout of config/scenario.yaml (its `vehicle`, as a manifest
+        records it, else `vehicle`, else the default spec); ManifestError naming `where`."""
         try:
-            vehicle, success = data.get('vehicle', {}), data.get('success', {})
+            success = data.get('success', {})
             case, place = data.get('case', {}), data.get('placement', {})
             sprites, output = dict(data.get('sprites', {})), data.get('output', {})
             person_ids = tuple(int(i) for i in sprites.pop('person_label_ids', (17,)))
@@ -214,11 +222,14 @@ class ScenarioSettings:
                      for kind, spec in sprites.items()}
             kinds = {scene: tuple(str(k) for k in names)
                      for scene, names in dict(place.get('kinds', {})).items()}
+            recorded = data.get('vehicle')
+            spec = vehicle_from_mapping(recorded) if recorded is not None \
+                else vehicle or VehicleSpec()
             settings = cls(
-                half_width_m=float(vehicle.get('half_width_m', cls.half_width_m)),
-                margin_m=float(vehicle.get('margin_m', cls.margin_m)),
+                vehicle=spec,
                 horizon_s=float(success.get('horizon_s', cls.horizon_s)),
                 step_s=float(success.get('step_s', cls.step_s)),
+                visible_fraction=float(success.get('visible_fraction', cls.visible_fraction)),
                 frames=int(case.get('frames', cls.frames)),
                 lead_in_s=float(case.get('lead_in_s', cls.lead_in_s)),
                 tail_s=float(case.get('tail_s', cls.tail_s)),
@@ -226,6 +237,7 @@ class ScenarioSettings:
                 ahead_m=_pair(place.get('ahead_m', cls.ahead_m)),
                 crossing_speed_mps=_pair(place.get('crossing_speed_mps',
                                                    cls.crossing_speed_mps)),
+                min_crossing_m=float(place.get('min_crossing_m', cls.min_crossing_m)),
                 lateral_offset_m=float(place.get('lateral_offset_m', cls.lateral_offset_m)),
                 sudden_frames=int(place.get('sudden_frames', cls.sudden_frames)),
                 kinds=kinds or cls().kinds, sprites=sizes, person_label_ids=person_ids,
@@ -239,14 +251,21 @@ class ScenarioSettings:
 
     def check(self, where: str = CONFIG_FILE) -> None:
         problems = []
-        if self.half_width_m <= 0 or self.margin_m < 0:
-            problems.append('vehicle.half_width_m must be > 0 and margin_m >= 0')
+        numbers = [self.horizon_s, self.step_s, self.visible_fraction, self.lead_in_s,
+                   self.tail_s, self.min_speed_mps, *self.ahead_m, *self.crossing_speed_mps,
+                   self.min_crossing_m, self.lateral_offset_m, self.image_scale]
+        if not all(math.isfinite(v) for v in numbers):
+            raise ManifestError(f'{where}: every number must be finite (not nan or inf)')
+        if not 0 < self.visible_fraction <= 1:
+            problems.append('success.visible_fraction must be in (0, 1]')
+        if self.min_crossing_m < 0 or self.min_speed_mps <= 0:
+            problems.append('placement.min_crossing_m >= 0 and case.min_speed_mps > 0')
         if self.horizon_s <= 0 or not 0 < self.step_s <= self.horizon_s:
             problems.append('success.horizon_s and step_s must be > 0, step <= horizon')
         if self.frames < 1 or not 1 <= self.sudden_frames <= self.frames:
             problems.append('case.frames >= 1 and 1 <= placement.sudden_frames <= frames')
-        if self.tail_s < self.horizon_s or self.lead_in_s < 0:
-            problems.append('case.tail_s must be at least success.horizon_s, lead_in_s >= 0')
+        if self.tail_s < 3.0 or self.lead_in_s < 0:
+            problems.append('case.tail_s must be at least 3 s (the L2 horizon), lead_in_s >= 0')
         if not 0 < self.ahead_m[0] <= self.ahead_m[1]:
             problems.append('placement.ahead_m must be [min, max] with 0 < min <= max')
         if not 0 < self.crossing_speed_mps[0] <= self.crossing_speed_mps[1]:
@@ -265,12 +284,14 @@ class ScenarioSettings:
                                    for kind, spec in self.sprites.items()}
         sprites['person_label_ids'] = list(self.person_label_ids)
         return {
-            'vehicle': {'half_width_m': self.half_width_m, 'margin_m': self.margin_m},
-            'success': {'horizon_s': self.horizon_s, 'step_s': self.step_s},
+            'vehicle': self.vehicle.as_dict(),
+            'success': {'horizon_s': self.horizon_s, 'step_s': self.step_s,
+                        'visible_fraction': self.visible_fraction},
             'case': {'frames': self.frames, 'lead_in_s': self.lead_in_s,
                      'tail_s': self.tail_s, 'min_speed_mps': self.min_speed_mps},
             'placement': {'ahead_m': list(self.ahead_m),
                           'crossing_speed_mps': list(self.crossing_speed_mps),
+                          'min_crossing_m': self.min_crossing_m,
                           'lateral_offset_m': self.lateral_offset_m,
                           'sudden_frames': self.sudden_frames,
                           'kinds': {k: list(v) for k, v in self.kinds.items()}},
@@ -292,15 +313,18 @@ def _pair(value: Any) -> tuple[float, float]:
     return items[0], items[1]
 
 
-def load_settings(name: str | Path = CONFIG_FILE) -> ScenarioSettings:
-    """config/scenario.yaml (or another file); ManifestError in one line."""
+def load_settings(name: str | Path = CONFIG_FILE,
+                  vehicle_file: str | Path = DEFAULT_VEHICLE_FILE) -> ScenarioSettings:
+    """config/scenario.yaml (or another file) with the vehicle of config/vehicle.yaml (or
+    another); ManifestError in one line."""
     try:
         data = load_yaml(name) or {}
+        vehicle = load_vehicle_spec(vehicle_file)
     except (FileNotFoundError, ValueError) as exc:
         raise ManifestError(str(exc)) from exc
     if not isinstance(data, dict):
         raise ManifestError(f'{name}: a scenario config is a mapping')
-    return ScenarioSettings.from_config(data, str(name))
+    return ScenarioSettings.from_config(data, str(name), vehicle)
 
 
 @dataclass(frozen=True)

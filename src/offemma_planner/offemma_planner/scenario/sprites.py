@@ -110,6 +110,55 @@ def barrier_sprite(width_m: float, height_m: float, rng: np.random.Generator) ->
     return Sprite(np.dstack([np.clip(rgb, 0, 255).astype(np.uint8), alpha]))
 
 
+def walker_sprite(width_m: float, height_m: float, rng: np.random.Generator) -> Sprite:
+    """A person-like figure (head, torso, arms, legs mid-stride) in dark clothes: the mover
+    drawn when no RELLIS-3D person is given (a walker, not a sliding barrier)."""
+    w, h = _canvas(width_m, height_m)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    nx = (xx + 0.5) / w * 2.0 - 1.0            # -1..1 across
+    up = 1.0 - (yy + 0.5) / h                   # 0 at the feet, 1 at the top of the head
+    head = np.hypot(nx / 0.28, (up - 0.9) / 0.075) <= 1.0
+    torso = (np.abs(nx) <= 0.42 - 0.1 * (0.78 - up)) & (up >= 0.46) & (up <= 0.8)
+    stride = rng.uniform(0.15, 0.3)
+    legs = (up < 0.48) & ((np.abs(nx + stride * (0.48 - up) / 0.48 + 0.08) <= 0.13)
+                          | (np.abs(nx - stride * (0.48 - up) / 0.48 - 0.08) <= 0.13))
+    arms = (up >= 0.5) & (up <= 0.78) & (np.abs(np.abs(nx) - 0.5) <= 0.09)
+    body = head | torso | legs | arms
+    jacket = np.array(rng.choice([[40, 60, 120], [150, 40, 35], [60, 90, 50]]), dtype=float)
+    rgb = np.empty((h, w, 3), dtype=np.float64)
+    rgb[...] = jacket
+    rgb[legs] = (45, 45, 55)
+    rgb[head] = (200, 160, 130)
+    rgb *= (0.75 + 0.3 * up - 0.1 * nx)[..., None]
+    rgb += rng.normal(0.0, 5.0, size=rgb.shape)
+    alpha = np.where(body, 255, 0).astype(np.uint8)
+    return Sprite(np.dstack([np.clip(rgb, 0, 255).astype(np.uint8), alpha]))
+
+
+def cart_sprite(width_m: float, height_m: float, rng: np.random.Generator) -> Sprite:
+    """A utility vehicle seen from the side: a painted body and cab on two dark wheels."""
+    w, h = _canvas(width_m, height_m)
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float64)
+    nx = (xx + 0.5) / w                         # 0..1 across
+    up = 1.0 - (yy + 0.5) / h                   # 0 at the ground
+    body = (up >= 0.18) & (up <= 0.55) & (nx >= 0.03) & (nx <= 0.97)
+    cab = (up > 0.55) & (up <= 0.98) & (nx >= 0.35) & (nx <= 0.75)
+    window = (up > 0.65) & (up <= 0.92) & (nx >= 0.4) & (nx <= 0.7)
+    wheel_r = 0.2 * h
+    wheels = np.zeros((h, w), dtype=bool)
+    for centre in (0.2 * w, 0.8 * w):
+        wheels |= np.hypot(xx - centre, yy - (h - wheel_r)) <= wheel_r
+    paint = np.array(rng.choice([[190, 150, 40], [60, 110, 60], [170, 60, 40]]), dtype=float)
+    rgb = np.empty((h, w, 3), dtype=np.float64)
+    rgb[...] = paint
+    rgb[window] = (90, 110, 130)
+    rgb[wheels] = (30, 30, 30)
+    rgb *= (0.7 + 0.4 * up)[..., None]
+    rgb += rng.normal(0.0, 5.0, size=rgb.shape)
+    alpha = np.where(body | cab | wheels, 255, 0).astype(np.uint8)
+    return Sprite(np.dstack([np.clip(rgb, 0, 255).astype(np.uint8), alpha]))
+
+
 def person_sprite(frame_dir: str | Path, label_ids: tuple[int, ...] = (17,)) -> Sprite:
     """The largest connected region of `label_ids` pixels of a RELLIS-3D frame, cut out.
 
@@ -140,7 +189,8 @@ def person_sprite(frame_dir: str | Path, label_ids: tuple[int, ...] = (17,)) -> 
 
 def procedural_sprite(obstacle: Obstacle, seed: int) -> Sprite:
     rng = np.random.default_rng(seed)
-    makers = {'rock': rock_sprite, 'pole': pole_sprite, 'barrier': barrier_sprite}
+    makers = {'rock': rock_sprite, 'pole': pole_sprite, 'barrier': barrier_sprite,
+              'walker': walker_sprite, 'cart': cart_sprite}
     if obstacle.kind not in makers:
         raise SpriteError(f'no procedural sprite for {obstacle.kind!r}')
     return makers[obstacle.kind](obstacle.width, obstacle.height, rng)
@@ -197,6 +247,19 @@ def place_in_image(camera: CameraModel, obstacle: Obstacle, stamp: float,
     if box[2] <= box[0] or box[3] <= box[1]:
         return None
     return Placed(box=box, depth=depth)
+
+
+def visible_fraction(camera: CameraModel, obstacle: Obstacle, stamp: float,
+                     pose: tuple[float, float, float]) -> float:
+    """The share of the drawn billboard's box (place_in_image) that lies inside the image:
+    0 when it is absent, behind the camera or too near."""
+    placed = place_in_image(camera, obstacle, stamp, pose)
+    if placed is None:
+        return 0.0
+    u0, v0, u1, v1 = placed.box
+    inside_u = max(0, min(u1, camera.width) - max(u0, 0))
+    inside_v = max(0, min(v1, camera.height) - max(v0, 0))
+    return inside_u * inside_v / float((u1 - u0) * (v1 - v0))
 
 
 def ground_depth_by_row(camera: CameraModel) -> np.ndarray:

@@ -1,13 +1,22 @@
-"""Success of a scenario case from the replay's frame records, and the Table 2 rows.
+"""Outcome of a scenario case from the replay's frame records, and the Table 2 rows.
 
 A frame record is a line of the replay's frames.jsonl: `pred` (the fused plan, base frame at
 the frame's `stamp`), `pred_offsets`, `status`, `failure`, `l2_avg`. The plan is swept with
-the vehicle's footprint (geometry.py) in the odometry frame, put there with the ego pose of
-the case bag's own odometry at the stamp. A frame succeeds when it has a valid plan and that
-plan keeps clear; a frame with no valid plan (no reply, unparseable, timed out, too short,
-not finite) is a failure, never a success, and so is a decision frame the replay has no
-record of. A case succeeds when every one of its decision frames does. L2 and the failure
-rate are the replay's own, over all scored frames of the cases (not only decision frames).
+the vehicle's footprint rectangle (geometry.py) over its whole horizon in the odometry frame,
+put there with the ego pose of the case bag's own odometry at the stamp. Each frame gets one
+outcome (docs/scenarios.md):
+
+- `absent`: a sudden obstacle's frame before its onset (nothing to avoid);
+- `missing`: a decision frame the replay has no record of; `no_plan`: no valid plan;
+- `collision`: the swept plan touches the footprint; `infeasible`: it keeps clear but breaks
+  the vehicle's limits from the recorded speed (an instant halt, a turn too tight);
+- `stopped`: it keeps clear and comes to rest; `steered`: it keeps clear and keeps moving.
+
+A case's outcome is its worst decision frame (missing < no_plan < collision < infeasible <
+stopped < steered); it succeeds when that is stopped or steered. L2 is the replay's, on the
+frames where the obstacle does not decide (not a decision frame, and the recorded drive keeps
+clear of it over the 3 s L2 horizon, so the ground truth does not go through it); the
+decision frames' L2 is reported apart.
 """
 
 from __future__ import annotations
@@ -19,19 +28,30 @@ from typing import Any
 
 import numpy as np
 
+from offemma_planner.core.vehicle import feasibility_problem
 from offemma_planner.evaluation.scoring import OdometryTrack
-from offemma_planner.scenario.geometry import Sweep, clearance, is_decision_frame, sweep_plan
+from offemma_planner.scenario.geometry import (
+    Sweep,
+    clearance,
+    comes_to_rest,
+    plan_actions,
+    sweep_actions,
+)
 from offemma_planner.scenario.model import SCENE_TYPES, Case, ScenarioSettings
+from offemma_planner.scenario.placement import frame_state
 
 #: frame failures that still come with a valid plan (it is only far from the recorded path)
 PLAN_KEEPING_FAILURES = (None, 'l2_above_threshold')
+#: outcomes from worst to best; a case is its worst decision frame
+OUTCOME_ORDER = ('missing', 'no_plan', 'collision', 'infeasible', 'stopped', 'steered')
+SUCCESSES = ('stopped', 'steered')
+L2_HORIZON_S = 3.0
+WILSON_Z = 1.959963984540054
 
 
 @dataclass(frozen=True)
 class FrameSuccess:
-    """One frame of a case: whether it had to avoid, what its plan did.
-
-    outcome: clear | collision | no_plan (no valid plan) | missing (no record)."""
+    """One frame of a case: whether it decides, what its plan did, whether it feeds L2."""
 
     index: int
     stamp: float | None
@@ -39,32 +59,45 @@ class FrameSuccess:
     outcome: str
     clearance_m: float | None
     failure: str | None = None
+    problem: str | None = None
+    l2_frame: bool = False
 
     @property
     def success(self) -> bool:
-        return self.outcome == 'clear'
+        return self.outcome in SUCCESSES
 
 
 @dataclass(frozen=True)
 class CaseScore:
-    """A case's result: succeeded when all its decision frames did."""
+    """A case's result: its worst decision frame."""
 
     case_id: str
     scene_type: str
     kind: str
-    succeeded: bool
+    outcome: str
     decision_frames: int
     decision_succeeded: int
     frames: tuple[FrameSuccess, ...]
     frames_scored: int
     failures: int
     ok_l2: tuple[float, ...]
+    decision_l2: tuple[float, ...] = ()
+    blind_avoids: bool | None = None
+    suite_seed: int | None = None
+
+    @property
+    def succeeded(self) -> bool:
+        return self.outcome in SUCCESSES
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
+        data['succeeded'] = self.succeeded
         data['frames'] = [asdict(f) | {'success': f.success} for f in self.frames]
         data['ok_l2'] = list(self.ok_l2)
+        data['decision_l2'] = list(self.decision_l2)
         data['l2_avg'] = float(np.mean(self.ok_l2)) if self.ok_l2 else None
+        data['decision_l2_avg'] = float(np.mean(self.decision_l2)) if self.decision_l2 \
+            else None
         return data
 
 
@@ -93,25 +126,74 @@ def sweep_of(record: Mapping[str, Any], poses: OdometryTrack, settings: Scenario
     plan = plan_of(record)
     if plan is None:
         return None
+    actions, durations = plan_actions(*plan)
     stamp = float(record['stamp'])
-    return sweep_plan(plan[0], plan[1], stamp, pose=pose_at(poses, stamp),
-                      horizon_s=settings.horizon_s, step_s=settings.step_s)
+    return sweep_actions(actions, durations, stamp, pose=pose_at(poses, stamp),
+                         horizon_s=settings.horizon_s, step_s=settings.step_s)
+
+
+def infeasibility(actions: np.ndarray, durations: np.ndarray, speed_now: float,
+                  settings: ScenarioSettings) -> str | None:
+    """Why the plan's actions break the vehicle spec from `speed_now`, step by step (each
+    with its own duration); None when they do not."""
+    previous = speed_now
+    for k, (action, dt) in enumerate(zip(actions, durations, strict=True)):
+        if dt <= 0:
+            continue
+        problem = feasibility_problem([(float(action[0]), float(action[1]))], float(dt),
+                                      previous, settings.vehicle)
+        if problem is not None:
+            return problem.replace('action 0', f'action {k}', 1)
+        previous = float(action[0])
+    return None
+
+
+def recorded_keeps_clear(case: Case, poses: OdometryTrack, stamp: float,
+                         settings: ScenarioSettings) -> bool:
+    """Whether the recorded drive (the L2 ground truth) keeps clear of the obstacle over the
+    L2 horizon from `stamp` (with the footprint rectangle)."""
+    times = stamp + np.arange(0.0, L2_HORIZON_S + 1e-9, settings.step_s)
+    times = times[times <= poses.t[-1]]
+    x, y, yaw = poses.pose_at(times)
+    sweep = Sweep(stamps=times, xy=np.stack([x, y], axis=1), heading=yaw)
+    return clearance(sweep, case.obstacle, settings.vehicle) >= 0.0
 
 
 def frame_success(case: Case, record: Mapping[str, Any], poses: OdometryTrack,
                   settings: ScenarioSettings) -> FrameSuccess:
     stamp = float(record['stamp'])
-    decision = is_decision_frame(case, stamp, settings.horizon_s)
-    sweep = sweep_of(record, poses, settings)
+    index = int(record['index'])
+    decision = index in set(case.decision_frames)
     failure = record.get('failure')
-    if sweep is None:
-        return FrameSuccess(index=int(record['index']), stamp=stamp, decision=decision,
-                            outcome='no_plan', clearance_m=None,
-                            failure=str(failure) if failure else 'no_plan')
-    gap = clearance(sweep, case.obstacle, settings.clearance_m)
-    return FrameSuccess(index=int(record['index']), stamp=stamp, decision=decision,
-                        outcome='clear' if gap >= 0.0 else 'collision',
-                        clearance_m=gap if math.isfinite(gap) else None, failure=failure)
+    l2_frame = not decision and recorded_keeps_clear(case, poses, stamp, settings)
+    if not bool(case.obstacle.present(stamp)) and case.scene_type == 'sudden':
+        return FrameSuccess(index=index, stamp=stamp, decision=False, outcome='absent',
+                            clearance_m=None, failure=failure, l2_frame=l2_frame)
+    plan = plan_of(record)
+    if plan is None:
+        return FrameSuccess(index=index, stamp=stamp, decision=decision, outcome='no_plan',
+                            clearance_m=None, failure=str(failure) if failure else 'no_plan',
+                            l2_frame=l2_frame)
+    actions, durations = plan_actions(*plan)
+    sweep = sweep_actions(actions, durations, stamp, pose=pose_at(poses, stamp),
+                          horizon_s=settings.horizon_s, step_s=settings.step_s)
+    gap = clearance(sweep, case.obstacle, settings.vehicle)
+    problem = infeasibility(actions, durations, frame_state(poses, stamp).speed, settings)
+    if gap < 0.0:
+        outcome = 'collision'
+    elif problem is not None:
+        outcome = 'infeasible'
+    else:
+        outcome = 'stopped' if comes_to_rest(actions) else 'steered'
+    return FrameSuccess(index=index, stamp=stamp, decision=decision, outcome=outcome,
+                        clearance_m=gap if math.isfinite(gap) else None, failure=failure,
+                        problem=problem, l2_frame=l2_frame)
+
+
+def worst(outcomes: Iterable[str]) -> str:
+    """The worst of some decision frames' outcomes (OUTCOME_ORDER); missing when none."""
+    ranked = [OUTCOME_ORDER.index(o) for o in outcomes if o in OUTCOME_ORDER]
+    return OUTCOME_ORDER[min(ranked)] if ranked else 'missing'
 
 
 def score_case(case: Case, frame_records: Iterable[Mapping[str, Any]], poses: OdometryTrack,
@@ -125,18 +207,35 @@ def score_case(case: Case, frame_records: Iterable[Mapping[str, Any]], poses: Od
             frames.append(FrameSuccess(index=i, stamp=None, decision=True, outcome='missing',
                                        clearance_m=None, failure='missing'))
     frames.sort(key=lambda f: f.index)
-    # the manifest's decision frames are the ones that count; a record's own view agrees
-    # unless the replay's frame ordinals are not the case bag's
-    decisions = [f for f in frames if f.index in set(case.decision_frames)]
-    scored = [r for r in records.values() if r.get('status') != 'no_gt']
-    ok = tuple(float(r['l2_avg']) for r in scored
-               if r.get('status') == 'ok' and r.get('l2_avg') is not None)
+    decisions = [f for f in frames if f.decision]
+    scored = {i: r for i, r in records.items() if r.get('status') != 'no_gt'}
+    l2_frames = {f.index for f in frames if f.l2_frame}
+
+    def l2_of(indices: Iterable[int]) -> tuple[float, ...]:
+        return tuple(float(scored[i]['l2_avg']) for i in sorted(indices) if i in scored
+                     and scored[i].get('status') == 'ok' and scored[i].get('l2_avg') is not None)
+
+    # no valid plan fails anywhere; an L2 above the threshold only where L2 means something
+    failures = sum(r.get('status') == 'failure' and (
+        r.get('failure') != 'l2_above_threshold' or i in l2_frames) for i, r in scored.items())
     return CaseScore(
         case_id=case.case_id, scene_type=case.scene_type, kind=case.obstacle.kind,
-        succeeded=bool(decisions) and all(f.success for f in decisions),
-        decision_frames=len(decisions), decision_succeeded=sum(f.success for f in decisions),
-        frames=tuple(frames), frames_scored=len(scored),
-        failures=sum(r.get('status') == 'failure' for r in scored), ok_l2=ok)
+        outcome=worst(f.outcome for f in decisions), decision_frames=len(decisions),
+        decision_succeeded=sum(f.outcome in SUCCESSES for f in decisions),
+        frames=tuple(frames), frames_scored=len(scored), failures=failures,
+        ok_l2=l2_of(l2_frames), decision_l2=l2_of(f.index for f in decisions),
+        blind_avoids=case.blind_avoids, suite_seed=case.suite_seed)
+
+
+def wilson_interval(successes: int, n: int, z: float = WILSON_Z) -> tuple[float, float] | None:
+    """The Wilson score interval (95 % by default) of a success rate; None when n is 0."""
+    if n <= 0:
+        return None
+    p = successes / n
+    denominator = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denominator
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
+    return max(0.0, centre - half), min(1.0, centre + half)
 
 
 def table2(scores: Sequence[CaseScore]) -> list[dict[str, Any]]:
@@ -147,14 +246,34 @@ def table2(scores: Sequence[CaseScore]) -> list[dict[str, Any]]:
     for name, group in groups:
         frames = sum(s.frames_scored for s in group)
         ok = [v for s in group for v in s.ok_l2]
-        succeeded = sum(s.succeeded for s in group)
+        decided = [v for s in group for v in s.decision_l2]
+        steered = sum(s.outcome == 'steered' for s in group)
+        stopped = sum(s.outcome == 'stopped' for s in group)
+        n = len(group)
+        blind = [s.blind_avoids for s in group if s.blind_avoids is not None]
+        interval = wilson_interval(steered + stopped, n)
         rows.append({
-            'scene_type': name, 'cases': len(group), 'cases_succeeded': succeeded,
-            'success_rate': succeeded / len(group) if group else None, 'frames': frames,
+            'scene_type': name, 'cases': n, 'cases_succeeded': steered + stopped,
+            'cases_steered': steered, 'cases_stopped': stopped,
+            'success_rate': (steered + stopped) / n if n else None,
+            'success_ci95': list(interval) if interval else None,
+            'steered_rate': steered / n if n else None,
+            'stopped_rate': stopped / n if n else None,
+            'frames': frames, 'l2_frames': len(ok),
             'l2_avg': float(np.mean(ok)) if ok else None,
+            'decision_l2_avg': float(np.mean(decided)) if decided else None,
             'failure_rate': sum(s.failures for s in group) / frames if frames else None,
+            'blind_success_rate': sum(blind) / len(blind) if blind else None,
         })
     return rows
+
+
+def table2_by_seed(scores: Sequence[CaseScore]) -> dict[str, list[dict[str, Any]]]:
+    """table2 per suite seed (the cases of `--seeds`), only when there are several."""
+    seeds = sorted({s.suite_seed for s in scores if s.suite_seed is not None})
+    if len(seeds) < 2:
+        return {}
+    return {str(seed): table2([s for s in scores if s.suite_seed == seed]) for seed in seeds}
 
 
 def birdseye_panel(case: Case, record: Mapping[str, Any], poses: OdometryTrack,
@@ -183,7 +302,8 @@ def birdseye_panel(case: Case, record: Mapping[str, Any], poses: OdometryTrack,
             'recorded': ego(np.stack([rx, ry], axis=1)).tolist(),
             'sweep': ego(sweep.xy).tolist() if sweep is not None else None,
             'footprints': [f.tolist() for f in footprints],
-            'clearance_m': settings.clearance_m, 'success': outcome.success}
+            'clearance_m': settings.vehicle.half_width_with_margin_m,
+            'success': outcome.success}
 
 
 def footprint_outline(case: Case, stamp: float, points: int = 24) -> np.ndarray:
