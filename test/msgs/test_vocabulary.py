@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,3 +162,22 @@ def test_shipped_params_file_has_both_nodes():
 def test_missing_config_file_is_named():
     with pytest.raises(FileNotFoundError, match=r'nope\.yaml'):
         load_node_params('planner_node', 'nope.yaml')
+
+
+def test_a_bare_config_name_is_never_read_from_the_working_directory(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A broken legend.yaml or params file where `ros2 launch` is started changes nothing:
+    bare names come from the config directory; a file here is used only when named as a path."""
+    from offemma_msgs_py.config import config_dir, config_path, load_yaml
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / 'legend.yaml').write_text('{ this is: [not yaml\n')
+    (tmp_path / 'only_here.yaml').write_text('a: 1\n')
+    assert config_path('legend.yaml') == config_dir() / 'legend.yaml'
+    assert load_yaml('legend.yaml')   # the installed one, parsed
+    assert config_path('./only_here.yaml') == Path('./only_here.yaml')
+    assert load_yaml(str(tmp_path / 'only_here.yaml')) == {'a': 1}
+    with pytest.raises(FileNotFoundError, match=r'give \./only_here\.yaml'):
+        config_path('only_here.yaml')
+    with pytest.raises(FileNotFoundError, match='not found'):
+        config_path('./missing.yaml')

@@ -44,20 +44,30 @@ def config_dir() -> Path:
 
 
 def config_path(name: str | os.PathLike[str]) -> Path:
-    """A path given by the user, or else a file of that name in config_dir().
+    """A file the user names by path (absolute, or with a directory part such as
+    ./my.yaml), or else a file of that name in config_dir().
 
+    A bare name is never looked up in the working directory: a legend.yaml or params file
+    lying where `ros2 launch` happens to be started must not replace the installed one.
     FileNotFoundError (what every caller handles) when there is no such file, saying so when
     the name is a directory rather than missing.
     """
-    path = Path(name)
-    if path.is_file():
-        return path
+    text = os.fspath(name)
+    path = Path(text)
+    separators = [sep for sep in (os.sep, os.altsep) if sep]
+    if path.is_absolute() or any(sep in text for sep in separators):
+        if path.is_file():
+            return path
+        if path.is_dir():
+            raise FileNotFoundError(f'config file {text!r} is a directory, not a file')
+        raise FileNotFoundError(f'config file {text!r} not found')
     candidate = config_dir() / path
     if candidate.is_file():
         return candidate
-    if path.is_dir():
-        raise FileNotFoundError(f'config file {str(name)!r} is a directory, not a file')
-    raise FileNotFoundError(f'config file {str(name)!r} not found (nor in {config_dir()})')
+    if candidate.is_dir():
+        raise FileNotFoundError(f'config file {text!r} is a directory, not a file')
+    hint = f' (for the file in this directory, give ./{text})' if path.is_file() else ''
+    raise FileNotFoundError(f'config file {text!r} not found in {config_dir()}{hint}')
 
 
 def load_yaml(name: str | os.PathLike[str]) -> Any:
