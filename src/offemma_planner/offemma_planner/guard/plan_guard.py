@@ -25,25 +25,26 @@ from __future__ import annotations
 
 import enum
 import math
-import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import Any, Protocol
 
 import numpy as np
 
-from offemma_msgs_py.config import load_yaml
 from offemma_msgs_py.legend import Legend
 from offemma_planner.core.camera import CameraModel
-
-DEFAULT_GUARD_FILE = 'guard.yaml'
+from offemma_planner.guard.config import DEFAULT_GUARD_FILE, GuardConfig, load_guard_config
 
 # Sample classes that are not legend labels; codes after the 256 label ids.
-# PADDING fills the rows a short path has in a batch with longer ones.
+# PADDING fills the rows a short path has in a batch with longer ones. NOT_REMEMBERED: below
+# the view now and never seen (or forgotten) by the memory; MOVING: where a tracked obstacle
+# will be when the vehicle is there.
 OUTSIDE_IMAGE, BEYOND_RANGE, BELOW_VIEW, PADDING = 256, 257, 258, 259
-_CODES = 260
+NOT_REMEMBERED, MOVING = 260, 261
+_CODES = 262
 _PLACE_NAMES = {OUTSIDE_IMAGE: 'outside_image', BEYOND_RANGE: 'beyond_range',
-                BELOW_VIEW: 'below_view'}
+                BELOW_VIEW: 'below_view', NOT_REMEMBERED: 'not_remembered',
+                MOVING: 'moving_obstacle'}
 
 
 class Verdict(str, enum.Enum):
@@ -60,7 +61,8 @@ class GuardMode(str, enum.Enum):
     OFF = 'off'          # no check
     REPORT = 'report'    # verdicts in the record and diagnostics only
     CHAINS = 'chains'    # unsafe chains are left out before fusion
-    STOP = 'stop'        # an unsafe fused path is replaced by a stop plan
+    STOP = 'stop'        # an unsafe fused path is replaced by the feasible stop
+    STEER = 'steer'      # an unsafe fused path is replaced by the nearest safe plan
 
 
 GUARD_MODES = tuple(mode.value for mode in GuardMode)
@@ -68,102 +70,6 @@ GUARD_MODES = tuple(mode.value for mode in GuardMode)
 
 class LabelsError(ValueError):
     """The labels image cannot be read as this camera's label ids."""
-
-
-@dataclass(frozen=True)
-class GuardConfig:
-    """config/guard.yaml, checked. Distances in metres."""
-
-    unsafe_labels: tuple[str, ...] = ('non_traversable', 'obstacle')
-    unseen_labels: tuple[str, ...] = ('unknown', 'sky')
-    half_width_m: float = 0.7
-    front_m: float = 0.76
-    margin_m: float = 0.2
-    max_range_m: float = 30.0
-    step_m: float = 0.25
-    lateral_points: int = 7
-    min_unsafe_samples: int = 2
-    max_unseen_fraction: float = 0.5
-    camera_mount: Mapping[str, float] = field(
-        default_factory=lambda: {'x': 0.3, 'y': 0.0, 'z': 0.7, 'pitch': 0.0})
-
-    @classmethod
-    def from_mapping(cls, data: Mapping[str, Any], source: str = 'guard config'
-                     ) -> GuardConfig:
-        """Build from the YAML's tree; a wrong key or value is a ValueError naming it."""
-        known = {'unsafe_labels', 'unseen_labels', 'footprint', 'max_range_m', 'sampling',
-                 'min_unsafe_samples', 'max_unseen_fraction', 'camera_mount'}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f'{source}: unknown key(s) {", ".join(unknown)} '
-                             f'(known: {", ".join(sorted(known))})')
-        footprint = _section(data, 'footprint', source)
-        sampling = _section(data, 'sampling', source)
-        mount = _section(data, 'camera_mount', source)
-        default = cls()
-        try:
-            config = cls(
-                unsafe_labels=_names(data.get('unsafe_labels', default.unsafe_labels)),
-                unseen_labels=_names(data.get('unseen_labels', default.unseen_labels)),
-                half_width_m=float(footprint.get('half_width_m', default.half_width_m)),
-                front_m=float(footprint.get('front_m', default.front_m)),
-                margin_m=float(footprint.get('margin_m', default.margin_m)),
-                max_range_m=float(data.get('max_range_m', default.max_range_m)),
-                step_m=float(sampling.get('step_m', default.step_m)),
-                lateral_points=int(sampling.get('lateral_points', default.lateral_points)),
-                min_unsafe_samples=int(data.get('min_unsafe_samples',
-                                                default.min_unsafe_samples)),
-                max_unseen_fraction=float(data.get('max_unseen_fraction',
-                                                   default.max_unseen_fraction)),
-                camera_mount={**default.camera_mount,
-                              **{str(k): float(v) for k, v in mount.items()}})
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f'{source}: {exc}') from exc
-        config.check(source)
-        return config
-
-    def check(self, source: str = 'guard config') -> None:
-        """Raise ValueError for a value the guard cannot work with."""
-        positive = {'footprint.half_width_m': self.half_width_m,
-                    'max_range_m': self.max_range_m, 'sampling.step_m': self.step_m}
-        for name, value in positive.items():
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f'{source}: {name} must be > 0, got {value!r}')
-        for name, value in {'footprint.front_m': self.front_m,
-                            'footprint.margin_m': self.margin_m}.items():
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f'{source}: {name} must be >= 0, got {value!r}')
-        if self.lateral_points < 2:
-            raise ValueError(f'{source}: sampling.lateral_points must be >= 2 (both edges), '
-                             f'got {self.lateral_points}')
-        if self.min_unsafe_samples < 1:
-            raise ValueError(f'{source}: min_unsafe_samples must be >= 1')
-        if not 0.0 <= self.max_unseen_fraction <= 1.0:
-            raise ValueError(f'{source}: max_unseen_fraction must be in [0, 1]')
-        both = sorted(set(self.unsafe_labels) & set(self.unseen_labels))
-        if both:
-            raise ValueError(f'{source}: {", ".join(both)} both unsafe and unseen')
-
-
-def _section(data: Mapping[str, Any], key: str, source: str) -> Mapping[str, Any]:
-    value = data.get(key) or {}
-    if not isinstance(value, Mapping):
-        raise ValueError(f'{source}: {key} must be a mapping, got {value!r}')
-    return value
-
-
-def _names(value: Any) -> tuple[str, ...]:
-    if isinstance(value, str) or not isinstance(value, (list, tuple)):
-        raise ValueError(f'expected a list of label names, got {value!r}')
-    return tuple(str(v) for v in value)
-
-
-def load_guard_config(path: str | os.PathLike[str] = DEFAULT_GUARD_FILE) -> GuardConfig:
-    """Read config/guard.yaml (or another file); errors name the file."""
-    data = load_yaml(path) or {}
-    if not isinstance(data, Mapping):
-        raise ValueError(f'{path}: the guard config is a mapping of settings')
-    return GuardConfig.from_mapping(data, source=str(path))
 
 
 @dataclass(frozen=True)
@@ -224,13 +130,36 @@ class FootprintSamples:
     valid: np.ndarray
 
 
+@dataclass(frozen=True)
+class MovingConflict:
+    """Where a tracked obstacle, moved as predicted, first meets the swept footprint."""
+
+    t_s: float                     # time from the plan's stamp
+    distance_m: float              # how far base_link has driven by then
+    what: str                      # e.g. 'obstacle track 3 (1.2 m/s)'
+
+
+class GroundMemory(Protocol):
+    """What the guard asks of a memory of the ground, in the plan's base frame."""
+
+    def codes_at(self, points_base: np.ndarray) -> np.ndarray:
+        """(n,) remembered label id at each (n, 2) ground point, or NOT_REMEMBERED."""
+        ...
+
+    def moving_conflicts(self, trajectories: np.ndarray, dt_s: float
+                         ) -> list[MovingConflict | None]:
+        """For each (n, 2) path of a (T, n, 2) stack, its first conflict with a moving
+        obstacle, or None."""
+        ...
+
+
 class PlanGuard:
     """Checks trajectories against a labels image, with one config and one legend."""
 
     def __init__(self, config: GuardConfig, legend: Legend) -> None:
         self.config = config
         self.legend = legend
-        names = [f'id_{i}' for i in range(256)] + ['', '', '', 'padding']
+        names = [f'id_{i}' for i in range(256)] + ['', '', '', 'padding', '', '']
         for label in legend.labels:
             names[label.id] = label.name
         for code, name in _PLACE_NAMES.items():
@@ -252,11 +181,13 @@ class PlanGuard:
             unseen[label.id] = label.name in config.unseen_labels
             unsafe[label.id] = label.name in config.unsafe_labels
             traversable[label.id] = label.group == 'traversable'
-        unseen[[OUTSIDE_IMAGE, BEYOND_RANGE]] = True
+        unseen[[OUTSIDE_IMAGE, BEYOND_RANGE, NOT_REMEMBERED]] = True
+        unsafe[MOVING] = True
         judged = np.ones(_CODES, dtype=bool)
         judged[[BELOW_VIEW, PADDING]] = False
         seen = judged & ~unseen
         self._unsafe = unsafe
+        self._unseen = unseen
         # (codes, 5) columns: unsafe, judged, unseen, seen, seen and traversable
         self._tables = np.stack([unsafe, judged, unseen, seen, seen & traversable],
                                 axis=1).astype(float)
@@ -316,43 +247,63 @@ class PlanGuard:
         return FootprintSamples(points=points, s=s, base_distance=base, step=step,
                                 t_s=(step + fraction) * dt_s, valid=valid)
 
-    def sample_codes(self, labels: np.ndarray, camera: CameraModel,
-                     samples: FootprintSamples) -> np.ndarray:
+    def sample_codes(self, labels: np.ndarray | None, camera: CameraModel | None,
+                     samples: FootprintSamples, memory: GroundMemory | None = None
+                     ) -> np.ndarray:
         """(T, M, k) class code of every sample: its label id, or OUTSIDE_IMAGE,
-        BEYOND_RANGE, BELOW_VIEW, PADDING."""
+        BEYOND_RANGE, BELOW_VIEW, NOT_REMEMBERED, PADDING. With a memory, a sample this
+        frame does not see (unseen, or below the view beyond the vehicle's own footprint)
+        takes the label the memory remembers there; one below the view that the memory
+        never saw is NOT_REMEMBERED (unseen). labels None: the memory alone."""
         shape = samples.points.shape[:-1]
         k = shape[-1]
         flat = samples.points.reshape(-1, 2)
-        uv, in_front = camera.project(np.column_stack([flat, np.zeros(len(flat))]))
-        col = np.floor(uv[:, 0])
-        row = np.floor(uv[:, 1])
-        height, width = labels.shape
-        inside = in_front & (col >= 0) & (col < width) & (row >= 0) & (row < height)
         near = np.repeat((samples.s < self.config.front_m + self.config.margin_m).ravel(), k)
-        below = (in_front & (row >= height)) | (~in_front & near)
-        in_range = np.hypot(flat[:, 0], flat[:, 1]) <= self.config.max_range_m
         codes = np.full(len(flat), OUTSIDE_IMAGE, dtype=np.int64)
-        seen = inside & in_range
-        codes[seen] = labels[row[seen].astype(np.intp), col[seen].astype(np.intp)]
-        codes[inside & ~in_range] = BEYOND_RANGE
-        codes[below] = BELOW_VIEW
-        codes[~np.repeat(samples.valid.ravel(), k)] = PADDING
+        if labels is not None and camera is not None:
+            uv, in_front = camera.project(np.column_stack([flat, np.zeros(len(flat))]))
+            col = np.floor(uv[:, 0])
+            row = np.floor(uv[:, 1])
+            height, width = labels.shape
+            inside = in_front & (col >= 0) & (col < width) & (row >= 0) & (row < height)
+            below = (in_front & (row >= height)) | (~in_front & near)
+            in_range = np.hypot(flat[:, 0], flat[:, 1]) <= self.config.max_range_m
+            seen = inside & in_range
+            codes[seen] = labels[row[seen].astype(np.intp), col[seen].astype(np.intp)]
+            codes[inside & ~in_range] = BEYOND_RANGE
+            codes[below] = BELOW_VIEW
+        else:
+            codes[near] = BELOW_VIEW
+        valid = np.repeat(samples.valid.ravel(), k)
+        if memory is not None:
+            hidden = codes == BELOW_VIEW
+            ask = valid & ((hidden & ~near) | self._unseen[codes])
+            index = np.flatnonzero(ask)
+            remembered = memory.codes_at(flat[index])
+            known = remembered != NOT_REMEMBERED
+            codes[index[known]] = remembered[known]
+            codes[index[~known & hidden[index]]] = NOT_REMEMBERED
+        codes[~valid] = PADDING
         return codes.reshape(shape)
 
     def check(self, labels: np.ndarray | None, camera: CameraModel | None,
-              trajectory: np.ndarray | None, dt_s: float = 1.0) -> GuardResult:
+              trajectory: np.ndarray | None, dt_s: float = 1.0,
+              memory: GroundMemory | None = None) -> GuardResult:
         """The guard's verdict on one (n, 2) trajectory (see check_many)."""
-        return self.check_many(labels, camera, [trajectory], dt_s)[0]
+        return self.check_many(labels, camera, [trajectory], dt_s, memory)[0]
 
     def check_many(self, labels: np.ndarray | None, camera: CameraModel | None,
-                   trajectories: Sequence[np.ndarray | None], dt_s: float = 1.0
-                   ) -> list[GuardResult]:
+                   trajectories: Sequence[np.ndarray | None], dt_s: float = 1.0,
+                   memory: GroundMemory | None = None) -> list[GuardResult]:
         """Verdicts on the (n, 2) trajectories of one frame, swept, projected and looked up
-        together. No labels (None) or no trajectory gives unseen. Raises LabelsError for a
-        labels image that is not an HxW integer array of the camera's size. camera None:
-        camera_for(labels)."""
+        together. No trajectory, or no labels and no memory, gives unseen; so does a camera
+        that camera_problem refuses. Raises LabelsError for a labels image that is not an
+        HxW integer array of the camera's size. camera None: camera_for(labels). memory:
+        the ground remembered from earlier frames and the obstacles' predicted motion
+        (guard/memory.py's MemoryView), judged with this frame's labels."""
         results: list[GuardResult | None] = [None] * len(trajectories)
         groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+        problem = camera_problem(camera) if camera is not None else None
         for i, trajectory in enumerate(trajectories):
             xy = None if trajectory is None else np.asarray(trajectory, dtype=float)
             if xy is None:
@@ -361,18 +312,25 @@ class PlanGuard:
                 results[i] = GuardResult.unseen(f'not an (n, 2) trajectory: shape {xy.shape}')
             elif not np.all(np.isfinite(xy)):
                 results[i] = GuardResult.unseen('trajectory not finite')
-            elif labels is None:
+            elif problem is not None:
+                results[i] = GuardResult.unseen(f'camera refused: {problem}')
+            elif labels is None and memory is None:
                 results[i] = GuardResult.unseen('no labels for this frame')
             else:
                 groups.setdefault(len(xy), []).append((i, xy))
         if groups:
-            labels = check_labels(labels, camera)
-            camera = camera if camera is not None else self.camera_for(labels)
+            if labels is not None:
+                labels = check_labels(labels, camera)
+                camera = camera if camera is not None else self.camera_for(labels)
             for n, members in groups.items():
-                samples = self.footprints(np.stack([xy for _, xy in members]), dt_s)
-                codes = self.sample_codes(labels, camera, samples)
-                for (i, _), result in zip(members, self._judge(codes, samples, n, dt_s),
-                                          strict=True):
+                stack = np.stack([xy for _, xy in members])
+                samples = self.footprints(stack, dt_s)
+                codes = self.sample_codes(labels, camera, samples, memory)
+                judged = self._judge(codes, samples, n, dt_s)
+                if memory is not None:
+                    judged = [_with_motion(result, conflict, dt_s) for result, conflict
+                              in zip(judged, memory.moving_conflicts(stack, dt_s), strict=True)]
+                for (i, _), result in zip(members, judged, strict=True):
                     results[i] = result
         return [r if r is not None else GuardResult.unseen('not checked') for r in results]
 
@@ -452,6 +410,47 @@ class PlanGuard:
                          key=lambda c: -counts[c])
         return ', '.join(f'{self._names[c]} {counts[c]}' for c in present[:most])
 
+def camera_problem(camera: CameraModel) -> str | None:
+    """Why the guard cannot trust this camera (a camera_info with fx = 0 maps every ground
+    point to the principal point and makes every plan 'clear'); None when it can."""
+    for name in ('fx', 'fy'):
+        value = getattr(camera, name)
+        if not (math.isfinite(value) and value > 0):
+            return f'focal length {name} = {value!r} (must be finite and > 0)'
+    if camera.width < 1 or camera.height < 1:
+        return f'image size {camera.width}x{camera.height}'
+    for name, size in (('cx', camera.width), ('cy', camera.height)):
+        value = getattr(camera, name)
+        if not (math.isfinite(value) and 0 <= value <= size):
+            return (f'principal point {name} = {value!r} outside the '
+                    f'{camera.width}x{camera.height} image')
+    mount = (camera.mount_x, camera.mount_y, camera.mount_z, camera.pitch)
+    if not all(math.isfinite(v) for v in mount) or camera.mount_z <= 0:
+        return f'camera mount {mount} (z must be > 0, all finite)'
+    return None
+
+
+def _with_motion(result: GuardResult, conflict: MovingConflict | None,
+                 dt_s: float) -> GuardResult:
+    """result, made unsafe where a moving obstacle meets the footprint before any static
+    unsafe ground does."""
+    if conflict is None or not result.steps:
+        return result
+    if result.first_unsafe_t_s is not None and result.first_unsafe_t_s <= conflict.t_s:
+        return result
+    index = min(len(result.steps), max(1, math.ceil(conflict.t_s / dt_s - 1e-9))) - 1
+    steps = list(result.steps)
+    hit = steps[index]
+    steps[index] = replace(hit, verdict=Verdict.UNSAFE,
+                           classes={**hit.classes, 'moving_obstacle': 1})
+    t_s, distance = round(conflict.t_s, 3), round(conflict.distance_m, 3)
+    reason = (f'{conflict.what} meets the footprint in step {index + 1} '
+              f'(at t {t_s:.1f} s, after {distance:.1f} m)')
+    return replace(result, verdict=Verdict.UNSAFE, reason=reason, steps=tuple(steps),
+                   first_unsafe_step=index + 1, first_unsafe_t_s=t_s,
+                   first_unsafe_distance_m=distance)
+
+
 def check_labels(labels: Any, camera: CameraModel | None = None) -> np.ndarray:
     """labels as an HxW array of label ids; LabelsError (one line) when it is not one."""
     array = np.asarray(labels)
@@ -485,7 +484,8 @@ def _spans(numbers: Sequence[int]) -> str:
     return ', '.join(spans)
 
 
-__all__ = ['BELOW_VIEW', 'BEYOND_RANGE', 'DEFAULT_GUARD_FILE', 'GUARD_MODES', 'OUTSIDE_IMAGE',
-           'PADDING', 'FootprintSamples', 'GuardConfig', 'GuardMode', 'GuardResult',
-           'LabelsError', 'PlanGuard', 'StepCheck', 'Verdict', 'check_labels',
+__all__ = ['BELOW_VIEW', 'BEYOND_RANGE', 'DEFAULT_GUARD_FILE', 'GUARD_MODES', 'MOVING',
+           'NOT_REMEMBERED', 'OUTSIDE_IMAGE', 'PADDING', 'FootprintSamples', 'GroundMemory',
+           'GuardConfig', 'GuardMode', 'GuardResult', 'LabelsError', 'MovingConflict',
+           'PlanGuard', 'StepCheck', 'Verdict', 'camera_problem', 'check_labels',
            'load_guard_config']

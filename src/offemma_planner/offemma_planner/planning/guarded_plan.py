@@ -1,17 +1,19 @@
 """What the planner does with the plan guard's verdicts: guard.mode applied to a plan.
 
-guard.py judges trajectories; this module takes a planned frame and its labels, asks the
-guard about every chain and the fused path in one batch, and does what the mode says:
-nothing (report), leaves the unsafe chains out and fuses the rest again (chains), or puts
-the stop plan in place of an unsafe fused path (stop). GuardTally keeps the counts that
-planner_node publishes on /diagnostics. Plain Python, no ROS.
+guard/plan_guard.py judges trajectories; this module takes a planned frame, its labels and
+the guard's memory, asks the guard about every chain and the fused path in one batch, and
+does what the mode says: nothing (report), leaves the unsafe chains out and fuses the rest
+again (chains), puts the feasible stop in place of an unsafe fused path (stop), or the safe
+plan nearest to it (steer). GuardTally keeps the counts that planner_node publishes on
+/diagnostics. Plain Python, no ROS.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -20,14 +22,18 @@ import numpy as np
 from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_planner.core.camera import CameraModel
 from offemma_planner.core.cot_sc import fuse_cot_sc_result
+from offemma_planner.core.vehicle import VehicleSpec
 from offemma_planner.guard.plan_guard import (
+    GroundMemory,
     GuardMode,
     GuardResult,
     LabelsError,
     PlanGuard,
     Verdict,
+    camera_problem,
     check_labels,
 )
+from offemma_planner.guard.steer import actions_of, fan, feasible_stop, path_gap, speed_now_of
 from offemma_planner.planning.planner import ChainResult, PlanResult
 from offemma_planner.planning.planner_config import PlannerConfig
 
@@ -36,10 +42,13 @@ from offemma_planner.planning.planner_config import PlannerConfig
 class GuardedPlan:
     """A plan after the guard: what to publish, and the verdicts that decided it.
 
-    action: 'none', 'chains_dropped' (some chains left out before fusion) or 'stop' (the
-    published path is the stop plan). fused: the verdict on the model's fused path, the
-    frame's verdict (None where there was no path); refused: with chains_dropped, the
-    verdict on the path fused again from the safe chains, which is the one published.
+    action: 'none', 'chains_dropped' (some chains left out before fusion), 'steered' (a
+    safe chain or fan alternative in place of the fused path, steered_from says which) or
+    'stop' (the published path is the feasible stop; steered_from says why).
+    published_result: the verdict on the replacement that was published. fused: the
+    verdict on the model's fused path, the frame's verdict (None where there was no path);
+    refused: with chains_dropped, the verdict on the path fused again from the safe chains,
+    which is the one published.
     """
 
     plan: PlanResult
@@ -52,6 +61,11 @@ class GuardedPlan:
     elapsed_ms: float = 0.0
     labels_state: str = 'ok'       # ok | missing | bad
     refused: GuardResult | None = None
+    steered_from: str | None = None
+    published_result: GuardResult | None = None
+    camera_error: str | None = None
+    speed_now_mps: float | None = None
+    alternatives_checked: int = 0
 
     @property
     def verdict(self) -> Verdict | None:
@@ -63,6 +77,14 @@ class GuardedPlan:
     @property
     def stopped(self) -> bool:
         return self.action == 'stop'
+
+    @property
+    def outcome(self) -> str | None:
+        """kept (the model's fused path went out), steered (another safe path did, as
+        steered_from says) or stopped (the feasible stop); None with the guard off."""
+        if self.mode is GuardMode.OFF:
+            return None
+        return {'stop': 'stopped', 'none': 'kept'}.get(self.action, 'steered')
 
     @property
     def unsafe_chains(self) -> frozenset[int]:
@@ -82,7 +104,12 @@ class GuardedPlan:
                 'fused': self.fused.to_record() if self.fused is not None else None,
                 'refused': self.refused.to_record() if self.refused is not None else None,
                 'chains': [c.to_record() if c is not None else None for c in self.chains],
-                'elapsed_ms': round(self.elapsed_ms, 3)}
+                'elapsed_ms': round(self.elapsed_ms, 3),
+                'outcome': self.outcome, 'steered_from': self.steered_from,
+                'published': (self.published_result.to_record()
+                              if self.published_result is not None else None),
+                'camera_error': self.camera_error, 'speed_now_mps': self.speed_now_mps,
+                'alternatives_checked': self.alternatives_checked}
 
 
 @dataclass
@@ -102,6 +129,9 @@ class GuardTally:
         self.counts['frames_stopped'] += guarded.stopped
         self.counts['chains_dropped'] += len(guarded.dropped)
         self.counts[f'labels_{guarded.labels_state}'] += 1
+        self.counts['frames_kept'] += guarded.outcome == 'kept'
+        self.counts['frames_steered'] += guarded.outcome == 'steered'
+        self.counts['camera_bad'] += guarded.camera_error is not None
 
     def status(self) -> tuple[int, str, dict[str, Any]]:
         """(level, message, values): ERROR when the last frame got the stop plan, WARN when
@@ -114,9 +144,16 @@ class GuardTally:
         values['last_verdict'] = last.verdict.value if last.verdict else ''
         values['last_reason'] = fused.reason if fused is not None else ''
         values['last_labels_error'] = last.labels_error or ''
+        values['last_outcome'] = last.outcome or ''
+        values['last_steered_from'] = last.steered_from or ''
         if last.stopped:
             why = fused.reason if fused is not None else 'every chain was unsafe'
             return ERROR, f'stop plan published: {why}'[:200], values
+        if last.camera_error is not None:
+            return WARN, f'camera refused for the guard: {last.camera_error}'[:200], values
+        if last.action == 'steered':
+            why = fused.reason if fused is not None else ''
+            return WARN, f'steered to {last.steered_from}: {why}'[:200], values
         if last.labels_state != 'ok':
             what = last.labels_error or 'no labels of its stamp arrived in time'
             return WARN, f'last frame unseen: labels {last.labels_state}: {what}'[:200], values
@@ -125,30 +162,39 @@ class GuardTally:
 
 #: The counters GuardTally publishes, in order.
 TALLY_KEYS = ('frames_guarded', 'frames_ok', 'frames_unsafe', 'frames_unseen', 'frames_stopped',
-              'chains_dropped', 'labels_ok', 'labels_missing', 'labels_bad')
+              'chains_dropped', 'labels_ok', 'labels_missing', 'labels_bad', 'frames_kept',
+              'frames_steered', 'camera_bad')
 
 
 def stop_plan(plan: PlanResult, steps: int) -> PlanResult:
-    """plan with its path replaced by standing still: every point at the origin (zero
-    speed), so that a controller that follows the path stops."""
+    """plan with its path replaced by standing still at once: every point at the origin.
+    The guard publishes feasible_stop instead; this is the halt for a vehicle already at
+    rest."""
     return replace(plan, trajectory=np.zeros((steps, 2)), failure=None)
 
 
 def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
                labels: np.ndarray | None, camera: CameraModel | None,
-               config: PlannerConfig, labels_error: str | None = None) -> GuardedPlan:
+               config: PlannerConfig, labels_error: str | None = None,
+               memory: GroundMemory | None = None, vehicle: VehicleSpec | None = None,
+               speed_now_mps: float | None = None) -> GuardedPlan:
     """Apply the guard to a planned frame as `mode` says; never raises.
 
     chains: the unsafe chains are left out and the rest fused again by the planner's rule,
-    so the consensus is taken among safe answers; none left: the stop plan. stop: an unsafe
-    fused path becomes the stop plan. A frame that had no plan stays without one.
-    labels_error: why the frame's labels message could not be read (the labels are then
-    None and every verdict unseen).
+    so the consensus is taken among safe answers; the re-fused path is checked again, and
+    none left or an unsafe re-fused path gives the feasible stop. stop: an unsafe fused path
+    becomes the feasible stop. steer: an unsafe fused path becomes the safe chain nearest to
+    it, else the best of the fan of feasible alternatives, else the feasible stop. A frame
+    that had no plan stays without one. labels_error: why the frame's labels message could
+    not be read (the labels are then None). memory: the ground remembered and the obstacles
+    tracked (TraversabilityMemory.view() at this frame's stamp). speed_now_mps: the
+    vehicle's speed (from odometry); None: the fused path's first step.
     """
     mode = GuardMode(mode)
     if mode is GuardMode.OFF:
         return GuardedPlan(plan, mode)
     start = time.perf_counter()
+    vehicle = vehicle or VehicleSpec()
     labels_state = 'bad' if labels_error else 'missing' if labels is None else 'ok'
     if labels is not None:
         try:
@@ -157,39 +203,104 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
             labels_error, labels, labels_state = str(exc), None, 'bad'
     if labels is not None and camera is None:
         camera = guard.camera_for(labels)
+    camera_error = camera_problem(camera) if camera is not None else None
     dt = plan.dt_s
 
     def check(trajectories: list[np.ndarray | None]) -> list[GuardResult | None]:
         """The verdicts, all in one batch; None where a chain has no trajectory."""
         present = [t for t in trajectories if t is not None]
-        if labels_error is not None:
+        if labels_error is not None and memory is None:
             found = [GuardResult.unseen(f'bad labels image: {labels_error}')] * len(present)
         else:
-            found = guard.check_many(labels, camera, present, dt)
+            found = guard.check_many(labels, camera, present, dt, memory)
         answers = iter(found)
         return [None if t is None else next(answers) for t in trajectories]
 
     *chain_results, fused = check([c.trajectory for c in plan.chains] + [plan.trajectory])
     chains = tuple(chain_results)
-    action = 'none'
-    dropped: tuple[int, ...] = ()
-    refused: GuardResult | None = None
-    published = plan
+    speed = speed_now_mps if speed_now_mps is not None and math.isfinite(speed_now_mps) \
+        else speed_now_of(plan.trajectory, dt)
+    first = actions_of(plan.trajectory, dt)[:1] if plan.trajectory is not None else []
+    decision = _Decision(plan)
+
+    def stop(base: PlanResult, why: str) -> None:
+        alternative = feasible_stop(speed, first[0][1] if first else 0.0,
+                                    config.horizon_steps, dt, vehicle)
+        decision.action, decision.steered_from = 'stop', why
+        decision.published = replace(base, trajectory=alternative.trajectory, failure=None)
+        decision.result = check([alternative.trajectory])[0]
+
     if plan.trajectory is not None and mode is GuardMode.CHAINS:
-        dropped = tuple(c.index for c, r in zip(plan.chains, chains, strict=True)
-                        if r is not None and r.verdict is Verdict.UNSAFE)
-        if dropped:
-            published = _refuse(plan, dropped, config)
-            if published.trajectory is None:
-                action, published = 'stop', stop_plan(published, config.horizon_steps)
+        decision.dropped = tuple(c.index for c, r in zip(plan.chains, chains, strict=True)
+                                 if r is not None and r.verdict is Verdict.UNSAFE)
+        if decision.dropped:
+            refused_plan = _refuse(plan, decision.dropped, config)
+            if refused_plan.trajectory is None:
+                stop(refused_plan, 'every chain unsafe')
             else:
-                action, refused = 'chains_dropped', check([published.trajectory])[0]
-    elif mode is GuardMode.STOP and fused is not None and fused.verdict is Verdict.UNSAFE:
-        action, published = 'stop', stop_plan(plan, config.horizon_steps)
+                decision.refused = check([refused_plan.trajectory])[0]
+                if decision.refused is not None and decision.refused.verdict is Verdict.UNSAFE:
+                    stop(refused_plan, 'the path fused again from the safe chains is unsafe')
+                else:
+                    decision.action, decision.published = 'chains_dropped', refused_plan
+    elif plan.trajectory is not None and fused is not None and \
+            fused.verdict is Verdict.UNSAFE and mode in (GuardMode.STOP, GuardMode.STEER) and \
+            (mode is GuardMode.STOP or not _steer(decision, plan, chains, check,
+                                                  speed=speed, vehicle=vehicle, guard=guard)):
+        stop(plan, 'fused path unsafe')
+    published = decision.published
     elapsed = (time.perf_counter() - start) * 1e3
     published = replace(published, timings_ms={**published.timings_ms, 'guard': elapsed})
-    return GuardedPlan(published, mode, chains, fused, action, dropped, labels_error, elapsed,
-                       labels_state, refused)
+    return GuardedPlan(published, mode, chains, fused, decision.action, decision.dropped,
+                       labels_error, elapsed, labels_state, decision.refused,
+                       steered_from=decision.steered_from, published_result=decision.result,
+                       camera_error=camera_error, speed_now_mps=round(speed, 3),
+                       alternatives_checked=decision.alternatives)
+
+
+@dataclass
+class _Decision:
+    """What guard_plan settles on, filled in as it goes."""
+
+    published: PlanResult
+    action: str = 'none'
+    dropped: tuple[int, ...] = ()
+    refused: GuardResult | None = None
+    steered_from: str | None = None
+    result: GuardResult | None = None
+    alternatives: int = 0
+
+
+def _steer(decision: _Decision, plan: PlanResult, chains: Sequence[GuardResult | None],
+           check: Callable[[list[np.ndarray | None]], list[GuardResult | None]], *,
+           speed: float, vehicle: VehicleSpec, guard: PlanGuard) -> bool:
+    """Put the safe plan nearest to the unsafe fused path into decision: a chain that is
+    not unsafe (ok before unseen), else the best of the fan; False when there is none."""
+    fused = plan.trajectory
+    assert fused is not None
+
+    def rank(result: GuardResult, trajectory: np.ndarray) -> tuple[bool, float] | None:
+        if result.verdict is Verdict.UNSAFE:
+            return None
+        return (result.verdict is not Verdict.OK, path_gap(trajectory, fused))
+
+    options = [(r, c.trajectory, f'chain {c.index} ({res.verdict.value})', res)
+               for c, res in zip(plan.chains, chains, strict=True)
+               if c.trajectory is not None and res is not None
+               and (r := rank(res, c.trajectory)) is not None]
+    if not options:
+        alternatives = fan(fused, plan.dt_s, speed, vehicle, guard.config.steer)
+        decision.alternatives = len(alternatives)
+        checked = check([a.trajectory for a in alternatives])
+        options = [(r, a.trajectory, a.source, res)
+                   for a, res in zip(alternatives, checked, strict=True)
+                   if res is not None and (r := rank(res, a.trajectory)) is not None]
+    if not options:
+        return False
+    _, trajectory, source, result = min(options, key=lambda option: option[0])
+    decision.action, decision.steered_from, decision.result = 'steered', source, result
+    decision.published = replace(plan, trajectory=trajectory, failure=None)
+    return True
 
 
 def _refuse(plan: PlanResult, dropped: Sequence[int], config: PlannerConfig) -> PlanResult:
