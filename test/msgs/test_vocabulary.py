@@ -181,3 +181,8 @@ def test_a_bare_config_name_is_never_read_from_the_working_directory(
         config_path('only_here.yaml')
     with pytest.raises(FileNotFoundError, match='not found'):
         config_path('./missing.yaml')
+    # the config directory's own sub-folders, and a user's folder where it has none
+    assert config_path('prompts/offroad.yaml') == config_dir() / 'prompts' / 'offroad.yaml'
+    (tmp_path / 'mine').mkdir()
+    (tmp_path / 'mine' / 'my.params.yaml').write_text('b: 2\n')
+    assert load_yaml('mine/my.params.yaml') == {'b': 2}

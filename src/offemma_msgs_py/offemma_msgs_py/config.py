@@ -44,8 +44,9 @@ def config_dir() -> Path:
 
 
 def config_path(name: str | os.PathLike[str]) -> Path:
-    """A file the user names by path (absolute, or with a directory part such as
-    ./my.yaml), or else a file of that name in config_dir().
+    """A file of the config directory (`legend.yaml`, `prompts/offroad.yaml`) or one the user
+    names by path (absolute, `./my.yaml`, `../x.yaml`, or `sub/my.yaml` when the config
+    directory has no such file).
 
     A bare name is never looked up in the working directory: a legend.yaml or params file
     lying where `ros2 launch` happens to be started must not replace the installed one.
@@ -55,19 +56,24 @@ def config_path(name: str | os.PathLike[str]) -> Path:
     text = os.fspath(name)
     path = Path(text)
     separators = [sep for sep in (os.sep, os.altsep) if sep]
-    if path.is_absolute() or any(sep in text for sep in separators):
-        if path.is_file():
-            return path
-        if path.is_dir():
+    has_folder = any(sep in text for sep in separators)
+    relative_marks = tuple(dots + sep for sep in separators for dots in ('.', '..'))
+    explicit = path.is_absolute() or text.startswith(relative_marks)
+    if not explicit:
+        candidate = config_dir() / path
+        if candidate.is_file():
+            return candidate
+        if candidate.is_dir():
             raise FileNotFoundError(f'config file {text!r} is a directory, not a file')
-        raise FileNotFoundError(f'config file {text!r} not found')
-    candidate = config_dir() / path
-    if candidate.is_file():
-        return candidate
-    if candidate.is_dir():
+        if not has_folder:
+            hint = f' (for the file in this directory, give ./{text})' if path.is_file() else ''
+            raise FileNotFoundError(f'config file {text!r} not found in {config_dir()}{hint}')
+    if path.is_file():
+        return path
+    if path.is_dir():
         raise FileNotFoundError(f'config file {text!r} is a directory, not a file')
-    hint = f' (for the file in this directory, give ./{text})' if path.is_file() else ''
-    raise FileNotFoundError(f'config file {text!r} not found in {config_dir()}{hint}')
+    where = '' if explicit else f' (nor in {config_dir()})'
+    raise FileNotFoundError(f'config file {text!r} not found{where}')
 
 
 def load_yaml(name: str | os.PathLike[str]) -> Any:
