@@ -4,10 +4,14 @@ values are converted before they are declared, and which names reach the planner
 from __future__ import annotations
 
 from rcl_interfaces.msg import ParameterType
+from rclpy.parameter import Parameter
 
+from offemma_msgs_py import topics
 from offemma_planner.node.declared_parameters import (
     READ_ONLY_CONSTRAINT,
+    PlannerNodeParameters,
     converted_overrides,
+    declare_parameters,
     descriptor,
     planner_changes,
     planner_params,
@@ -70,3 +74,35 @@ def test_the_planner_reads_its_own_parameters_and_never_the_nodes() -> None:
     assert not node_only & set(params)
     assert planner_changes([('samples', 3), ('max_in_flight', 4), ('time_jump.tolerance_s', 2.0),
                             ('guard.mode', 'stop')]) == {'samples': 3, 'guard.mode': 'stop'}
+
+
+def test_declaring_converts_start_up_values_first_and_names_the_unknown_ones() -> None:
+    overrides = {'history.wait_s': Parameter('history.wait_s', value=1),
+                 'samples': Parameter('samples', value=3),
+                 'bogus': Parameter('bogus', value=1)}
+    declared: list[tuple[str, object, bool]] = []
+
+    def declare(name: str, default: object, described: object) -> None:
+        assert isinstance(overrides['history.wait_s'].value, float)   # converted first
+        declared.append((name, default, described.read_only))  # type: ignore[attr-defined]
+
+    assert declare_parameters(declare, overrides) == ['bogus']
+    assert [name for name, _, _ in declared] == list(SPECS)
+    assert overrides['history.wait_s'].value == 1.0 and overrides['samples'].value == 3
+    assert ('max_in_flight', 1, True) in declared
+    assert ('samples', SPECS['samples'].default, False) in declared
+
+
+def test_node_parameters_are_read_when_asked_by_what_they_are_for() -> None:
+    values = {name: spec.default for name, spec in SPECS.items()} | {'use_sim_time': True}
+    params = PlannerNodeParameters(values.__getitem__)
+    assert params.planner_config() == PlannerConfig()
+    assert params.image_topic('raw') == params.image_topic('none') == values['image_topic']
+    assert params.image_topic('mask') == topics.SEGMENTATION_MASK
+    assert params.image_topic('overlay') == topics.SEGMENTATION_OVERLAY
+    values.update({'max_in_flight': 4, 'time_jump.tolerance_s': 2, 'diagnostics.period_s': 5,
+                   'diagnostics.warn_age_s': 0.5, 'diagnostics.stale_age_s': 9})
+    assert params.max_in_flight == 4 and params.use_sim_time is True
+    assert params.time_jump_tolerance_s == 2.0 and params.diagnostics_period_s == 5.0
+    assert params.input_ages_s == (0.5, 9.0)
+    assert isinstance(params.time_jump_tolerance_s, float)

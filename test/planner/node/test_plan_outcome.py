@@ -7,7 +7,7 @@ import numpy as np
 
 from offemma_planner.guard.plan_guard import GuardMode
 from offemma_planner.node.frame_slot import Frame
-from offemma_planner.node.plan_outcome import Outcome, settle
+from offemma_planner.node.plan_outcome import Outcome, plan_problems, settle
 from offemma_planner.node.stats import NodeStats
 from offemma_planner.node.timeline import Source, TimelineGuard
 from offemma_planner.planning.guarded_plan import GuardedPlan, GuardTally
@@ -71,3 +71,12 @@ def test_a_plan_of_a_restarted_timeline_is_discarded_uncounted_as_planned() -> N
     assert values['discarded_after_time_jump'] == 1 and values['frames_planned'] == 0
     assert not node.tally.counts
     assert node.settle(1.0, epoch=1) is Outcome.PUBLISHED
+
+
+def test_a_published_plan_logs_its_failure_and_the_guards_stop() -> None:
+    assert plan_problems(guarded(5.0)) == (None, None)
+    assert plan_problems(guarded(5.0, ok=False)) == ('frame 5.000: parse_failure: none', None)
+    stopped = GuardedPlan(plan=guarded(6.0).plan, mode=GuardMode.STOP, action='stop')
+    assert stopped.stopped
+    assert plan_problems(stopped) == (
+        None, 'frame 6.000: stop plan published (plan guard): every chain was unsafe')
