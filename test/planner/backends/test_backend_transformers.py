@@ -249,6 +249,33 @@ def test_hub_id_not_cached_offline(monkeypatch: pytest.MonkeyPatch, tmp_path: Pa
     assert 'local directory' in message
 
 
+def test_hub_id_not_cached_and_hub_unreachable_fails_in_seconds(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Not offline by the environment (ros2 launch does not set HF_HUB_OFFLINE), but the hub
+    cannot be reached: one error at once, not minutes of the hub client's retries."""
+    import socket
+    import time
+
+    from huggingface_hub import constants
+
+    with socket.socket() as sock:
+        sock.bind(('127.0.0.1', 0))
+        dead = f'http://127.0.0.1:{sock.getsockname()[1]}'
+    for name in ('HF_HUB_OFFLINE', 'TRANSFORMERS_OFFLINE', 'HTTPS_PROXY', 'https_proxy',
+                 'HTTP_PROXY', 'http_proxy', 'ALL_PROXY', 'all_proxy'):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setattr(constants, 'HF_HUB_OFFLINE', False)
+    monkeypatch.setattr(constants, 'ENDPOINT', dead)
+    monkeypatch.setenv('HF_HOME', str(tmp_path / 'hf-home'))
+    started = time.monotonic()
+    with pytest.raises(BackendError) as caught:
+        TransformersBackend('Qwen/Qwen2.5-VL-7B-Instruct')
+    assert time.monotonic() - started < 10
+    message = str(caught.value)
+    assert 'not available locally' in message and f'{dead} cannot be reached' in message
+    assert '\n' not in message
+
+
 def test_bad_model_paths_and_settings(tmp_path: Path, tiny_qwen_dir: Path) -> None:
     with pytest.raises(BackendError, match='does not exist'):
         TransformersBackend(str(tmp_path / 'no' / 'such' / 'model'))

@@ -29,7 +29,9 @@ from __future__ import annotations
 import gc
 import logging
 import os
+import socket
 import threading
+import urllib.parse
 from collections.abc import Hashable
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -57,6 +59,28 @@ def _offline() -> bool:
         os.environ.get(name, '').strip().lower() in ('1', 'true', 'yes', 'on')
         for name in ('HF_HUB_OFFLINE', 'TRANSFORMERS_OFFLINE')
     )
+
+
+HUB_PROBE_TIMEOUT_S = 3.0
+_PROXY_VARIABLES = ('HTTPS_PROXY', 'https_proxy', 'HTTP_PROXY', 'http_proxy', 'ALL_PROXY',
+                    'all_proxy')
+
+
+def _hub_unreachable(endpoint: str, timeout_s: float = HUB_PROBE_TIMEOUT_S) -> str | None:
+    """Why the hub at `endpoint` cannot be reached, or None when a connection opens (or a
+    proxy is set, which a direct probe cannot speak for). Without this a machine with no
+    network retries the hub for minutes before the same error."""
+    if any(os.environ.get(name) for name in _PROXY_VARIABLES):
+        return None
+    url = urllib.parse.urlsplit(endpoint)
+    if not url.hostname:
+        return None
+    port = url.port or (443 if url.scheme == 'https' else 80)
+    try:
+        socket.create_connection((url.hostname, port), timeout=timeout_s).close()
+    except OSError as exc:
+        return f'the hub at {endpoint} cannot be reached ({exc.strerror or exc})'
+    return None
 
 
 def _one_line(exc: BaseException) -> str:
@@ -119,6 +143,7 @@ class TransformersBackend:
         self.max_image_pixels = int(max_image_pixels)
         self._lock = threading.Lock()
         self._closed = False
+        self._local_only = False   # the hub cannot be reached: load from the cache alone
 
         try:
             import torch  # noqa: PLC0415 - optional (torch)
@@ -142,7 +167,7 @@ class TransformersBackend:
         )
         try:
             self._processor = transformers.AutoProcessor.from_pretrained(
-                source, trust_remote_code=trust_remote_code
+                source, trust_remote_code=trust_remote_code, local_files_only=self._local_only
             )
             self._model = self._load_model(transformers, source, trust_remote_code)
         except BackendError:
@@ -207,20 +232,28 @@ class TransformersBackend:
             return str(path)
         if _looks_like_path(model):
             raise BackendError(f"model directory '{path}' does not exist")
-        if _offline():
-            from huggingface_hub import try_to_load_from_cache  # noqa: PLC0415 - offline only
+        from huggingface_hub import constants, try_to_load_from_cache  # noqa: PLC0415 - as torch
 
-            try:
-                cached = try_to_load_from_cache(repo_id=model, filename='config.json')
-            except Exception as exc:  # an invalid repo id, for one
-                raise BackendError(f'{_not_local_message(model)} Cause: {exc}') from exc
+        try:
+            cached = try_to_load_from_cache(repo_id=model, filename='config.json')
+        except Exception as exc:  # an invalid repo id, for one
+            raise BackendError(f'{_not_local_message(model)} Cause: {exc}') from exc
+        if _offline():
             if not isinstance(cached, str):
                 raise BackendError(_not_local_message(model))
+            return model
+        unreachable = _hub_unreachable(constants.ENDPOINT)
+        if unreachable and not isinstance(cached, str):
+            raise BackendError(f'{_not_local_message(model)} Cause: {unreachable}.')
+        if unreachable:
+            LOGGER.warning('%s; loading %s from the local cache', unreachable, model)
+            self._local_only = True
         return model
 
     def _load_model(self, transformers: Any, source: str, trust_remote_code: bool) -> Any:
         auto = transformers.AutoModelForImageTextToText
-        kwargs: dict[str, Any] = {'dtype': self.torch_dtype, 'trust_remote_code': trust_remote_code}
+        kwargs: dict[str, Any] = {'dtype': self.torch_dtype, 'trust_remote_code': trust_remote_code,
+                                  'local_files_only': self._local_only}
         attn = self.attn_implementation
         try:
             return auto.from_pretrained(
