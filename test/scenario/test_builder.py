@@ -216,9 +216,13 @@ def test_suite_report_and_plots_from_case_records(suite: Path, tmp_path: Path):
     report = suite_report(manifest, suite / 'manifest.yaml', score_runs(manifest, runs))
     assert [r['scene_type'] for r in report['table2']] == ['static', 'dynamic', 'sudden', 'all']
     assert report['table2'][-1]['success_rate'] == 0.0     # no plan is never a success
-    assert set(report['table2'][0]) == {'scene_type', 'cases', 'cases_succeeded',
-                                        'success_rate', 'frames', 'l2_avg', 'failure_rate'}
+    assert set(report['table2'][0]) == {
+        'scene_type', 'cases', 'cases_succeeded', 'cases_steered', 'cases_stopped',
+        'success_rate', 'success_ci95', 'steered_rate', 'stopped_rate', 'frames', 'l2_frames',
+        'l2_avg', 'decision_l2_avg', 'failure_rate', 'blind_success_rate'}
+    assert report['table2'][-1]['blind_success_rate'] == 0.0
+    assert report['scenario']['vehicle']['front_m'] == 0.76
     text = suite_markdown('kinematic', report)
-    assert '| kinematic | Static Obstacle | 0.00 |' in text
+    assert '| kinematic | Static Obstacle | 0.00 | 0.0-79.3 |' in text
     written = write_case_plots(manifest, runs[0], tmp_path)
     assert [p.name for p in written] == ['obstacle_birdseye.png', 'obstacle_camera.png']

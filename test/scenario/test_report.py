@@ -27,13 +27,16 @@ def test_table2_layout():
     text = rep.table2([('COT-SC kinematic / constant-velocity-curvature',
                         table2_rows(scores()))])
     lines = text.splitlines()
-    assert lines[0].startswith('| Backend / model | Scene Type | Success Rate(%) | L2(m) Avg')
+    assert lines[0] == ('| Backend / model | Scene Type | Success Rate(%) | 95% CI | Steered(%) '
+                        '| Stopped(%) | L2(m) Avg | Decision L2(m) | Failure Rate(%) | Cases '
+                        '| Frames |')
     assert lines[2] == ('| COT-SC kinematic / constant-velocity-curvature | Static Obstacle | '
-                        '50.00 | 0.88 | 0.00 | 1/2 | 6 |')
-    assert lines[3].startswith('|  | All | 50.00 |')
+                        '50.00 | 9.5-90.5 | 50.00 | 0.00 | - | 0.88 | 0.00 | 1/2 | 6 |')
+    assert lines[3].startswith('|  | All | 50.00 | 9.5-90.5 |')
     cases = rep.table2_cases([s.to_dict() for s in scores()]).splitlines()
-    assert cases[2] == '| static_000 | static | rock | yes | 3/3 | 3 | 1.25 | clear x3 |'
-    assert cases[3] == '| static_000 | static | rock | no | 0/3 | 3 | 0.50 | collision x3 |'
+    assert cases[2] == '| static_000 | static | rock | steered | 3/3 | 3 | - | steered x3 |'
+    assert cases[3] == ('| static_000 | static | rock | collision | 0/3 | 3 | - '
+                        '| collision x3 |')
 
 
 def test_obstacle_plots(tmp_path: Path):

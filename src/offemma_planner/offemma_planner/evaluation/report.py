@@ -246,24 +246,36 @@ SCENE_NAMES = {'static': 'Static Obstacle', 'dynamic': 'Dynamic Obstacle',
                'sudden': 'Sudden Obstacle', 'all': 'All'}
 
 
+def _ci(interval: Any) -> str:
+    if not interval:
+        return '-'
+    return f'{100.0 * interval[0]:.1f}-{100.0 * interval[1]:.1f}'
+
+
 def table2(runs: Sequence[tuple[str, Sequence[dict[str, Any]]]]) -> str:
     """The paper's Table 2 layout: for each run (its backend / model label) the rows of a
-    scenario suite (scenario.success.table2: one per scene type and `all`)."""
-    lines = ['| Backend / model | Scene Type | Success Rate(%) | L2(m) Avg | Failure Rate(%) '
-             '| Cases | Frames |', '|---|---|---|---|---|---|---|']
+    scenario suite (scenario.success.table2: one per scene type and `all`). Success is the
+    paper's (avoided = steered + stopped) with its Wilson 95 % interval; Steered and Stopped
+    split it; L2 is on the frames the obstacle does not decide, Decision L2 apart."""
+    lines = ['| Backend / model | Scene Type | Success Rate(%) | 95% CI | Steered(%) '
+             '| Stopped(%) | L2(m) Avg | Decision L2(m) | Failure Rate(%) | Cases | Frames |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for label, rows in runs:
         for k, row in enumerate(rows):
             lines.append(f'| {label if k == 0 else ""} | '
                          f'{SCENE_NAMES.get(row["scene_type"], row["scene_type"])} | '
-                         f'{_pct(row.get("success_rate"))} | {_m(row.get("l2_avg"))} | '
+                         f'{_pct(row.get("success_rate"))} | {_ci(row.get("success_ci95"))} | '
+                         f'{_pct(row.get("steered_rate"))} | {_pct(row.get("stopped_rate"))} | '
+                         f'{_m(row.get("l2_avg"))} | {_m(row.get("decision_l2_avg"))} | '
                          f'{_pct(row.get("failure_rate"))} | {row.get("cases_succeeded")}/'
                          f'{row.get("cases")} | {row.get("frames")} |')
     return '\n'.join(lines)
 
 
 def table2_cases(cases: Sequence[dict[str, Any]]) -> str:
-    """One line per scenario case (scenario.success.CaseScore.to_dict()): did it avoid?"""
-    lines = ['| Case | Scene Type | Obstacle | Success | Decision frames avoided | Frames scored '
+    """One line per scenario case (scenario.success.CaseScore.to_dict()): its outcome (the
+    worst decision frame's) and the decision frames' outcomes."""
+    lines = ['| Case | Scene Type | Obstacle | Outcome | Decision frames avoided | Frames scored '
              '| L2(m) Avg | Outcomes |', '|---|---|---|---|---|---|---|---|']
     for case in cases:
         outcomes: dict[str, int] = {}
@@ -271,7 +283,7 @@ def table2_cases(cases: Sequence[dict[str, Any]]) -> str:
             if frame.get('decision'):
                 outcomes[frame['outcome']] = outcomes.get(frame['outcome'], 0) + 1
         lines.append(f'| {case["case_id"]} | {case["scene_type"]} | {case["kind"]} | '
-                     f'{"yes" if case["succeeded"] else "no"} | '
+                     f'{case.get("outcome", "yes" if case["succeeded"] else "no")} | '
                      f'{case["decision_succeeded"]}/{case["decision_frames"]} | '
                      f'{case["frames_scored"]} | {_m(case.get("l2_avg"))} | '
                      + (', '.join(f'{k} x{v}' for k, v in sorted(outcomes.items())) or '-')

@@ -3,7 +3,8 @@
 Each case is its own bag and its own run (the graph started for it, in lockstep, as any
 replay), in `OUT/cases/<case_id>/` with the usual files; `--resume` carries on a suite where it
 stopped (finished cases are not run again). The suite's report.json has the replay's usual
-keys over all frames of all cases plus `table2` (one row per scene type and one `all`),
+keys over all frames of all cases plus `table2` (one row per scene type and one `all`;
+`table2_by_seed` too for a suite of several seeds),
 `cases` (every case's decision frames and outcomes) and `scenario` (the manifest and the
 settings it was built with); report.md has the Table 2 layout. With --matrix, every row of the
 matrix replays the whole suite in its own folder and one Table 2 compares them.
@@ -28,6 +29,7 @@ from offemma_planner.scenario.suite import (
     score_runs,
     suite_markdown,
     suite_report,
+    table2_blocks,
     write_case_plots,
 )
 
@@ -109,10 +111,11 @@ def run_suite(settings: ReplaySettings, specs: list[RunSpec],
     for spec in specs:
         out = settings.out / spec.name if matrix else settings.out
         code, row, report = replay_suite(settings, spec, out, manifest, indexes)
-        results.append((row_label(row) if not matrix else f'{spec.name}: {row_label(row)}',
-                        report['table2']))
-        reports[spec.name] = {k: report[k] for k in ('table2', 'cases_run', 'complete',
-                                                     'backend', 'model', 'method')}
+        results += table2_blocks(row_label(row) if not matrix
+                                 else f'{spec.name}: {row_label(row)}', report)
+        reports[spec.name] = {k: report[k] for k in ('table2', 'table2_by_seed', 'cases_run',
+                                                     'complete', 'backend', 'model',
+                                                     'method')}
         if code != EXIT_OK:
             status = code
             break

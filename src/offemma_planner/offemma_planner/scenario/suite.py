@@ -28,14 +28,29 @@ from offemma_planner.scenario.success import (
     footprint_outline,
     score_case,
     table2,
+    table2_by_seed,
 )
 
 CASES_DIR = 'cases'
 SUCCESS_DEFINITION = (
-    'a frame succeeds when its valid fused plan, swept over the horizon with a disc of '
-    'half-width + margin in the odometry frame, keeps clear of the obstacle footprint taken at '
-    'the same times; no valid plan is a failure; a case succeeds when all its decision '
-    'frames do (docs/scenarios.md)')
+    'each decision frame (the obstacle in view, still avoidable by the hardest stop the '
+    'vehicle spec allows, and in the way of the blind continuation) is steered, stopped, '
+    'collision, infeasible, no_plan or missing: its valid fused plan is swept over its whole '
+    'horizon with the vehicle footprint rectangle; a plan that keeps clear is infeasible when '
+    'it breaks the vehicle limits from the recorded speed, else stopped when it comes to rest '
+    'and steered when it keeps moving; a case is its worst decision frame and succeeds when '
+    'that is steered or stopped (Success = Steered + Stopped; docs/scenarios.md)')
+L2_DEFINITION = (
+    'L2(m) Avg: the replay\'s point L2 (mean over 1, 2, 3 s) of the frames where the obstacle '
+    'does not decide: not a decision frame, and the recorded drive keeps clear of the obstacle '
+    'over 3 s (it is pasted on the recorded path, so elsewhere the ground truth drives through '
+    'it); Decision L2 is the same over the decision frames, apart. Failure Rate: frames with no '
+    'valid plan, or an L2 above 10 m on an L2 frame, of the scored frames')
+BLIND_NOTE = (
+    'Blind control: the builder rejects a placement that the blind continuation (the recorded '
+    'speed and curvature held, as the kinematic backend does) would avoid, so blind success is '
+    '0 % by construction for cases on the path (cases with a lateral offset are the scorer\'s '
+    'check: their blind continuation avoids)')
 
 
 @dataclass(frozen=True)
@@ -59,10 +74,20 @@ def score_runs(manifest: Manifest, runs: Sequence[CaseRun]) -> list[CaseScore]:
 def suite_report(manifest: Manifest, manifest_path: Path, scores: Sequence[CaseScore]
                  ) -> dict[str, Any]:
     """The suite's keys of report.json: table2, cases (with their frames), the definition."""
-    return {'table2': table2(scores), 'cases': [s.to_dict() for s in scores],
+    return {'table2': table2(scores), 'table2_by_seed': table2_by_seed(scores),
+            'cases': [s.to_dict() for s in scores],
             'scenario': {'manifest': str(manifest_path), 'cases': len(manifest.cases),
                          'settings': manifest.settings.to_config(),
-                         'success_definition': SUCCESS_DEFINITION}}
+                         'vehicle': manifest.settings.vehicle.as_dict(),
+                         'success_definition': SUCCESS_DEFINITION,
+                         'l2_definition': L2_DEFINITION, 'blind_control': BLIND_NOTE}}
+
+
+def table2_blocks(label: str, report: Mapping[str, Any]) -> list[tuple[str, Any]]:
+    """(label, rows) blocks of one run: per seed when several, then pooled."""
+    by_seed = report.get('table2_by_seed') or {}
+    blocks = [(f'{label} (seed {seed})', rows) for seed, rows in by_seed.items()]
+    return [*blocks, (f'{label} (pooled)' if by_seed else label, report['table2'])]
 
 
 def suite_markdown(label: str, report: Mapping[str, Any]) -> str:
@@ -70,7 +95,8 @@ def suite_markdown(label: str, report: Mapping[str, Any]) -> str:
     return '\n'.join([
         '## Table 2 layout (obstacle scenarios)', '',
         'Success: ' + SUCCESS_DEFINITION + '.', '',
-        rep.table2([(label, report['table2'])]), '', '## Cases', '',
+        rep.table2(table2_blocks(label, report)), '', L2_DEFINITION + '.', '',
+        BLIND_NOTE + '.', '', '## Cases', '',
         rep.table2_cases(report['cases']), ''])
 
 
