@@ -332,6 +332,6 @@ def test_the_tally_counts_verdicts_and_says_error_after_a_stop(
     assert {k: values[k] for k in TALLY_KEYS} == {
         'frames_guarded': 3, 'frames_ok': 1, 'frames_unsafe': 1, 'frames_unseen': 1,
         'frames_stopped': 1, 'chains_dropped': 0, 'labels_ok': 2, 'labels_missing': 1,
-        'labels_bad': 0}
+        'labels_bad': 0, 'frames_kept': 2, 'frames_steered': 0, 'camera_bad': 0}
     tally.add(run(plan_of([RIGHT] * 5), guard, 'off', block_right, camera))
     assert tally.counts['frames_guarded'] == 3

@@ -167,7 +167,8 @@ class PlanGuard:
         self._names = names
         known = {label.name for label in legend.labels}
         for key, wanted in (('unsafe_labels', config.unsafe_labels),
-                            ('unseen_labels', config.unseen_labels)):
+                            ('unseen_labels', config.unseen_labels),
+                            ('tracking.labels', config.tracking.labels)):
             missing = sorted(set(wanted) - known)
             if missing:
                 raise ValueError(f'guard config {key}: {", ".join(missing)} not in the legend '

@@ -275,12 +275,14 @@ def _steer(decision: _Decision, plan: PlanResult, chains: Sequence[GuardResult |
            check: Callable[[list[np.ndarray | None]], list[GuardResult | None]], *,
            speed: float, vehicle: VehicleSpec, guard: PlanGuard) -> bool:
     """Put the safe plan nearest to the unsafe fused path into decision: a chain that is
-    not unsafe (ok before unseen), else the best of the fan; False when there is none."""
+    not unsafe (ok before unseen: it is the model's own answer), else the nearest fan plan
+    judged ok (the guard's own invention must be seen safe); False when there is none."""
     fused = plan.trajectory
     assert fused is not None
 
-    def rank(result: GuardResult, trajectory: np.ndarray) -> tuple[bool, float] | None:
-        if result.verdict is Verdict.UNSAFE:
+    def rank(result: GuardResult, trajectory: np.ndarray, *, seen: bool = False
+             ) -> tuple[bool, float] | None:
+        if result.verdict is Verdict.UNSAFE or (seen and result.verdict is not Verdict.OK):
             return None
         return (result.verdict is not Verdict.OK, path_gap(trajectory, fused))
 
@@ -294,7 +296,7 @@ def _steer(decision: _Decision, plan: PlanResult, chains: Sequence[GuardResult |
         checked = check([a.trajectory for a in alternatives])
         options = [(r, a.trajectory, a.source, res)
                    for a, res in zip(alternatives, checked, strict=True)
-                   if res is not None and (r := rank(res, a.trajectory)) is not None]
+                   if res is not None and (r := rank(res, a.trajectory, seen=True)) is not None]
     if not options:
         return False
     _, trajectory, source, result = min(options, key=lambda option: option[0])
