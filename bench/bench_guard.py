@@ -1,10 +1,15 @@
-"""The plan guard's cost per frame at 1920x1200 labels: N chains and the fused path checked.
+"""The plan guard's cost per frame at 1920x1200 labels: the memory updated, the obstacles
+tracked, N chains and the fused path checked against both.
 
 A hand-made labels image (sky, grass, a dirt track, puddles, a tree line and an obstacle
 block, painted in ground coordinates through the RELLIS camera) and a plan of N chains of
-speed/curvature answers scattered around a gentle curve. Each row times guard_plan (check
-the N chains and the fused path, and what the mode does with them) per frame; the figures
-are the median, over several runs, of each run's median (and 90th percentile), in ms.
+speed/curvature answers scattered around a gentle curve. Each frame the vehicle's odometry
+pose moves 0.3 m on (10 Hz at 3 m/s) while the labels stay the same, so the obstacle block
+moves with the vehicle: a tracked mover every frame, the dearer case for the motion check.
+Each row times memory.update and guard_plan (check the N chains and the fused path against
+the labels and the memory, and what the mode does with them) per frame; the figures are the
+median, over several runs, of each run's median (and 90th percentile), in ms. --no-memory
+times guard_plan alone, as before the memory.
 
     .venv/bin/python bench/bench_guard.py [--frames 300] [--runs 5] [--samples 5]
 """
@@ -24,6 +29,7 @@ from offemma_msgs_py.legend import load_legend
 from offemma_planner.core.camera import CameraModel, ground_under_pixels
 from offemma_planner.core.cot_sc import fuse_cot_sc
 from offemma_planner.core.kinematics import integrate_actions
+from offemma_planner.guard.memory import Pose2D, TraversabilityMemory
 from offemma_planner.guard.plan_guard import GuardMode, PlanGuard, load_guard_config
 from offemma_planner.planning.guarded_plan import guard_plan
 from offemma_planner.planning.planner import ChainResult, PlanResult
@@ -63,21 +69,30 @@ def percentile(values: list[float], q: float) -> float:
 
 
 def time_mode(mode: GuardMode, guard: PlanGuard, labels: np.ndarray, camera: CameraModel, *,
-              plans: list[PlanResult], config: PlannerConfig
-              ) -> tuple[float, float, float, str]:
-    """(median wall ms, p90 wall ms, median CPU ms of this thread, verdict counts) of
-    guard_plan over the plans."""
-    times, cpu = [], []
+              plans: list[PlanResult], config: PlannerConfig, use_memory: bool
+              ) -> tuple[float, float, float, float, str]:
+    """(median wall ms, p90 wall ms, median CPU ms of this thread, median memory-update ms,
+    verdict counts) of memory.update and guard_plan over the plans."""
+    times, cpu, updates = [], [], []
     verdicts: dict[str, int] = {}
-    for plan in plans:
+    memory = TraversabilityMemory(guard) if use_memory else None
+    for index, plan in enumerate(plans):
         t0, c0 = time.perf_counter(), time.thread_time()
-        guarded = guard_plan(plan, guard, mode, labels=labels, camera=camera, config=config)
+        view = None
+        if memory is not None:
+            memory.update(labels, camera, Pose2D(0.3 * index, 0.0, 0.0), 0.1 * index)
+            view = memory.view()
+        t1 = time.perf_counter()
+        guarded = guard_plan(plan, guard, mode, labels=labels, camera=camera, config=config,
+                             memory=view)
         times.append((time.perf_counter() - t0) * 1e3)
         cpu.append((time.thread_time() - c0) * 1e3)
+        updates.append((t1 - t0) * 1e3)
         key = guarded.verdict.value if guarded.verdict is not None else 'off'
         verdicts[key] = verdicts.get(key, 0) + 1
     counts = ', '.join(f'{k} {v}' for k, v in sorted(verdicts.items()))
-    return statistics.median(times), percentile(times, 0.9), statistics.median(cpu), counts
+    return (statistics.median(times), percentile(times, 0.9), statistics.median(cpu),
+            statistics.median(updates), counts)
 
 
 def main() -> None:
@@ -87,6 +102,8 @@ def main() -> None:
     parser.add_argument('--samples', type=int, default=5, help='N chains per plan')
     parser.add_argument('--width', type=int, default=1920)
     parser.add_argument('--height', type=int, default=1200)
+    parser.add_argument('--no-memory', action='store_true',
+                        help='guard_plan alone, without the memory and the tracker')
     args = parser.parse_args()
     camera = CameraModel.from_mount(load_guard_config().camera_mount,
                                     CameraModel.rellis(args.width, args.height))
@@ -95,29 +112,34 @@ def main() -> None:
     config = PlannerConfig(method='cot-sc', samples=args.samples)
     rng = np.random.default_rng(0)
     plans = [make_plan(args.samples, rng) for _ in range(args.frames)]
-    modes = [GuardMode.REPORT, GuardMode.CHAINS, GuardMode.STOP]
-    print(f'# plan guard per frame, {args.width}x{args.height} labels, N = {args.samples} '
-          f'chains + the fused path; median of {args.runs} runs of {args.frames} frames; '
+    modes = [GuardMode.REPORT, GuardMode.CHAINS, GuardMode.STOP, GuardMode.STEER]
+    what = 'labels only' if args.no_memory else 'memory update, tracking, labels and memory'
+    print(f'# plan guard per frame ({what}), {args.width}x{args.height} labels, N = '
+          f'{args.samples} chains + the fused path; median of {args.runs} runs of '
+          f'{args.frames} frames; '
           f'{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, '
           f'load avg {os.getloadavg()[0]:.1f}, Python {platform.python_version()}')
-    print('| guard.mode | median ms | p90 ms | CPU ms | per trajectory ms | '
+    print('| guard.mode | median ms | p90 ms | CPU ms | memory update ms | '
           'fused verdicts (last run) |')
     print('|---|---|---|---|---|---|')
     # The modes take turns within each run, so that a change in the machine's load falls on
     # all of them alike.
-    runs: dict[GuardMode, list[tuple[float, float, float, str]]] = {m: [] for m in modes}
+    runs: dict[GuardMode, list[tuple[float, float, float, float, str]]] = {
+        m: [] for m in modes}
     for _ in range(args.runs):
         for mode in modes:
             runs[mode].append(time_mode(mode, guard, labels, camera, plans=plans,
-                                        config=config))
+                                        config=config, use_memory=not args.no_memory))
     for mode in modes:
         median = statistics.median(r[0] for r in runs[mode])
         p90 = statistics.median(r[1] for r in runs[mode])
         cpu = statistics.median(r[2] for r in runs[mode])
-        print(f'| {mode.value} | {median:.3f} | {p90:.3f} | {cpu:.3f} | '
-              f'{median / (args.samples + 1):.3f} | {runs[mode][-1][3]} |')
+        update = statistics.median(r[3] for r in runs[mode])
+        print(f'| {mode.value} | {median:.3f} | {p90:.3f} | {cpu:.3f} | {update:.3f} | '
+              f'{runs[mode][-1][4]} |')
     print('(target: at most 5 ms per frame, wall; CPU ms is the time this thread ran, which '
-          'other jobs on the machine do not add to; chains also re-fuses when it drops a chain)')
+          'other jobs on the machine do not add to; chains also re-fuses when it drops a chain, '
+          'steer also checks its fan when no chain is safe)')
 
 
 if __name__ == '__main__':

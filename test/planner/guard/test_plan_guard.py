@@ -310,7 +310,7 @@ def test_the_bench_runs_and_prints_a_row_per_mode(repo_root: Path) -> None:
                          capture_output=True, text=True, timeout=120).stdout
     rows = {line.split('|')[1].strip(): line.strip('|').split('|')[1:]
             for line in out.splitlines() if line.startswith('| ') and 'guard.mode' not in line}
-    assert set(rows) == {'report', 'chains', 'stop'}
+    assert set(rows) == {'report', 'chains', 'stop', 'steer'}
     for cells in rows.values():
         median, p90 = float(cells[0]), float(cells[1])
         assert 0.0 < median <= p90

@@ -37,7 +37,7 @@ from offemma_planner.guard.plan_guard import (
     camera_problem,
     check_labels,
 )
-from offemma_planner.guard.tracking import Footprint, ObstacleTracker, connected_regions
+from offemma_planner.guard.tracking import Footprint, ObstacleTracker, regions_of
 
 _IGNORE, _FREE, _UNSAFE, _TRACKED = 0, 1, 2, 3
 
@@ -134,10 +134,10 @@ class TraversabilityMemory:
             self.reset()
         self._recentre(pose)
         self.pose, self.stamp = pose, stamp
-        # Whole-grid np.where: boolean-mask assignment costs ten times as much here.
-        faded = self.seen_s < stamp - self.config.fade_s
-        self.seen_s = np.where(faded, -np.inf, self.seen_s)
-        self.confidence = np.where(faded, 0, self.confidence).astype(np.int16)
+        faded = np.flatnonzero((self.seen_s < stamp - self.config.fade_s)
+                               & (self.seen_s > -np.inf))
+        self.seen_s.reshape(-1)[faded] = -np.inf
+        self.confidence.reshape(-1)[faded] = 0
         if labels is None:
             return MemoryUpdate(tracks=len(self.tracker.tracks))
         if camera is not None and (problem := camera_problem(camera)) is not None:
@@ -149,39 +149,38 @@ class TraversabilityMemory:
 
     def _add(self, labels: np.ndarray, camera: CameraModel, pose: Pose2D,
              stamp: float) -> MemoryUpdate:
+        """Vote the lattice's samples into their cells: a bincount over (cell, kind), then
+        work on the touched cells only (whole-grid array work would cost more than the
+        rest of the update)."""
         points, pixels = self._lattice(camera)
         ids = labels.ravel()[pixels]
         kinds = self._kinds[ids]
-        keep = kinds != _IGNORE
-        ids, kinds, points = ids[keep], kinds[keep], points[keep]
         cell = self._cell_index(points, pose)
-        inside = cell >= 0
-        ids, kinds, cell = ids[inside], kinds[inside], cell[inside]
         size = self.cells * self.cells
-        unsafe = kinds >= _UNSAFE
+        voting = (cell >= 0) & (kinds != _IGNORE)
+        key = np.where(voting, cell * 4 + kinds, size * 4)
+        counts = np.bincount(key, minlength=size * 4 + 1)[:size * 4].reshape(size, 4)
+        touched = np.flatnonzero(np.bincount(cell[voting], minlength=size))
+        mine = counts[touched]
         need = self.config.min_unsafe_samples
-        unsafe_count = np.bincount(cell[unsafe], minlength=size)
-        tracked_count = np.bincount(cell[kinds == _TRACKED], minlength=size)
-        free_count = np.bincount(cell[~unsafe], minlength=size)
-        now_unsafe = unsafe_count >= need
-        now_free = (free_count > 0) & ~now_unsafe
+        now_unsafe = mine[:, _UNSAFE] + mine[:, _TRACKED] >= need
+        now_free = (mine[:, _FREE] > 0) & ~now_unsafe
         confidence = self.confidence.reshape(-1)
+        old = confidence[touched]
         cap = self.config.confidence_cap
-        raised = np.minimum(np.maximum(confidence, 0) + 1, cap)
-        lowered = np.maximum(confidence - 1, -cap)
-        shape = self.confidence.shape
-        self.confidence = np.where(now_unsafe, raised, np.where(now_free, lowered, confidence)
-                                   ).astype(np.int16).reshape(shape)
-        self.seen_s = np.where(now_unsafe | now_free, stamp, self.seen_s.reshape(-1)
-                               ).reshape(shape)
+        confidence[touched] = np.where(now_unsafe, np.minimum(np.maximum(old, 0) + 1, cap),
+                                       np.where(now_free, np.maximum(old - 1, -cap), old))
+        self.seen_s.reshape(-1)[touched[now_unsafe | now_free]] = stamp
+        unsafe = (kinds >= _UNSAFE) & (cell >= 0)
+        free = (kinds == _FREE) & (cell >= 0)
         self.unsafe_label.reshape(-1)[cell[unsafe]] = ids[unsafe]
-        self.free_label.reshape(-1)[cell[~unsafe]] = ids[~unsafe]
+        self.free_label.reshape(-1)[cell[free]] = ids[free]
         if self.guard.config.tracking.enabled:
-            mask = (tracked_count >= need).reshape(self.cells, self.cells)
-            res = self.config.resolution_m
+            moving = touched[mine[:, _TRACKED] >= need]
+            res, n = self.config.resolution_m, self.cells
             regions = [np.column_stack([(rc[:, 1] + self.origin[0] + 0.5) * res,
                                         (rc[:, 0] + self.origin[1] + 0.5) * res])
-                       for rc in connected_regions(mask)]
+                       for rc in regions_of(moving // n, moving % n, (n, n))]
             self.tracker.update(regions, stamp)
         return MemoryUpdate(cells_free=int(now_free.sum()), cells_unsafe=int(now_unsafe.sum()),
                             tracks=len(self.tracker.tracks))

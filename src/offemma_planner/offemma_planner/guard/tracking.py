@@ -79,11 +79,17 @@ def connected_regions(mask: np.ndarray) -> list[np.ndarray]:
     """The 8-connected regions of a boolean (H, W) grid, each as (k, 2) (row, col) indices.
     Works on the set cells only, so a grid with few obstacle cells costs little."""
     rows, cols = np.nonzero(mask)
+    return regions_of(rows, cols, mask.shape)
+
+
+def regions_of(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, ...]
+               ) -> list[np.ndarray]:
+    """connected_regions of the cells (rows, cols), given in row-major order."""
     count = len(rows)
     if count == 0:
         return []
-    height, width = mask.shape
-    keys = rows * width + cols                       # sorted: np.nonzero is row-major
+    height, width = shape[:2]
+    keys = rows * width + cols                       # sorted: row-major order
     firsts, seconds = [], []
     for dr, dc in ((0, 1), (1, -1), (1, 0), (1, 1)):
         r, c = rows + dr, cols + dc
