@@ -46,6 +46,9 @@ def test_segment_node_refuses_a_parameter_it_does_not_have() -> None:
 # -- replays of broken bags, killed replays ------------------------------------------------
 
 SMALL = {'width': 240, 'height': 150}
+# Long enough that no replay of it finishes between the test seeing its first frames and its
+# signal arriving, however loaded the machine (8 frames once did, and --resume had nothing left).
+KILLED_BAG_FRAMES = 40
 
 
 def _replay_cmd(bags: list[Path], out: Path, *extra: str) -> list[str]:
@@ -96,10 +99,11 @@ def _wait(predicate: Callable[[], bool], timeout: float) -> bool:
 
 @pytest.fixture(scope='module')
 def raw_bag_with_bad_frames(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """8 raw frames, the 3rd of them 0x0 (and one the replay draws its plan into,
-    camera_NNNNN.png) and the 6th short of data."""
+    """KILLED_BAG_FRAMES raw frames, the 3rd of them 0x0 (and one the replay draws its plan
+    into, camera_NNNNN.png) and the 6th short of data."""
     folder = tmp_path_factory.mktemp('bad_raw')
-    good = make_bag(folder / 'good', BagSpec(fmt='mcap', frames=8, **SMALL)).path
+    good = make_bag(folder / 'good', BagSpec(fmt='mcap', frames=KILLED_BAG_FRAMES,
+                                             **SMALL)).path
     return break_frames(good, folder / 'bad', {2: zero_size, 5: short_data})
 
 
@@ -129,7 +133,7 @@ def _no_graph_left(started: list[int]) -> None:
 def test_killed_interrupted_and_disk_full_replays_lose_nothing(
         raw_bag_with_bad_frames: Path, tmp_path: Path) -> None:
     """One replay, stopped four ways and resumed each time, ends with every frame once: the
-    two broken ones bad_image at once, the other six scored."""
+    two broken ones bad_image at once, the others scored."""
     out = tmp_path / 'out'
     frames = out / 'frames.jsonl'
     log = tmp_path / 'replays.log'
@@ -177,11 +181,12 @@ def test_killed_interrupted_and_disk_full_replays_lose_nothing(
     fourth = _run([*cmd, '--resume'])
     assert fourth.returncode == 0, fourth.stderr[-3000:]
     report = json.loads((out / 'report.json').read_text())
-    assert report['frames_total'] == 8 and report['frames_ok'] == 6
+    assert report['frames_total'] == KILLED_BAG_FRAMES
+    assert report['frames_ok'] == KILLED_BAG_FRAMES - 2
     assert report['failure_kinds'] == {'bad_image': 2}, report['failure_reasons']
     records = [json.loads(line) for line in frames.read_text().splitlines()
                if line.endswith('}')]
-    assert sorted(r['index'] for r in records) == list(range(8))
+    assert sorted(r['index'] for r in records) == list(range(KILLED_BAG_FRAMES))
     bad = {r['index']: r for r in records if r['status'] == 'failure'}
     assert set(bad) == {2, 5}
     assert 'zero size' in bad[2]['failure'] and 'truncated' in bad[5]['failure']

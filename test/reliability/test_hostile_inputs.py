@@ -6,6 +6,10 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -227,9 +231,6 @@ def test_a_bad_frame_image_carries_its_reason_downstream() -> None:
 # -- item 8: what a killed replay leaves behind -----------------------------------------
 
 def test_a_killed_replays_recording_dir_is_cleared_and_its_mcap_kept(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
     from offemma_planner.replay.recorder import McapRecorder
 
     dead = subprocess.run([sys.executable, '-c', 'import os; print(os.getpid())'],
@@ -394,10 +395,6 @@ def test_graph_says_a_params_directory_is_no_file(tmp_path: Path,
 
 
 def test_graph_does_not_start_for_a_parent_that_is_gone() -> None:
-    import os
-    import subprocess
-    import sys
-
     # its own process: the death signal it sets must not land on this test process
     result = subprocess.run([sys.executable, '-m', 'offemma_planner.launcher.graph', '--parent-pid',
                              str(os.getpid() + 1_000_000)], capture_output=True, text=True,
@@ -542,3 +539,53 @@ def test_outputs_that_cannot_be_written_are_one_line_and_exit_2(
         status, err = replay_main(*argv)
         assert status == 2, (argv, err)
         assert 'Traceback' not in err and err.count('\n') == 1, (argv, err)
+
+
+# -- issue 28 item 1: one replay a domain, whatever the namespaces --------------------------
+
+def _pretend(tmp_path: Path, program: str, *argv: str) -> subprocess.Popen[bytes]:
+    """A process whose command line reads like an OFF-EMMA program (its script is named so)
+    but only sleeps: what /proc shows of a running one, without starting a graph."""
+    script = tmp_path / program
+    script.write_text('import time\ntime.sleep(60)\n')
+    proc = subprocess.Popen([sys.executable, str(script), *argv])
+    cmdline = Path(f'/proc/{proc.pid}/cmdline')
+    deadline = time.monotonic() + 10
+    while str(script).encode() not in cmdline.read_bytes() and time.monotonic() < deadline:
+        time.sleep(0.01)   # until exec: before it /proc shows the parent's command line
+    return proc
+
+
+@pytest.mark.parametrize(('program', 'argv', 'expected'), [
+    ('offemma-replay', ('bag', '--namespace', 'car0'), 'another replay already runs'),
+    ('offemma-graph', ('--namespace', 'car0', '--use-sim-time'),
+     'an OFF-EMMA graph already runs'),
+])
+def test_a_second_replay_in_the_domain_is_refused_whatever_its_namespace(
+        program: str, argv: tuple[str, ...], expected: str, tiny_bag: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    other = _pretend(tmp_path, program, *argv)
+    try:
+        status, err = replay_main(str(tiny_bag), '--namespace', 'car1',
+                                  '--out', str(tmp_path / 'out'))
+    finally:
+        other.kill()
+        other.wait(10)
+    assert status == 2 and expected in err and err.count('\n') == 1, err
+    assert f'pid {other.pid} ({program} in /car0)' in err
+    assert not (tmp_path / 'out' / 'frames.jsonl').exists()
+
+
+def test_a_replay_in_another_domain_is_no_obstacle(tmp_path: Path) -> None:
+    from offemma_planner.replay.graph_process import replays_running
+
+    other = _pretend(tmp_path, 'offemma-replay', 'bag')
+    try:
+        domain = os.environ.get('ROS_DOMAIN_ID', '0')
+        here = {**os.environ}
+        elsewhere = {**os.environ, 'ROS_DOMAIN_ID': str((int(domain) % 100) + 101)}
+        assert f'pid {other.pid} (offemma-replay)' in replays_running(here)
+        assert f'pid {other.pid} (offemma-replay)' not in replays_running(elsewhere)
+    finally:
+        other.kill()
+        other.wait(10)

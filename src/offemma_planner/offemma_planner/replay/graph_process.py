@@ -113,9 +113,10 @@ class GraphProcess:
 
 _GRAPH_MODULES = {'offemma_planner.launcher.graph': 'offemma-graph',
                   'offemma_planner.node.planner_node': 'planner_node',
-                  'offemma_segment.segment_node': 'segment_node'}
+                  'offemma_segment.segment_node': 'segment_node',
+                  'offemma_planner.replay.cli': 'offemma-replay'}
 _GRAPH_SCRIPTS = {'offemma-graph': 'offemma-graph', 'planner_node': 'planner_node',
-                  'segment_node': 'segment_node'}
+                  'segment_node': 'segment_node', 'offemma-replay': 'offemma-replay'}
 
 
 def _graph_program(argv: Sequence[str]) -> str | None:
@@ -138,30 +139,43 @@ def _namespace_of(argv: Sequence[str]) -> str:
     return '/'
 
 
-def graphs_running(namespace: str, environ: dict[str, str] | None = None) -> list[str]:
-    """The OFF-EMMA graph processes (offemma-graph, its nodes) already running on this host
-    in this ROS domain and namespace, as 'pid N (program)': they would answer a replay's
-    frames too. Read from /proc (Linux; processes of other users are not seen)."""
+def graphs_running(namespace: str | None, environ: dict[str, str] | None = None,
+                   programs: frozenset[str] = frozenset({'offemma-graph', 'planner_node',
+                                                         'segment_node'})) -> list[str]:
+    """The OFF-EMMA processes of `programs` already running on this host in this ROS domain
+    (and namespace; None: any), as 'pid N (program)' or 'pid N (program in /ns)': they would
+    answer a replay's frames too. Read from /proc (Linux; other users' are not seen)."""
     env = os.environ if environ is None else environ
     domain = env.get('ROS_DOMAIN_ID', '').strip() or '0'
-    wanted = '/' + namespace.strip('/')
+    wanted = None if namespace is None else '/' + namespace.strip('/')
+    mine = {os.getpid()}
     found: list[str] = []
     for proc in sorted(Path('/proc').glob('[0-9]*'), key=lambda p: int(p.name)):
-        if int(proc.name) == os.getpid():
+        if int(proc.name) in mine:
             continue
         try:
             argv = [a.decode('utf-8', 'replace')
                     for a in (proc / 'cmdline').read_bytes().split(b'\0') if a]
             program = _graph_program(argv)
-            if program is None or _namespace_of(argv) != wanted:
+            if program not in programs:
+                continue
+            theirs = _namespace_of(argv)
+            if wanted is not None and theirs != wanted:
                 continue
             their = dict(item.decode('utf-8', 'replace').partition('=')[::2]
                          for item in (proc / 'environ').read_bytes().split(b'\0') if item)
         except OSError:   # gone meanwhile, or not ours to read
             continue
         if (their.get('ROS_DOMAIN_ID', '').strip() or '0') == domain:
-            found.append(f'pid {proc.name} ({program})')
+            where = f' in {theirs}' if wanted is None and theirs != '/' else ''
+            found.append(f'pid {proc.name} ({program}{where})')
     return found
+
+
+def replays_running(environ: dict[str, str] | None = None) -> list[str]:
+    """Other offemma-replay processes in this ROS domain, in any namespace: each publishes
+    /clock, which is one topic for the whole domain."""
+    return graphs_running(None, environ, frozenset({'offemma-replay'}))
 
 
 def use_graph_transport() -> str | None:

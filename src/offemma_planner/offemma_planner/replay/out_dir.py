@@ -38,10 +38,17 @@ def check_out(settings: ReplaySettings, out: Path, run: RunSpec, index: BagIndex
         except (OSError, ValueError) as exc:
             raise UsageError(f'{out / RUN_FILE}: not a run file this replay can check --resume '
                              f'against ({exc}); remove it to resume anyway') from None
-        if not isinstance(previous, dict) or previous.get('identity') != identity:
+        if not isinstance(previous, dict) or not isinstance(previous.get('identity'), dict) \
+                or _resumable(previous['identity']) != _resumable(identity):
             raise UsageError(f'{out}: --resume with other bags or settings than the run it '
                              f'holds ({out / RUN_FILE})')
     return identity
+
+
+def _resumable(identity: dict[str, Any]) -> dict[str, Any]:
+    """What a --resume must share with the run it continues: all but --max-frames, which
+    may grow the run or report a first part of it (shards that merge must share it too)."""
+    return {key: value for key, value in identity.items() if key != 'max_frames'}
 
 
 def scoring_identity(settings: ReplaySettings) -> dict[str, Any]:

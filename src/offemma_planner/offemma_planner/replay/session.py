@@ -31,7 +31,12 @@ from offemma_planner.evaluation.plots import plot_birdseye, plot_l2_over_time
 from offemma_planner.evaluation.scoring import aggregate
 from offemma_planner.replay.errors import ReplayError
 from offemma_planner.replay.frame_scorer import FrameScorer, OverlayWriter
-from offemma_planner.replay.graph_process import GraphProcess, graphs_running, use_graph_transport
+from offemma_planner.replay.graph_process import (
+    GraphProcess,
+    graphs_running,
+    replays_running,
+    use_graph_transport,
+)
 from offemma_planner.replay.job import Prepared, RunResult
 from offemma_planner.replay.out_dir import check_out
 from offemma_planner.replay.pacing import read_ahead, run_frames
@@ -65,24 +70,33 @@ def row_of(name: str, records: list[dict[str, Any]], summary: dict[str, Any],
 
 # -- the steps ----------------------------------------------------------------------------
 
-def refuse_other_graphs(namespace: str) -> None:
-    """A graph already running in this domain and namespace would answer this replay's
-    frames too (a killed replay's, say): refuse, naming its processes."""
-    running = graphs_running(namespace)
+def refuse_other_graphs(namespace: str, external_graph: bool = False) -> None:
+    """Another replay in this domain shares /clock (one topic for the domain, whatever the
+    namespaces) and would spoil this one's scores, and a graph already running in the domain
+    would answer this replay's frames too (a killed replay's, say): refuse, naming their
+    processes. With --external-graph the graph is the one asked for; other replays still are
+    refused."""
+    domain = os.environ.get('ROS_DOMAIN_ID', '').strip() or 0
+    replays = replays_running()
+    if replays:
+        raise UsageError(
+            f'another replay already runs in ROS_DOMAIN_ID {domain}: {", ".join(replays)}; '
+            'two replays in one domain share /clock and spoil each other\'s scores, whatever '
+            'their --namespace. Wait for it, or give this one another ROS_DOMAIN_ID')
+    running = [] if external_graph else graphs_running(None)
     if running:
         raise UsageError(
-            f'an OFF-EMMA graph already runs in ROS_DOMAIN_ID '
-            f'{os.environ.get("ROS_DOMAIN_ID", "").strip() or 0}, namespace '
-            f'/{namespace.strip("/")}: {", ".join(running)}; it would answer this replay too. '
-            'Stop it, or replay into it with --external-graph')
+            f'an OFF-EMMA graph already runs in ROS_DOMAIN_ID {domain} '
+            f'(this replay: namespace /{namespace.strip("/")}): {", ".join(running)}; it '
+            'would answer this replay too, or follow its /clock. Stop it, replay into it with '
+            '--external-graph, or give this replay another ROS_DOMAIN_ID')
 
 
 def prepare(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex
             ) -> Prepared:
     """Check the output directory, resolve the planner's parameters, pick the frames (and
     those whose camera image gets the plan drawn in); writes run.json."""
-    if not settings.external_graph:
-        refuse_other_graphs(settings.namespace)
+    refuse_other_graphs(settings.namespace, settings.external_graph)
     identity = check_out(settings, out, run_spec, index)
     planner = run_spec.planner_params(settings.namespace)
     selected = select_frames(index.frames, settings.stride, settings.max_frames)
