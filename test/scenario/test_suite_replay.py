@@ -1,6 +1,7 @@
 """offemma-replay --suite through the real graph: the kinematic backend ignores obstacles, so it
 fails every case on its own constant-curvature path and passes every case 5 m to the side; a
-recorded backend whose replies swerve around or stop before the obstacle succeeds."""
+recorded backend whose replies swerve around or stop (feasibly) before the obstacle succeeds,
+and one that halts at once from speed is infeasible."""
 
 from __future__ import annotations
 
@@ -18,7 +19,8 @@ from offemma_planner.scenario.cli import main as scenario_main
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 SWERVE = '[(3, -0.3), (3, 0), (3, 0.05), (3, 0.05), (3, 0.05)]'   # to the right, off the arc
-STOP = '[(0, 0), (0, 0), (0, 0), (0, 0), (0, 0)]'
+STOP = '[(0.5, 0), (0, 0), (0, 0), (0, 0), (0, 0)]'   # 3 -> 0.5 m/s in 1 s: 2.5 m/s^2
+HALT = '[(0, 0), (0, 0), (0, 0), (0, 0), (0, 0)]'     # 3 -> 0 m/s in 1 s: infeasible
 
 
 def replay(*args: str, timeout: float = 400) -> subprocess.CompletedProcess[str]:
@@ -87,12 +89,15 @@ def test_kinematic_backend_fails_on_its_path_and_passes_five_metres_aside(kinema
     assert rows['all'] == {**rows['static'], 'scene_type': 'all'}
     assert rows['all']['cases'] == 2 and rows['all']['cases_succeeded'] == 1
     assert rows['all']['frames'] == 8 and rows['all']['failure_rate'] == 0.0
-    assert rows['all']['l2_avg'] < 0.05          # it drives the recorded path exactly
+    assert rows['all']['cases_steered'] == 1 and rows['all']['cases_stopped'] == 0
+    assert rows['all']['blind_success_rate'] == 0.5      # the case aside is the check
+    assert rows['all']['decision_l2_avg'] < 0.05  # it drives the recorded path exactly
     for case in report['cases']:
         assert (out / 'cases' / case['case_id'] / 'obstacle_birdseye.png').exists()
         on_path = case['case_id'].endswith('on_path')
         decisions = [f for f in case['frames'] if f['decision']]
-        assert decisions and all((f['outcome'] == 'collision') == on_path for f in decisions)
+        assert decisions and all(f['outcome'] == ('collision' if on_path else 'steered')
+                                 for f in decisions)
     # resumable: a finished suite is not run again; without --resume it is refused
     same = ('--set', f'planner_node:record.path={replies}')
     again = replay('--suite', str(manifest), '--backend', 'kinematic', '--out', str(out),
@@ -122,8 +127,23 @@ def test_recorded_replies_that_swerve_or_stop_succeed(static_suites: tuple[Path,
     assert report['backend'] == 'recorded'
     assert [c['succeeded'] for c in report['cases']] == [True], report['cases']
     assert report['table2'][-1]['success_rate'] == 1.0
+    # the worst decision frame is a stop: the case is stopped, not steered
+    assert report['table2'][-1]['cases_stopped'] == 1
+    assert {f['outcome'] for c in report['cases'] for f in c['frames']} == {'steered',
+                                                                           'stopped'}
     clearances = [f['clearance_m'] for c in report['cases'] for f in c['frames']]
     assert min(clearances) > 0.0
+    for line in lines:
+        line['text'] = HALT
+    edited.write_text(''.join(json.dumps(line) + '\n' for line in lines))
+    halted = tmp_path / 'halted'
+    result = replay('--suite', str(static_suites[0] / 'manifest.yaml'), '--backend',
+                    'recorded', '--out', str(halted), '--set',
+                    f'planner_node:recorded.path={edited}')
+    assert result.returncode == 0, result.stderr[-3000:]
+    report = json.loads((halted / 'report.json').read_text())
+    assert [c['outcome'] for c in report['cases']] == ['infeasible']
+    assert report['table2'][-1]['success_rate'] == 0.0
 
 
 def test_bad_suites_are_one_line_errors(static_suites: tuple[Path, Path], tmp_path: Path):
