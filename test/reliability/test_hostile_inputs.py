@@ -376,6 +376,17 @@ def test_segment_parameters_are_checked_against_their_table() -> None:
     (['--set', 'segment_node:image_transport=theora'], "'theora' is not one of raw, compressed"),
     (['--set', 'segment_node:opencv_threads=-1'], 'opencv_threads = -1 is out of range'),
     (['--set', 'segment_node:opencv_threads=two'], "'opencv_threads' takes an integer, got 'two'"),
+    # issue 28 item 8: values the range check of the planner core alone let through
+    (['--set', 'planner_node:max_in_flight=0'], 'max_in_flight = 0 outside'),
+    (['--set', 'planner_node:max_in_flight=300'], 'max_in_flight = 300 outside'),
+    (['--set', 'planner_node:guard.file=/nonexistent.yaml'], 'guard.file'),
+    (['--backend', 'openai', '--set', 'planner_node:openai.base_url=[]'],
+     'openai base_url is empty'),
+    (['--backend', 'openai', '--set', 'planner_node:openai.base_url=[ftp://example.org/v1]'],
+     "'ftp://example.org/v1' is not an http(s) URL"),
+    (['--backend', 'openai', '--set',
+      'planner_node:openai.base_url=[http://127.0.0.1:8000/v1, http://127.0.0.1:8000/v1/]'],
+     'names a server twice'),
 ])
 def test_graph_refuses_values_its_nodes_would_refuse(
         argv: list[str], expected: str, capsys: pytest.CaptureFixture[str]) -> None:
@@ -589,3 +600,20 @@ def test_a_replay_in_another_domain_is_no_obstacle(tmp_path: Path) -> None:
     finally:
         other.kill()
         other.wait(10)
+
+
+@pytest.mark.parametrize(('argv', 'expected'), [
+    (('--in-flight', '1000'), 'max_in_flight = 1000 outside'),
+    (('--set', 'planner_node:max_in_flight=0'), 'max_in_flight = 0 outside'),
+    (('--set', 'planner_node:guard.file=/nonexistent.yaml'), 'guard.file'),
+    (('--set', 'planner_node:openai.base_url=[]', '--set', 'planner_node:backend=openai'),
+     'openai base_url is empty'),
+])
+def test_replay_refuses_values_that_would_kill_its_graph(
+        argv: tuple[str, ...], expected: str, tiny_bag: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    """Refused in one line, exit 2, before any node starts (they used to end the graph and
+    leave a 0-frame report naming a model that never ran)."""
+    status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'), *argv)
+    assert status == 2 and expected in err and err.count('\n') == 1, err
+    assert not (tmp_path / 'out').exists()

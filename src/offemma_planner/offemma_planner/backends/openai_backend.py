@@ -32,7 +32,7 @@ from typing import Any
 
 from offemma_planner.backends.base import BackendError, GenerationRequest
 from offemma_planner.backends.images import DEFAULT_MAX_PIXELS, to_data_url
-from offemma_planner.backends.server_pool import ServerPool, split_urls
+from offemma_planner.backends.server_pool import ServerPool, check_base_urls
 
 LOGGER = logging.getLogger(__name__)
 
@@ -68,17 +68,10 @@ class OpenAIBackend:
         max_concurrency: int = 8,
         extra_body: Mapping[str, Any] | None = None,
     ) -> None:
-        urls = split_urls(base_url) if isinstance(base_url, str) else list(base_url)
-        if not urls:
-            raise BackendError("openai base_url is empty: give one URL or several (e.g. "
-                               "'http://127.0.0.1:8000/v1')")
-        for url in urls:
-            parsed = urllib.parse.urlsplit(url or '')
-            if parsed.scheme not in ('http', 'https') or not parsed.netloc:
-                raise BackendError(
-                    f'openai base_url {url!r} is not an http(s) URL '
-                    "(e.g. 'http://127.0.0.1:8000/v1')"
-                )
+        try:
+            urls = check_base_urls(base_url)
+        except ValueError as exc:
+            raise BackendError(str(exc)) from None
         if not model:
             raise BackendError('openai backend: `model` is empty (the served model name)')
         if timeout_s <= 0:

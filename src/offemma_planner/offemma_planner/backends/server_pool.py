@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 import threading
 import time
+import urllib.parse
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -29,6 +30,26 @@ def split_urls(text: str) -> list[str]:
     """The URLs of a parameter value holding one or several, separated by commas or
     whitespace (a base URL has neither), e.g. 'http://a:8000/v1, http://b:8000/v1'."""
     return [url for url in _URL_SEPARATORS.split(text.strip()) if url]
+
+
+def check_base_urls(value: str | Sequence[str]) -> list[str]:
+    """The server URLs of an `openai.base_url` value (one string, comma- or space-separated,
+    or a list), each an http(s) URL and none twice; ValueError saying what is wrong. The
+    launcher asks it before any node starts, the backend again when it is built."""
+    urls = split_urls(value) if isinstance(value, str) else [str(url) for url in value]
+    if not urls:
+        raise ValueError("openai base_url is empty: give one URL or several (e.g. "
+                         "'http://127.0.0.1:8000/v1')")
+    for url in urls:
+        parsed = urllib.parse.urlsplit(url)
+        if parsed.scheme not in ('http', 'https') or not parsed.netloc:
+            raise ValueError(f'openai base_url {url!r} is not an http(s) URL '
+                             "(e.g. 'http://127.0.0.1:8000/v1')")
+    trimmed = [url.rstrip('/') for url in urls]
+    repeated = sorted({url for url in trimmed if trimmed.count(url) > 1})
+    if repeated:
+        raise ValueError(f'openai base_url names a server twice: {", ".join(repeated)}')
+    return trimmed
 
 
 @dataclass(frozen=True)

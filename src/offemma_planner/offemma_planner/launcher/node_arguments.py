@@ -20,11 +20,14 @@ from typing import Any
 import yaml
 
 from offemma_msgs_py.config import load_node_params
+from offemma_planner.backends.server_pool import check_base_urls
 from offemma_planner.core.errors import UsageError
-from offemma_planner.node.params import planner_node_parameters
+from offemma_planner.guard.config import load_guard_config
+from offemma_planner.node.params import NODE_ONLY_PARAMETERS, planner_node_parameters
 from offemma_planner.planning.planner_config import (
     ROS_OWN_PARAMETERS,
     PlannerConfig,
+    check_parameter,
     declared_value,
 )
 from offemma_segment import segment_params
@@ -160,8 +163,12 @@ def _check_values(node: str, params: Mapping[str, Any]) -> None:
     rules), so that a value the node would refuse fails here, before anything starts."""
     if node == 'planner_node':
         try:
-            PlannerConfig.from_params(params)
-        except ValueError as exc:
+            config = PlannerConfig.from_params(params)
+            for spec in NODE_ONLY_PARAMETERS:
+                if spec.name in params:
+                    check_parameter(spec, declared_value(spec.default, params[spec.name]))
+            _check_planner_files(config)
+        except (ValueError, FileNotFoundError) as exc:
             raise UsageError(f'planner_node: {exc}') from None
         return
     for name, value in params.items():
@@ -169,6 +176,18 @@ def _check_values(node: str, params: Mapping[str, Any]) -> None:
             if name in segment_params.PARAMETERS else None
         if problem:
             raise UsageError(f'segment_node: parameter {problem}')
+
+
+def _check_planner_files(config: PlannerConfig) -> None:
+    """What the planner reads or parses at start-up beyond its parameters' ranges: the
+    guard's file (whatever guard.mode, as the node loads it) and, for the openai backend,
+    the server URLs; so that a value the node would die on is refused here."""
+    try:
+        load_guard_config(config.guard_file)
+    except FileNotFoundError as exc:
+        raise ValueError(f'guard.file: {exc}') from None
+    if config.backend == 'openai':
+        check_base_urls(config.openai_base_url)
 
 
 def node_command(spec: NodeSpec, params_path: Path, namespace: str, remaps: Sequence[str],

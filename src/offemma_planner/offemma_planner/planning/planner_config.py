@@ -93,7 +93,7 @@ class PlannerConfig:
 
     def __post_init__(self) -> None:
         for spec in PLANNER_PARAMETERS:
-            _check(spec, getattr(self, _field_name(spec.name)))
+            check_parameter(spec, getattr(self, _field_name(spec.name)))
         if self.limits_min_speed_mps > self.limits_max_speed_mps:
             raise ValueError(f'parameter limits.min_speed_mps ({self.limits_min_speed_mps}) '
                              f'must not exceed limits.max_speed_mps ({self.limits_max_speed_mps})')
@@ -272,7 +272,8 @@ def _coerce(spec: ParameterSpec, value: Any) -> Any:
     return value
 
 
-def _check(spec: ParameterSpec, value: Any) -> None:
+def check_parameter(spec: ParameterSpec, value: Any) -> None:
+    """ValueError when value is not what spec declares (type, finite, range, choices)."""
     _coerce(spec, value)
     if isinstance(value, float) and not math.isfinite(value):
         raise ValueError(f'parameter {spec.name} must be finite, got {value!r}')
