@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from offemma_planner.core.vehicle import VehicleSpec
 from offemma_planner.scenario.cli import main as scenario_main
 from offemma_planner.scenario.model import ManifestError, load_manifest, load_settings
 
@@ -19,6 +20,21 @@ def test_manifest_round_trips(suite: Path):
     assert case.scene_type == 'dynamic'
     assert (case.obstacle.vx, case.obstacle.vy) != (0.0, 0.0)
     assert 1.0 <= (case.obstacle.vx ** 2 + case.obstacle.vy ** 2) ** 0.5 <= 2.0
+
+
+def test_a_manifest_from_before_the_vehicle_spec_loads_with_the_default(suite: Path,
+                                                                      tmp_path: Path):
+    def older(data):
+        data['settings'].pop('vehicle')
+        for case in data['cases']:
+            case.pop('blind_avoids')
+            case.pop('suite_seed')
+
+    manifest = load_manifest(edited(suite, tmp_path, older))
+    assert manifest.settings.vehicle == VehicleSpec()
+    assert manifest.cases[0].blind_avoids is None
+    assert load_manifest(suite).settings.vehicle.as_dict() == yaml.safe_load(
+        (suite / 'manifest.yaml').read_text())['settings']['vehicle']
 
 
 def edited(suite: Path, tmp_path: Path, edit) -> Path:

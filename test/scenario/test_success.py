@@ -4,6 +4,8 @@ L2 only where the obstacle does not decide; Table 2 rows with Steered, Stopped a
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -11,7 +13,14 @@ from offemma_planner.core.kinematics import integrate_actions
 from offemma_planner.core.vehicle import VehicleSpec, stop_actions
 from offemma_planner.evaluation.scoring import OdometryTrack
 from offemma_planner.scenario.model import Case, Obstacle, ScenarioSettings
-from offemma_planner.scenario.success import score_case, table2, wilson_interval, worst
+from offemma_planner.scenario.success import (
+    score_case,
+    table2,
+    table2_by_seed,
+    wilson_interval,
+    worst,
+)
+from offemma_planner.scenario.suite import table2_blocks
 
 SETTINGS = ScenarioSettings()          # the vehicle spec's defaults, the plan's 5 s swept
 T0 = 100.0
@@ -185,3 +194,14 @@ def test_table2_rows_per_type_and_all():
     assert rows['all']['cases'] == 3 and rows['all']['cases_succeeded'] == 2
     assert rows['all']['cases_steered'] + rows['all']['cases_stopped'] == 2
     assert rows['all']['frames'] == 9
+
+
+def test_table2_per_seed_and_pooled():
+    track = straight_track()
+    scores = [score_case(replace(case(), suite_seed=seed), [record(i, pred) for i in range(3)],
+                         track, SETTINGS) for seed, pred in ((1, SWERVE), (2, STRAIGHT))]
+    by_seed = table2_by_seed(scores)
+    assert [rows[-1]['success_rate'] for rows in by_seed.values()] == [1.0, 0.0]
+    blocks = table2_blocks('k', {'table2': table2(scores), 'table2_by_seed': by_seed})
+    assert [label for label, _ in blocks] == ['k (seed 1)', 'k (seed 2)', 'k (pooled)']
+    assert table2_by_seed(scores[:1]) == {}
