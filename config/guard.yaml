@@ -9,10 +9,9 @@ unsafe_labels: [non_traversable, obstacle]
 # image.
 unseen_labels: [unknown, sky]
 
-footprint:                 # a rectangle on base_link (RELLIS-3D Warthog, about 1.5 x 1.4 m)
-  half_width_m: 0.7        # half the vehicle's width
-  front_m: 0.76            # base_link to the front bumper
-  margin_m: 0.2            # clearance added to the sides and the front
+# The footprint (a rectangle on base_link, with its margin) comes from the vehicle spec, the
+# one the scenario scorer and the feasible stop read too.
+vehicle_file: vehicle.yaml
 max_range_m: 30.0          # farther ground is unseen (a few pixels per metre at 30 m)
 
 sampling:                  # where the footprint is sampled and looked up in the labels

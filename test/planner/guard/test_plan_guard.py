@@ -335,3 +335,17 @@ def test_the_tally_counts_verdicts_and_says_error_after_a_stop(
         'labels_bad': 0, 'frames_kept': 2, 'frames_steered': 0, 'camera_bad': 0}
     tally.add(run(plan_of([RIGHT] * 5), guard, 'off', block_right, camera))
     assert tally.counts['frames_guarded'] == 3
+
+
+def test_the_footprint_is_the_vehicle_specs(tmp_path: Path) -> None:
+    """One vehicle spec: the guard's rectangle comes from vehicle_file, and a footprint of
+    its own in guard.yaml is refused rather than silently differing from the scorer's."""
+    vehicle = tmp_path / 'vehicle.yaml'
+    vehicle.write_text('footprint: {front_m: 1.1, rear_m: 0.5, half_width_m: 0.9, margin_m: 0.1}\n')
+    guard = tmp_path / 'guard.yaml'
+    guard.write_text(f'vehicle_file: {vehicle}\n')
+    config = load_guard_config(guard)
+    assert (config.half_width_m, config.front_m, config.margin_m) == (0.9, 1.1, 0.1)
+    guard.write_text('footprint: {half_width_m: 0.7}\n')
+    with pytest.raises(ValueError, match='vehicle spec'):
+        load_guard_config(guard)

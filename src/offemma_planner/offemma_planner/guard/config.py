@@ -10,6 +10,7 @@ from dataclasses import dataclass, field, fields
 from typing import Any
 
 from offemma_msgs_py.config import load_yaml
+from offemma_planner.core.vehicle import DEFAULT_VEHICLE_FILE, load_vehicle_spec
 
 DEFAULT_GUARD_FILE = 'guard.yaml'
 
@@ -95,9 +96,12 @@ class GuardConfig:
 
     unsafe_labels: tuple[str, ...] = ('non_traversable', 'obstacle')
     unseen_labels: tuple[str, ...] = ('unknown', 'sky')
+    # the footprint rectangle, from the vehicle spec (vehicle_file), said once for the
+    # guard, the scenario scorer and the feasible stop
     half_width_m: float = 0.7
     front_m: float = 0.76
     margin_m: float = 0.2
+    vehicle_file: str = DEFAULT_VEHICLE_FILE
     max_range_m: float = 30.0
     step_m: float = 0.25
     lateral_points: int = 7
@@ -113,14 +117,22 @@ class GuardConfig:
     def from_mapping(cls, data: Mapping[str, Any], source: str = 'guard config'
                      ) -> GuardConfig:
         """Build from the YAML's tree; a wrong key or value is a ValueError naming it."""
-        known = {'unsafe_labels', 'unseen_labels', 'footprint', 'max_range_m', 'sampling',
+        known = {'unsafe_labels', 'unseen_labels', 'vehicle_file', 'max_range_m', 'sampling',
                  'min_unsafe_samples', 'max_unseen_fraction', 'camera_mount', 'memory',
                  'tracking', 'steer'}
+        if 'footprint' in data:
+            raise ValueError(f'{source}: footprint is read from the vehicle spec now '
+                             '(config/vehicle.yaml, named by vehicle_file), the one the '
+                             'guard, the scenario scorer and the stop plan share; remove it')
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f'{source}: unknown key(s) {", ".join(unknown)} '
                              f'(known: {", ".join(sorted(known))})')
-        footprint = _section(data, 'footprint', source)
+        vehicle_file = str(data.get('vehicle_file', DEFAULT_VEHICLE_FILE))
+        try:
+            vehicle = load_vehicle_spec(vehicle_file)
+        except (FileNotFoundError, ValueError) as exc:
+            raise ValueError(f'{source}: vehicle_file: {exc}') from None
         sampling = _section(data, 'sampling', source)
         mount = _section(data, 'camera_mount', source)
         default = cls()
@@ -128,9 +140,8 @@ class GuardConfig:
             config = cls(
                 unsafe_labels=_names(data.get('unsafe_labels', default.unsafe_labels)),
                 unseen_labels=_names(data.get('unseen_labels', default.unseen_labels)),
-                half_width_m=float(footprint.get('half_width_m', default.half_width_m)),
-                front_m=float(footprint.get('front_m', default.front_m)),
-                margin_m=float(footprint.get('margin_m', default.margin_m)),
+                half_width_m=vehicle.half_width_m, front_m=vehicle.front_m,
+                margin_m=vehicle.margin_m, vehicle_file=vehicle_file,
                 max_range_m=float(data.get('max_range_m', default.max_range_m)),
                 step_m=float(sampling.get('step_m', default.step_m)),
                 lateral_points=int(sampling.get('lateral_points', default.lateral_points)),
