@@ -617,3 +617,16 @@ def test_replay_refuses_values_that_would_kill_its_graph(
     status, err = replay_main(str(tiny_bag), '--out', str(tmp_path / 'out'), *argv)
     assert status == 2 and expected in err and err.count('\n') == 1, err
     assert not (tmp_path / 'out').exists()
+
+
+def test_a_replay_under_timeout_is_not_taken_for_another(tmp_path: Path) -> None:
+    """`timeout 600 offemma-replay ...`: the timeout process's command line names
+    offemma-replay too, but it is this replay's parent, not a second replay."""
+    probe = ('from offemma_planner.replay.graph_process import replays_running; '
+             'print(replays_running())')
+    script = tmp_path / 'offemma-replay'
+    script.write_text(f'{probe}\n')
+    result = subprocess.run(['timeout', '60', sys.executable, str(script)],
+                            capture_output=True, text=True, timeout=60, check=False)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == '[]'

@@ -139,6 +139,19 @@ def _namespace_of(argv: Sequence[str]) -> str:
     return '/'
 
 
+def _ancestors(pid: int) -> set[int]:
+    """pid and the processes it runs under (a `timeout`, a shell, `uv run`): their command
+    lines name offemma-replay too, but they are this replay, not another."""
+    found = {pid}
+    while pid > 1:
+        try:
+            pid = int(Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            break
+        found.add(pid)
+    return found
+
+
 def graphs_running(namespace: str | None, environ: dict[str, str] | None = None,
                    programs: frozenset[str] = frozenset({'offemma-graph', 'planner_node',
                                                          'segment_node'})) -> list[str]:
@@ -148,7 +161,7 @@ def graphs_running(namespace: str | None, environ: dict[str, str] | None = None,
     env = os.environ if environ is None else environ
     domain = env.get('ROS_DOMAIN_ID', '').strip() or '0'
     wanted = None if namespace is None else '/' + namespace.strip('/')
-    mine = {os.getpid()}
+    mine = _ancestors(os.getpid())
     found: list[str] = []
     for proc in sorted(Path('/proc').glob('[0-9]*'), key=lambda p: int(p.name)):
         if int(proc.name) in mine:
