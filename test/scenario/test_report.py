@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import cv2
@@ -55,3 +56,20 @@ def test_obstacle_plots(tmp_path: Path):
     image = cv2.imread(str(save_obstacle_overlay(rgb, camera, record(0, STRAIGHT), outline,
                                                  tmp_path / 'camera.png')))
     assert image is not None and (image[:, :, 1] > 150).sum() > 20   # the yellow outline
+
+
+def test_the_birdseye_sweep_is_the_scorers_rectangle() -> None:
+    """The plot shades the vehicle spec's rectangle turned with the plan, not a disc: a
+    sample heading left (pi/2) puts the front corners ahead of it on +y."""
+    from offemma_planner.evaluation.plots import _swept_boxes
+
+    panel = birdseye_panel(case(), record(0, SWERVE), straight_track(), SETTINGS)
+    box = panel['vehicle_box']
+    vehicle = SETTINGS.vehicle
+    assert box == [vehicle.front_with_margin_m, vehicle.rear_with_margin_m,
+                   vehicle.half_width_with_margin_m]
+    assert len(panel['sweep_heading']) == len(panel['sweep'])
+    outline, = _swept_boxes(np.array([[1.0, 2.0]]),
+                            {'vehicle_box': [1.0, 0.5, 0.4], 'sweep_heading': [math.pi / 2]})
+    assert np.allclose(outline[0], [1.0 - 0.4, 2.0 + 1.0])   # front-left corner
+    assert np.allclose(outline[2], [1.0 + 0.4, 2.0 - 0.5])   # rear-right corner

@@ -178,6 +178,25 @@ def _write_png(rgb: np.ndarray, path: Path) -> Path:
     return path
 
 
+def _swept_boxes(sweep: np.ndarray, panel: dict[str, Any]) -> list[np.ndarray]:
+    """The vehicle's footprint rectangle (front, rear, half-width with margin: the scorer's)
+    at each swept sample, turned with the plan's heading; a disc of clearance_m where a
+    panel has no rectangle."""
+    box, heading = panel.get('vehicle_box'), panel.get('sweep_heading')
+    if box is None or heading is None or len(heading) != len(sweep):
+        radius = float(panel.get('clearance_m', 0.0))
+        angles = np.linspace(0.0, 2.0 * np.pi, 17)
+        circle = np.stack([radius * np.cos(angles), radius * np.sin(angles)], axis=1)
+        return [circle + point for point in sweep]
+    front, rear, half = (float(v) for v in box)
+    corners = np.array([[front, half], [-rear, half], [-rear, -half], [front, -half]])
+    outlines = []
+    for point, yaw in zip(sweep, heading, strict=True):
+        c, s = np.cos(yaw), np.sin(yaw)
+        outlines.append(point + corners @ np.array([[c, s], [-s, c]]))
+    return outlines
+
+
 def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path | None:
     """Scenario frames from above, in the ego frame at each stamp: the recorded path (green),
     the swept plan (red, its footprint shaded), the obstacle's footprint where it is over the
@@ -191,10 +210,9 @@ def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path
             ax.plot(-recorded[:, 1], recorded[:, 0], color='tab:green', lw=2,
                     label='recorded path')
         sweep = _xy(panel.get('sweep'))
-        radius = float(panel.get('clearance_m', 0.0))
         if sweep is not None:
-            for x, y in sweep[::4]:
-                ax.add_patch(plt.Circle((-y, x), radius, color='tab:red', alpha=0.06, lw=0))
+            for outline in _swept_boxes(sweep, panel)[::4]:
+                ax.fill(-outline[:, 1], outline[:, 0], color='tab:red', alpha=0.06, lw=0)
             ax.plot(-sweep[:, 1], sweep[:, 0], color='tab:red', lw=2, label='plan (swept)')
         footprints = panel.get('footprints') or []
         for k, outline in enumerate(footprints):

@@ -302,6 +302,10 @@ def birdseye_panel(case: Case, record: Mapping[str, Any], poses: OdometryTrack,
             'recorded': ego(np.stack([rx, ry], axis=1)).tolist(),
             'sweep': ego(sweep.xy).tolist() if sweep is not None else None,
             'footprints': [f.tolist() for f in footprints],
+            'sweep_heading': ((sweep.heading - yaw0).tolist() if sweep is not None else None),
+            'vehicle_box': [settings.vehicle.front_with_margin_m,
+                            settings.vehicle.rear_with_margin_m,
+                            settings.vehicle.half_width_with_margin_m],
             'clearance_m': settings.vehicle.half_width_with_margin_m,
             'success': outcome.success}
 
