@@ -37,7 +37,6 @@ PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       durability=DurabilityPolicy.VOLATILE)
 
 
-
 def image_qos_keeping(frames: int) -> QoSProfile:
     """IMAGE_QOS, keeping `frames` samples where that is more than its depth: K frames sent
     at once (a replay's frames in flight) must all be kept until they are taken."""
@@ -50,3 +49,21 @@ def image_qos_keeping(frames: int) -> QoSProfile:
 CAMERA_INFO_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=5,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
+
+#: The nodes' `input_qos` choices for the vehicle's own inputs (camera, camera_info,
+#: odometry): sensor_data (BEST_EFFORT) matches BEST_EFFORT and RELIABLE publishers alike,
+#: as most camera drivers publish; reliable asks every publisher for RELIABLE delivery
+#: (what offemma-replay sets for its graph: a best-effort reader may lose part of a burst).
+INPUT_QOS_CHOICES = ('sensor_data', 'reliable')
+
+
+def input_qos(profile: QoSProfile, choice: str) -> QoSProfile:
+    """`profile` (IMAGE_QOS, ODOMETRY_QOS, CAMERA_INFO_QOS or image_qos_keeping's) for a
+    vehicle input read as `choice` (INPUT_QOS_CHOICES): its depth kept, BEST_EFFORT for
+    sensor_data. ValueError for another choice."""
+    if choice not in INPUT_QOS_CHOICES:
+        raise ValueError(f'input_qos {choice!r} is not one of {", ".join(INPUT_QOS_CHOICES)}')
+    reliability = (ReliabilityPolicy.RELIABLE if choice == 'reliable'
+                   else ReliabilityPolicy.BEST_EFFORT)
+    return QoSProfile(history=profile.history, depth=profile.depth, reliability=reliability,
+                      durability=DurabilityPolicy.VOLATILE)

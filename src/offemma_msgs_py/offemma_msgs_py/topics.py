@@ -27,3 +27,17 @@ VISUAL_PROMPT_TOPICS = {
 }
 
 BASE_FRAME = 'base_link'
+
+
+def compressed_topic(camera_topic: str) -> str:
+    """image_transport's name of a camera's compressed stream: `<camera>/compressed`."""
+    if camera_topic.endswith('/compressed'):
+        return camera_topic
+    return camera_topic.rstrip('/') + '/compressed'
+
+
+def camera_info_topic(camera_topic: str) -> str:
+    """The CameraInfo beside a camera image: `<camera namespace>/camera_info` (the image
+    topic's parent, as image_transport and camera drivers name it)."""
+    parent = camera_topic.rstrip('/').rsplit('/', 1)[0]
+    return f'{parent}/camera_info' if parent else '/camera_info'

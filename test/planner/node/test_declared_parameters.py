@@ -25,7 +25,11 @@ SPECS = {spec.name: spec for spec in planner_node_parameters()}
 
 def test_a_read_only_parameter_says_why_and_a_settable_one_has_its_range() -> None:
     fixed = descriptor(SPECS['visual_prompt'])
-    assert fixed.read_only and fixed.additional_constraints == READ_ONLY_CONSTRAINT
+    assert fixed.read_only and fixed.additional_constraints == (
+        f'one of: overlay, mask, raw, none; {READ_ONLY_CONSTRAINT}')
+    mode = descriptor(SPECS['guard.mode'])   # a settable one lists its choices
+    assert not mode.read_only
+    assert mode.additional_constraints == 'one of: off, report, chains, stop, steer'
     assert fixed.type == ParameterType.PARAMETER_STRING
     assert fixed.description == SPECS['visual_prompt'].description
     samples = descriptor(SPECS['samples'])
@@ -101,7 +105,7 @@ def test_node_parameters_are_read_when_asked_by_what_they_are_for() -> None:
     assert params.image_topic('mask') == topics.SEGMENTATION_MASK
     assert params.image_topic('overlay') == topics.SEGMENTATION_OVERLAY
     values.update({'max_in_flight': 4, 'time_jump.tolerance_s': 2, 'diagnostics.period_s': 5,
-                   'diagnostics.warn_age_s': 0.5, 'diagnostics.stale_age_s': 9})
+                   'diagnostics.warn_age_s': 0.5, 'input_timeout_s': 9})
     assert params.max_in_flight == 4 and params.use_sim_time is True
     assert params.time_jump_tolerance_s == 2.0 and params.diagnostics_period_s == 5.0
     assert params.input_ages_s == (0.5, 9.0)

@@ -3,7 +3,7 @@ the published order, and an openai backend adds its servers."""
 
 from __future__ import annotations
 
-from offemma_msgs_py.diagnostics import OK, STALE, WARN
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_planner.backends import make_backend
 from offemma_planner.node.diagnostics import planner_node_statuses
 from offemma_planner.node.stats import NodeStats, input_status
@@ -34,7 +34,12 @@ def test_planner_inputs_and_guard_in_order_with_the_frames_in_flight() -> None:
     assert first['values']['max_in_flight'] == 4 and first['values']['frames_in_flight'] == 3
     assert first['values']['planning_for_s'] == '2.5'
     assert 'servers' not in first['values']
-    assert [s['level'] for s in statuses[1:3]] == [OK, STALE]
+    assert [s['level'] for s in statuses[1:3]] == [OK, WARN]   # never received: awaited
+    lost = planner_node_statuses('n', stats.snapshot(), planner(), busy_s=0.0, max_in_flight=1,
+                                 frames_in_flight=0, inputs=INPUTS, guard=GUARD,
+                                 input_loss='image input lost: no message for 1.5 s')
+    assert lost[0]['level'] == ERROR
+    assert lost[0]['message'] == 'stop path published: image input lost: no message for 1.5 s'
 
 
 def test_an_openai_backend_adds_its_servers() -> None:

@@ -9,7 +9,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
 from offemma_msgs_py import EgoState, odometry_to_ego_state
-from offemma_msgs_py.diagnostics import OK, STALE
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_msgs_py.typestore import ROS2_STORE
 from offemma_planner.backends import make_backend
 from offemma_planner.core.history import OdometryBuffer
@@ -115,13 +115,13 @@ def test_a_straggler_after_a_clock_jump_is_dropped_not_taken_for_a_jump() -> Non
 def test_an_inputs_status_follows_its_last_message() -> None:
     inputs = Inputs()
     never = inputs.status(Source.IMAGE, 'n: image input', '/image', AGES, now=5.0)
-    assert never['level'] == STALE and never['values']['age_s'] == 'never'
+    assert never['level'] == WARN and never['values']['age_s'] == 'never'
     with inputs.slot.cond:
         inputs.on_image('frame', 42.0, now=5.0)
     fresh = inputs.status(Source.IMAGE, 'n: image input', '/image', AGES, now=5.5)
     assert fresh['level'] == OK and fresh['values'] == {'age_s': '0.500', 'newest_stamp': '42.000'}
     late = inputs.status(Source.IMAGE, 'n: image input', '/image', AGES, now=9.0)
-    assert late['level'] == STALE
+    assert late['level'] == ERROR
     assert inputs.status(Source.ODOMETRY, 'n: odometry input', '/odom', AGES,
                          now=9.0)['values']['age_s'] == 'never'
 

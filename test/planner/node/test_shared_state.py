@@ -11,6 +11,7 @@ from types import SimpleNamespace
 import pytest
 
 from offemma_msgs_py import decode_reasoning, encode_reasoning
+from offemma_msgs_py.diagnostics import OK
 from offemma_msgs_py.ego import EgoState
 from offemma_planner.backends import make_backend
 from offemma_planner.core.history import EgoHistory
@@ -157,8 +158,9 @@ def test_statuses_in_order_naming_the_topics() -> None:
     shared, _ = state(in_flight=3)
     statuses = shared.statuses('n', TOPICS, (1.0, 3.0))
     assert [s['name'] for s in statuses] == ['n: planner', 'n: odometry input',
-                                             'n: image input', 'n: plan guard']
-    assert [s['hardware_id'] for s in statuses[1:]] == ['/odom', '/camera', 'guard']
+                                             'n: image input', 'n: plan guard', 'n: input QoS']
+    assert [s['hardware_id'] for s in statuses[1:4]] == ['/odom', '/camera', 'guard']
+    assert statuses[4]['level'] == OK and statuses[4]['values']['incompatible_qos_events'] == 0
     assert statuses[3]['values']['labels_topic'] == '/labels'
     assert statuses[0]['values']['max_in_flight'] == 3
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offemma_msgs_py.diagnostics import OK, STALE, WARN
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_planner.backends import make_backend
 from offemma_planner.node.stats import NodeStats, input_status
 from offemma_planner.planning.planner import ChainResult, Planner, PlanResult
@@ -55,11 +55,14 @@ def test_a_planned_frame_clears_the_failed_state_and_snapshots_do_not_alias() ->
 
 def test_input_status_levels_follow_the_age() -> None:
     ages = (1.0, 3.0)
-    assert input_status('n', 't', None, None, ages)['level'] == STALE
+    never = input_status('n', 't', None, None, ages)   # awaited, not lost
+    assert never['level'] == WARN and never['message'] == 'no message received yet'
     assert input_status('n', 't', 0.5, 2.0, ages)['level'] == OK
     warn = input_status('n', 't', 2.0, 2.0, ages)
     assert warn['level'] == WARN and warn['values']['newest_stamp'] == '2.000'
-    assert input_status('n', 't', 4.0, None, ages)['level'] == STALE
+    lost = input_status('n', 't', 4.0, None, ages)
+    assert lost['level'] == ERROR and lost['message'] == 'lost: no message for 4.0 s'
+    assert input_status('n', 't', 4.0, None, (1.0, 0.0))['level'] == WARN   # timeout 0: off
 
 
 def test_planner_status_warns_while_the_last_frame_failed() -> None:

@@ -1,6 +1,6 @@
 """The sampled chains of a plan as a visualization_msgs/MarkerArray (RViz, Foxglove).
 
-Each chain is a LINE_STRIP from the origin in the plan's frame, coloured by its index; the
+Each chain is a LINE_STRIP from the vehicle in the Path's frame, coloured by its index; the
 chains COT-SC kept are drawn thicker and more opaque, and chains the plan guard found unsafe
 are red. A DELETEALL first clears the last frame's chains.
 """
@@ -12,6 +12,7 @@ from typing import Any
 
 from visualization_msgs.msg import Marker, MarkerArray
 
+from offemma_planner.node.path_frame import ORIGIN, EgoPose, path_poses
 from offemma_planner.planning.planner import PlanResult
 
 CHAIN_COLOURS = ((0.9, 0.3, 0.1), (0.1, 0.6, 0.9), (0.2, 0.8, 0.2), (0.9, 0.8, 0.1),
@@ -21,9 +22,10 @@ UNSAFE_COLOUR = (1.0, 0.0, 0.0)
 
 
 def chain_markers(types: Any, result: PlanResult, header: Any,
-                  unsafe: Collection[int] = ()) -> MarkerArray:
-    """The chains with a trajectory, under `header` (the image stamp, the base frame);
-    the chains whose index is in `unsafe` in UNSAFE_COLOUR."""
+                  unsafe: Collection[int] = (), ego: EgoPose = ORIGIN) -> MarkerArray:
+    """The chains with a trajectory, under `header` (the image stamp, the Path's frame),
+    moved by ego as the Path is (path_frame.path_poses); the chains whose index is in
+    `unsafe` in UNSAFE_COLOUR."""
     markers = MarkerArray()
     markers.markers.append(Marker(header=header, action=Marker.DELETEALL, ns='chains'))
     for chain in result.chains:
@@ -37,7 +39,7 @@ def chain_markers(types: Any, result: PlanResult, header: Any,
                    else CHAIN_COLOURS[chain.index % len(CHAIN_COLOURS)])
         marker.color.r, marker.color.g, marker.color.b = r, g, b
         marker.color.a = 0.9 if chain.kept else 0.4
-        marker.points = [types.Point(x=0.0, y=0.0, z=0.0)] + [
-            types.Point(x=float(x), y=float(y), z=0.0) for x, y in chain.trajectory]
+        marker.points = [types.Point(x=float(x), y=float(y), z=0.0)
+                         for x, y, _ in path_poses(chain.trajectory, ego)]
         markers.markers.append(marker)
     return markers

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 
 from offemma_msgs_py import topics
 from offemma_msgs_py.parameters import parameter_descriptor
-from offemma_planner.node.params import READ_ONLY_PARAMETERS, planner_node_parameters
+from offemma_planner.node.params import CHOICES, READ_ONLY_PARAMETERS, planner_node_parameters
 from offemma_planner.planning.planner_config import (
     PLANNER_PARAMETERS,
     ROS_OWN_PARAMETERS,
@@ -33,11 +33,15 @@ READ_ONLY_CONSTRAINT = 'fixed at start-up (subscriptions depend on it)'
 
 
 def descriptor(spec: ParameterSpec) -> ParameterDescriptor:
-    """The parameter's descriptor: type, description, range, and read-only with the reason."""
+    """The parameter's descriptor: type, description, range, its choices, and read-only
+    with the reason."""
     read_only = spec.name in READ_ONLY_PARAMETERS
+    constraints = [f'one of: {", ".join(CHOICES[spec.name])}'] if spec.name in CHOICES else []
+    if read_only:
+        constraints.append(READ_ONLY_CONSTRAINT)
     return parameter_descriptor(
         spec.name, spec.default, spec.description, spec.range, read_only=read_only,
-        constraints=READ_ONLY_CONSTRAINT if read_only else '')
+        constraints='; '.join(constraints))
 
 
 def converted_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
@@ -120,10 +124,44 @@ class PlannerNodeParameters:
 
     @property
     def input_ages_s(self) -> tuple[float, float]:
-        """The ages (s) at which an input's status turns WARN and STALE."""
+        """The ages (s) at which an input's status turns WARN, and ERROR (lost; 0: never)."""
         return (float(self._value_of('diagnostics.warn_age_s')),
-                float(self._value_of('diagnostics.stale_age_s')))
+                float(self._value_of('input_timeout_s')))
+
+    @property
+    def input_timeout_s(self) -> float:
+        return float(self._value_of('input_timeout_s'))
+
+    @property
+    def input_qos(self) -> str:
+        return str(self._value_of('input_qos'))
+
+    @property
+    def path_frame(self) -> str:
+        return str(self._value_of('path_frame'))
 
     @property
     def use_sim_time(self) -> bool:
         return bool(self._value_of('use_sim_time'))
+
+
+#: The topic parameters the node resolves (namespace, remapping) before declaring them.
+TOPIC_PARAMETERS = ('odometry_topic', 'image_topic', 'camera_info_topic')
+
+
+def resolve_topic_overrides(overrides: MutableMapping[str, Parameter],
+                            resolve: Callable[[str], str]) -> dict[str, str]:
+    """Put the topics the node subscribes to, resolved by `resolve` (the node's
+    resolve_topic_name: namespace and `-r` remappings), into the start-up values, so that
+    `ros2 param get` shows the names actually used; camera_info_topic '' follows the camera
+    (topics.camera_info_topic). Returns them by parameter name."""
+    defaults = {spec.name: spec.default for spec in planner_node_parameters()}
+    given = {name: str(overrides[name].value if name in overrides else defaults[name])
+             for name in TOPIC_PARAMETERS}
+    resolved = {name: resolve(given[name]) for name in ('odometry_topic', 'image_topic')}
+    resolved['camera_info_topic'] = (resolve(given['camera_info_topic'])
+                                     if given['camera_info_topic']
+                                     else topics.camera_info_topic(resolved['image_topic']))
+    for name, value in resolved.items():
+        overrides[name] = Parameter(name, value=value)
+    return resolved

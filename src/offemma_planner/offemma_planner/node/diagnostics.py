@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from offemma_msgs_py.diagnostics import ERROR
 from offemma_planner.backends.server_pool import pool_of
 from offemma_planner.node.stats import StatsSnapshot
 from offemma_planner.planning.planner import Planner
@@ -18,10 +19,13 @@ from offemma_planner.planning.planner import Planner
 
 def planner_node_statuses(name: str, stats: StatsSnapshot, planner: Planner, *, busy_s: float,
                           max_in_flight: int, frames_in_flight: int,
-                          inputs: list[dict[str, Any]], guard: dict[str, Any]
-                          ) -> list[dict[str, Any]]:
-    """The statuses of one /diagnostics message: planner, inputs, guard (and servers)."""
+                          inputs: list[dict[str, Any]], guard: dict[str, Any],
+                          input_loss: str = '') -> list[dict[str, Any]]:
+    """The statuses of one /diagnostics message: planner, inputs, guard (and servers); the
+    planner ERROR while an input is lost (input_loss: which, and for how long)."""
     planner_status = stats.planner_status(f'{name}: planner', planner, busy_s)
+    if input_loss:
+        planner_status.update(level=ERROR, message=f'stop path published: {input_loss}'[:200])
     planner_status['values'].update({'max_in_flight': max_in_flight,
                                      'frames_in_flight': frames_in_flight})
     statuses = [planner_status, *inputs, guard]
@@ -40,3 +44,4 @@ class InputTopics:
     odometry: str
     image: str
     labels: str
+    camera_info: str = ''

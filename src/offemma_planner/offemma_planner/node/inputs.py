@@ -20,6 +20,7 @@ from offemma_msgs_py import EgoState, odometry_to_ego_state
 from offemma_msgs_py.typestore import ROS2_STORE
 from offemma_planner.core.history import OdometryBuffer
 from offemma_planner.node.frame_slot import Frame, FrameSlot
+from offemma_planner.node.input_watch import InputWatch
 from offemma_planner.node.labels_buffer import LabelsBuffer
 from offemma_planner.node.planner_leases import PlannerLeases
 from offemma_planner.node.stats import NodeStats, input_status
@@ -35,17 +36,22 @@ RESTING_ODOMETRY_CDR = (b'\x00\x01\x00\x00' + struct.pack('<IIIB3xIB3x', 0, 0, 1
                         + bytes(36 * 8) + struct.pack('<6d', *[0.0] * 6) + bytes(36 * 8))
 
 
-def odometry_state(raw: bytes) -> EgoState:
-    """The ego state of an Odometry's CDR (what a raw subscription takes): rosbags reads it
-    in about a fifth of the time rclpy takes to build its message (150 us, and odometry
-    comes at 50 Hz). ValueError for bytes that are no Odometry and for a state that is none
-    (odometry_to_ego_state)."""
+def odometry_sample(raw: bytes) -> tuple[EgoState, str]:
+    """The ego state of an Odometry's CDR (what a raw subscription takes) and its frame
+    (header.frame_id, REP 105's odom): rosbags reads it in about a fifth of the time rclpy
+    takes to build its message (150 us, and odometry comes at 50 Hz). ValueError for bytes
+    that are no Odometry and for a state that is none (odometry_to_ego_state)."""
     try:
         msg = ROS2_STORE.deserialize_cdr(memoryview(raw), ODOMETRY_TYPE)
     except SerdeError as exc:
         raise ValueError(f'{len(raw)} bytes are not a serialised nav_msgs/Odometry: '
                          f'{exc}') from exc
-    return odometry_to_ego_state(msg)
+    return odometry_to_ego_state(msg), str(msg.header.frame_id)
+
+
+def odometry_state(raw: bytes) -> EgoState:
+    """The ego state of an Odometry's CDR (odometry_sample without the frame)."""
+    return odometry_sample(raw)[0]
 
 
 def warm_up_odometry() -> EgoState:
@@ -69,6 +75,13 @@ class NodeInputs:
         self.planners = planners
         self._on_time_jump = on_time_jump   # told why, after the reset (the node logs it)
         self._received: dict[Source, float] = {}
+        self.watch = InputWatch(timeout_s=0.0)   # the node sets input_timeout_s
+        self.odometry_frame = ''   # header.frame_id of the newest odometry
+
+    def forget_receipts(self) -> None:
+        """Deactivated: the inputs are awaited afresh (never received, not lost)."""
+        self._received.clear()
+        self.watch.reset()
 
     def admit(self, source: Source, stamp: float, now: float) -> bool:
         """Whether a stamp belongs to the timeline (resetting it when time went back); a
@@ -96,6 +109,7 @@ class NodeInputs:
         when it is the first the buffer holds (since the start or a time jump): the node
         reports that at once rather than at its next diagnostics period."""
         self._received[Source.ODOMETRY] = now
+        self.watch.received('odometry', now)
         if not self.admit(Source.ODOMETRY, state.stamp, now):
             return False
         was_empty = len(self.odometry) == 0
@@ -108,6 +122,7 @@ class NodeInputs:
     def on_image(self, msg: Any, stamp: float, now: float) -> Frame | None:
         """An image: a frame waiting to be planned; returns the frame it superseded."""
         self._received[Source.IMAGE] = now
+        self.watch.received('image', now)
         self.stats.count('frames_received')
         if not self.admit(Source.IMAGE, stamp, now):
             return None
@@ -123,7 +138,7 @@ class NodeInputs:
 
     def status(self, source: Source, name: str, topic: str, ages: tuple[float, float],
                now: float) -> dict[str, Any]:
-        """An input's /diagnostics status (ages: the WARN and STALE ages, s)."""
+        """An input's /diagnostics status (ages: the WARN age and the input timeout, s)."""
         received = self._received.get(source)
         age = None if received is None else now - received
         return input_status(name, topic, age, self.timeline.newest(source), ages)

@@ -1,18 +1,16 @@
 """planner_node: pairs the visual prompt with odometry, plans on worker threads, publishes.
 
-The ROS wiring around offemma_planner.planning.planner.Planner: it subscribes to the image
-`visual_prompt` names (the camera for raw and none), odometry, labels and camera_info; its
-max_in_flight workers, never the executor thread, plan each frame once odometry covers its
-stamp, apply guard.mode (docs/guard.md) and publish the fused Path, the chains, a reasoning
-record for every frame it handles (planned, failed or skipped) and /diagnostics; a parameter
-set at run time rebuilds the planner. What the callbacks and workers decide lives in the
-plain modules of offemma_planner.node, reached through shared_state.SharedState, which holds
-the one lock.
+The ROS wiring around the Planner, as a lifecycle node: configure builds the planner
+(configs, legend, backend, model) and its PlanWorker threads; activate subscribes to the
+image `visual_prompt` names, odometry, labels and camera_info; deactivate stops input and
+output; cleanup releases the model; autostart (the default) configures and activates. The
+Path goes in the odometry frame by default; an input silent for input_timeout_s gives one
+stop path. What the callbacks and workers decide lives in the plain modules of
+offemma_planner.node, reached through shared_state.SharedState, which holds the one lock.
 """
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -24,7 +22,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock as RosClock
 from rclpy.clock import ClockType
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -32,125 +30,202 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-from offemma_msgs_py import (
-    ImageConversionError,
-    encode_reasoning,
-    image_to_rgb,
-    rclpy_types,
-    stamp_to_sec,
-    topics,
-    trajectory_to_path,
-)
+from offemma_msgs_py import ImageConversionError, rclpy_types, stamp_to_sec, topics
 from offemma_msgs_py.diagnostics import make_diagnostic_array
 from offemma_msgs_py.image_wire import WireImage, decode_image
-from offemma_msgs_py.qos import CAMERA_INFO_QOS, ODOMETRY_QOS, PLAN_QOS, image_qos_keeping
+from offemma_msgs_py.lifecycle_phase import LifecyclePhase
+from offemma_msgs_py.qos import (
+    CAMERA_INFO_QOS,
+    ODOMETRY_QOS,
+    PLAN_QOS,
+    image_qos_keeping,
+    input_qos,
+)
 from offemma_msgs_py.spin import spin_until_signalled
-from offemma_planner.node.chain_markers import chain_markers
 from offemma_planner.node.declared_parameters import (
     PlannerNodeParameters,
     declare_parameters,
     planner_changes,
+    resolve_topic_overrides,
 )
 from offemma_planner.node.diagnostics import InputTopics
-from offemma_planner.node.frame_slot import Frame, FrameHistory
-from offemma_planner.node.inputs import odometry_state, warm_up_odometry
-from offemma_planner.node.plan_outcome import Outcome, plan_problems
+from offemma_planner.node.inputs import odometry_sample, warm_up_odometry
+from offemma_planner.node.outputs import PlannerOutputs, path_frame_of
+from offemma_planner.node.params import node_value_problem
+from offemma_planner.node.plan_worker import PlanWorker, close_planner
 from offemma_planner.node.planner_switch import PlannerSwitch
-from offemma_planner.node.shared_state import Record, SharedState
-from offemma_planner.planning.guarded_plan import GuardedPlan
-from offemma_planner.planning.planner import Planner, PlanResult
-from offemma_planner.planning.planner_config import PlannerConfig
+from offemma_planner.node.shared_state import SharedState
 
 NODE_NAME = 'planner_node'
 READY_MESSAGE = 'planner_node ready'
+SUCCESS, FAILURE = TransitionCallbackReturn.SUCCESS, TransitionCallbackReturn.FAILURE
+#: How often (s, wall time) the lost-input rule is checked while active.
+INPUT_CHECK_PERIOD_S = 0.1
 
 # /clock as rclpy's own time source subscribes to it.
 CLOCK_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
-# The outputs go without rclpy's default QoS event handlers (incompatible QoS or type,
-# logged): each is a waitable the executor adds to its wait set again at every wake-up
-# (about 18 us), and a frame wakes the node about 17 times (odometry, /clock, images). A
-# subscriber with incompatible QoS reports the mismatch itself; the inputs keep theirs,
-# where a mismatch would silently starve the planner.
+# The outputs go without rclpy's default QoS event handlers (each a waitable the executor
+# re-adds at every wake-up, about 18 us, some 17 wake-ups a frame); the inputs count theirs.
 OUTPUT_EVENTS = PublisherEventCallbacks(use_default_callbacks=False)
 
 
-class PlannerNode(Node):
+class PlannerNode(LifecycleNode):
     """The OFF-EMMA planner node; see the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
         self._types = rclpy_types()
-        unknown = declare_parameters(self.declare_parameter,
-                                     getattr(self, '_parameter_overrides', {}))
+        overrides = getattr(self, '_parameter_overrides', {})
+        named = resolve_topic_overrides(overrides, self.resolve_topic_name)
+        unknown = declare_parameters(self.declare_parameter, overrides)
         if unknown:
             self.get_logger().warning(f'ignoring unknown parameter(s): {", ".join(unknown)}')
         self._params = PlannerNodeParameters(lambda name: self.get_parameter(name).value)
-        config = self._params.planner_config()
-        # max_in_flight workers plan side by side; as many frames may wait for them.
-        self._state = SharedState(config, in_flight=self._params.max_in_flight,
-                                  time_jump_tolerance_s=self._params.time_jump_tolerance_s,
-                                  on_time_jump=self._log_time_jump)
+        self._phase: LifecyclePhase[SharedState] = LifecyclePhase()
         self._switch = PlannerSwitch()
-        image_topic = self._params.image_topic(config.visual_prompt)
-        self._topics = InputTopics(odometry=self.resolve_topic_name(config.odometry_topic),
-                                   image=self.resolve_topic_name(image_topic),
-                                   labels=self.resolve_topic_name(topics.SEGMENTATION_LABELS))
-
-        self._path_pub = self._output(Path, topics.PLANNER_PATH)
-        self._chains_pub = self._output(MarkerArray, topics.PLANNER_CHAINS)
-        self._reasoning_pub = self._output(String, topics.PLANNER_REASONING)
-        self._diag_pub = self._output(DiagnosticArray, topics.DIAGNOSTICS, qos=10)
+        prompt = self._params.planner_config().visual_prompt
+        self._topics = InputTopics(
+            odometry=named['odometry_topic'], camera_info=named['camera_info_topic'],
+            image=self.resolve_topic_name(self._params.image_topic(prompt)),
+            labels=self.resolve_topic_name(topics.SEGMENTATION_LABELS))
+        self._out = PlannerOutputs(self._types, path=self._output(Path, topics.PLANNER_PATH),
+                                   chains=self._output(MarkerArray, topics.PLANNER_CHAINS),
+                                   reasoning=self._output(String, topics.PLANNER_REASONING),
+                                   diagnostics=self._output(DiagnosticArray,
+                                                            topics.DIAGNOSTICS, qos=10))
+        self._out.active = False
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-
-        self._workers = [threading.Thread(target=self._work, args=(worker,), daemon=True,
-                                          name=f'planner-worker-{worker}')
-                         for worker in range(self._state.in_flight)]
-        for thread in self._workers:
-            thread.start()
-        # Subscriptions last: a publisher that waits for a matched subscriber then knows
-        # the backend is loaded and frames will be planned.
-        # odometry as raw CDR too, read by inputs.odometry_state (50 Hz); its reader
-        # built now, not on the first sample (a replay waits for that one's report)
-        warm_up_odometry()
-        self.create_subscription(Odometry, config.odometry_topic, self._on_odometry,
-                                 ODOMETRY_QOS, raw=True)
-        image_qos = image_qos_keeping(self._state.in_flight)   # K frames sent at once all kept
-        # images as raw CDR bytes, decoded by image_wire: rclpy's copy of a frame costs more
-        self.create_subscription(Image, image_topic, self._decoded(self._on_image),
-                                 image_qos, raw=True)
-        self.create_subscription(Image, topics.SEGMENTATION_LABELS,
-                                 self._decoded(self._state.on_labels), image_qos, raw=True)
-        self.create_subscription(CameraInfo, topics.CAMERA_INFO, self._state.on_camera_info,
-                                 CAMERA_INFO_QOS)
-        if self._params.use_sim_time:
-            self.create_subscription(Clock, topics.CLOCK, self._on_clock, CLOCK_QOS)
+        self._workers: list[threading.Thread] = []
+        self._inputs: list[Any] = []   # the subscriptions and the input timer, while active
         # Wall-clock (steady) timer: diagnostics go on while a replay pauses sim time.
         self._diag_timer = self.create_timer(self._params.diagnostics_period_s,
                                              self._publish_diagnostics,
                                              clock=RosClock(clock_type=ClockType.STEADY_TIME))
-        planner = self._state.planner
-        self.get_logger().info(
-            f'{READY_MESSAGE}: backend {planner.backend.name} ({planner.backend.model}), '
-            f'method {config.method}, {planner.samples} chain(s), image {self._topics.image} '
-            f'(visual_prompt {config.visual_prompt}), odometry {self._topics.odometry}')
+        if bool(self.get_parameter('autostart').value):
+            if self.trigger_configure() != SUCCESS:
+                raise ValueError(f'configure failed: {self._phase.failure}')
+            self.trigger_activate()
 
     def _output(self, msg_type: Any, topic: str, qos: Any = PLAN_QOS) -> Any:
         return self.create_publisher(msg_type, topic, qos, event_callbacks=OUTPUT_EVENTS)
+
+    @property
+    def _state(self) -> SharedState:
+        assert self._phase.built is not None, 'planner_node is not configured'
+        return self._phase.built
+
+    # -- lifecycle: configure builds, activate subscribes, deactivate stops, cleanup frees --
+
+    def _build(self) -> SharedState:
+        state = SharedState(self._params.planner_config(), in_flight=self._params.max_in_flight,
+                            time_jump_tolerance_s=self._params.time_jump_tolerance_s,
+                            on_time_jump=self._log_time_jump)
+        state.inputs.watch.timeout_s = self._params.input_timeout_s
+        return state
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        if not self._phase.configure(self._build):
+            self.get_logger().error(f'configure failed: {self._phase.failure}')
+            self._publish_diagnostics()
+            return FAILURE
+        worker = PlanWorker(self._state, self._out, self.get_logger(),
+                            labels_publishers=lambda: self.count_publishers(
+                                topics.SEGMENTATION_LABELS),
+                            path_frame=lambda: self._params.path_frame)
+        self._skip = worker.skip
+        self._workers = [threading.Thread(target=worker.run, args=(n,), daemon=True,
+                                          name=f'planner-worker-{n}')
+                         for n in range(self._state.in_flight)]
+        for thread in self._workers:
+            thread.start()
+        planner, config = self._state.planner, self._state.planner.config
+        self.get_logger().info(
+            f'configured: backend {planner.backend.name} ({planner.backend.model}), method '
+            f'{config.method}, {planner.samples} chain(s)')
+        return SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        # Subscriptions last: a publisher that waits for a matched subscriber then knows
+        # the backend is loaded and frames will be planned.
+        self._inputs = self._subscribe()
+        self._out.active = True
+        self._phase.activate()
+        self.get_logger().info(
+            f'{READY_MESSAGE}: image {self._topics.image} (visual_prompt '
+            f'{self._state.planner.config.visual_prompt}), odometry {self._topics.odometry}, '
+            f'camera_info {self._topics.camera_info}, input_qos {self._params.input_qos}, '
+            f'path_frame {self._params.path_frame}')
+        return SUCCESS
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._out.active = False
+        for entity in self._inputs:
+            (self.destroy_timer if hasattr(entity, 'timer_period_ns')
+             else self.destroy_subscription)(entity)
+        self._inputs.clear()
+        self._state.deactivated()
+        self._phase.deactivate()
+        return SUCCESS
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        self._phase.cleanup()
+        return SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self._out.active = False
+        self.close()
+        self._phase.shutdown()
+        return SUCCESS
+
+    def _subscribe(self) -> list[Any]:
+        """The input subscriptions (vehicle inputs by input_qos, their incompatible-QoS
+        events counted) and the lost-input timer."""
+        events, choice = self._state.qos_events, self._params.input_qos
+        warm_up_odometry()   # rosbags' reader built now, not on the first sample
+        image_qos = image_qos_keeping(self._state.in_flight)   # K frames sent at once kept
+        prompt = self._state.planner.config.visual_prompt
+        camera_qos = input_qos(image_qos, choice) if prompt in ('raw', 'none') else image_qos
+        t = self._topics
+        made = [
+            self.create_subscription(Odometry, t.odometry, self._on_odometry,
+                                     input_qos(ODOMETRY_QOS, choice), raw=True,
+                                     event_callbacks=events.callbacks(t.odometry)),
+            # images as raw CDR bytes, decoded by image_wire: rclpy's copy costs more
+            self.create_subscription(Image, t.image, self._decoded(self._on_image),
+                                     camera_qos, raw=True,
+                                     event_callbacks=events.callbacks(t.image)),
+            self.create_subscription(Image, t.labels, self._decoded(self._state.on_labels),
+                                     image_qos, raw=True),
+            self.create_subscription(CameraInfo, t.camera_info, self._state.on_camera_info,
+                                     input_qos(CAMERA_INFO_QOS, choice),
+                                     event_callbacks=events.callbacks(t.camera_info)),
+            self.create_timer(INPUT_CHECK_PERIOD_S, self._check_inputs,
+                              clock=RosClock(clock_type=ClockType.STEADY_TIME))]
+        if self._params.use_sim_time:
+            made.append(self.create_subscription(Clock, topics.CLOCK, self._on_clock,
+                                                 CLOCK_QOS))
+        return made
 
     # -- parameters: on-set checks (and builds the planner), post-set applies ------------
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         """On-set: build the planner the new values describe, or refuse them with the reason."""
-        changes = planner_changes((p.name, p.value) for p in parameters)
-        reason = self._switch.stage(self._state.planner, self._params.planner_params(), changes)
+        reason = self._switch.check(
+            self._phase.built.planner if self._phase.built else None,
+            self._params.planner_params(), planner_changes((p.name, p.value) for p in parameters),
+            (node_value_problem(p.name, p.value) for p in parameters))
         return SetParametersResult(successful=reason is None, reason=reason or '')
 
     def _apply_parameters(self, parameters: list[Parameter]) -> None:
         """Post-set: the values are set; the worker takes the planner built for them."""
         staged = self._switch.take()
-        self._state.change(staged, self._params.time_jump_tolerance_s)
+        if self._phase.built is None:
+            return
+        self._state.change(staged, self._params.time_jump_tolerance_s,
+                           self._params.input_timeout_s)
         if staged is not None:
             self.get_logger().info(
                 f'parameters {", ".join(sorted(staged.changed))} changed: planner rebuilt'
@@ -167,12 +242,12 @@ class PlannerNode(Node):
 
     def _on_odometry(self, raw: bytes) -> None:
         try:
-            state = odometry_state(raw)
+            state, frame_id = odometry_sample(raw)
         except ValueError as exc:
             self._state.count('odometry_rejected')
             self.get_logger().warning(f'odometry rejected: {exc}', throttle_duration_sec=5.0)
             return
-        if self._state.on_odometry(state):   # the first: a replay waits for this report
+        if self._state.on_odometry(state, frame_id):   # the first: a replay waits for this
             self._publish_diagnostics()
 
     def _decoded(self, handle: Callable[[WireImage], None]) -> Callable[[bytes], None]:
@@ -193,118 +268,41 @@ class PlannerNode(Node):
         if superseded is not None:
             self._skip(superseded, 'superseded', 'a newer frame arrived before it was planned')
 
-    # -- planning (workers): take a frame -> is its odometry there -> plan -> guard -> publish
-
-    def _work(self, worker: int) -> None:
-        while (work := self._state.take(worker)) is not None:
-            for old in work.retired:
-                self._close_planner(old)
-            try:
-                self._handle(work.frame, work.history, work.planner)
-            except Exception as exc:  # noqa: BLE001 - the worker must survive anything
-                record = self._state.raised(work.frame, work.planner, exc)
-                self.get_logger().error(f'planning frame {work.frame.stamp:.3f} failed: '
-                                        f'{type(exc).__name__}: {exc}')
-                self._publish_record(record)
-            finally:
-                self._state.release(worker)
-
-    def _handle(self, frame: Frame, history: FrameHistory, planner: Planner) -> None:
-        if isinstance(history, tuple):   # its odometry is not there: (reason, detail)
-            self._skip(frame, *history, planner=planner)
-            return
-        images = self._images(frame, planner)
-        if images is None:
-            return
-        started = time.perf_counter()
-        result = planner.plan(images=images, history=history, stamp=frame.stamp)
-        latency_ms = (time.perf_counter() - started) * 1e3
-        guarded = self._guard_plan(frame, result, planner.config)
-        outcome, record = self._state.settle(frame, guarded, history, planner.config,
-                                             latency_ms)
-        if outcome is Outcome.PUBLISHED:
-            warning, error = plan_problems(guarded)
-            if warning:
-                self.get_logger().warning(warning, throttle_duration_sec=2.0)
-            if error:
-                self.get_logger().error(error, throttle_duration_sec=2.0)
-            self._publish_plan(guarded, frame, planner.config)
-        if outcome is not Outcome.DISCARDED:   # discarded: its timeline restarted
-            self._publish_record(record)
-
-    def _images(self, frame: Frame, planner: Planner) -> list[Any] | None:
-        """The images the model is shown (none for visual_prompt none); None: the frame's
-        image is bad, and the frame failed."""
-        if planner.config.visual_prompt == 'none':
-            return []
-        try:
-            return [image_to_rgb(frame.msg)]
-        except ValueError as exc:
-            record = self._state.failed(frame, planner, f'bad_image: {exc}')
-            self.get_logger().warning(f'frame {frame.stamp:.3f}: {record["failure"]}',
-                                      throttle_duration_sec=2.0)
-            self._publish_record(record)
-            return None
-
-    def _guard_plan(self, frame: Frame, result: PlanResult, cfg: PlannerConfig) -> GuardedPlan:
-        """guard.mode applied to the plan, with the labels of the frame's stamp (waiting up to
-        guard.labels_wait_s for them while a labels publisher exists: with no segment node
-        every frame would be held for nothing; without labels every verdict is unseen)."""
-        wait_s = cfg.guard_labels_wait_s if self.count_publishers(
-            topics.SEGMENTATION_LABELS) else 0.0
-        guarded = self._state.guard_plan(frame.stamp, result, cfg, wait_s)
-        if guarded.labels_error:
-            self.get_logger().warning(f'frame {frame.stamp:.3f}: plan guard: '
-                                      f'{guarded.labels_error}', throttle_duration_sec=5.0)
-        return guarded
-
-    def _skip(self, frame: Frame, reason: str, detail: str, *,
-              planner: Planner | None = None) -> None:
-        record = self._state.skipped(frame, reason, detail, planner)
-        if record is not None:
-            self._publish_record(record)
+    def _check_inputs(self) -> None:
+        """The lost-input rule: one stop path when an input went silent (InputWatch)."""
+        loss, pose, odometry_frame = self._state.check_inputs()
+        if loss.publish_stop:
+            where = path_frame_of(self._params.path_frame, self._state.planner.config.base_frame,
+                                  odometry_frame, pose)
+            self._out.stop(self.get_clock().now().nanoseconds * 1e-9, where)
+            self.get_logger().error(f'{loss.message}: stop path published')
+            self._publish_diagnostics()
 
     # -- outputs ----------------------------------------------------------------------
 
-    def _publish_record(self, record: Record) -> None:
-        with contextlib.suppress(Exception):  # context shut down while stopping
-            self._reasoning_pub.publish(String(data=encode_reasoning(record)))
-
-    def _publish_plan(self, guarded: GuardedPlan, frame: Frame, cfg: PlannerConfig) -> None:
-        result, header_stamp = guarded.plan, frame.msg.header.stamp
-        if result.trajectory is not None:
-            path = trajectory_to_path(self._types, result.trajectory, frame.stamp,
-                                      cfg.base_frame, cfg.horizon_dt_s)
-            path.header.stamp = header_stamp   # exactly the image stamp, no float round trip
-            self._path_pub.publish(path)
-        header = self._types.Header(stamp=header_stamp, frame_id=cfg.base_frame)
-        with contextlib.suppress(Exception):
-            self._chains_pub.publish(chain_markers(self._types, result, header,
-                                                   guarded.unsafe_chains))
-
     def _publish_diagnostics(self) -> None:
-        statuses = self._state.statuses(self.get_name(), self._topics, self._params.input_ages_s)
-        array = make_diagnostic_array(self.get_clock().now().to_msg(), statuses)
-        with contextlib.suppress(Exception):
-            self._diag_pub.publish(array)
+        idle = self._phase.status(f'{self.get_name()}: planner', self.get_name())
+        statuses = ([idle] if idle is not None else
+                    self._state.statuses(self.get_name(), self._topics,
+                                         self._params.input_ages_s))
+        self._out.diagnostic_array(make_diagnostic_array(self.get_clock().now().to_msg(),
+                                                         statuses))
 
     # -- shutdown ---------------------------------------------------------------------
 
-    def _close_planner(self, planner: Planner) -> None:
-        try:
-            planner.close()
-        except Exception as exc:  # noqa: BLE001 - closing must not stop anything
-            self.get_logger().warning(f'closing backend {planner.backend.name}: {exc}')
-
     def close(self, timeout_s: float = 5.0) -> None:
-        """Stop the workers (waiting up to timeout_s for the plans in flight), then the backends."""
+        """Stop the workers (waiting up to timeout_s for the plans in flight), then the
+        backends; nothing when not configured."""
+        if self._phase.built is None:
+            return
         self._state.stop()
         deadline = time.monotonic() + timeout_s
         for thread in self._workers:
             thread.join(timeout=max(0.0, deadline - time.monotonic()))
         if not any(thread.is_alive() for thread in self._workers):
             for planner in self._state.to_close():
-                self._close_planner(planner)
+                close_planner(planner, self.get_logger())
+        self._workers = []
 
 
 def main(args: list[str] | None = None) -> int:

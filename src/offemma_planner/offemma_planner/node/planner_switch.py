@@ -9,7 +9,7 @@ values. A staged planner that is never taken is closed by the next stage() or di
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +55,22 @@ class PlannerSwitch:
                     backend.close()
             return f'{type(exc).__name__}: {exc}'
         self._staged = StagedPlanner(planner, backend is not None, changed)
+        return None
+
+    def check(self, current: Planner | None, params: Mapping[str, Any],
+              changes: Mapping[str, Any], problems: Iterable[str | None] = ()) -> str | None:
+        """Why a set-parameters request is refused (None: accepted): the first of the node's
+        own `problems`, else the planner's. Unconfigured (current None) nothing is built:
+        configure builds from the values, so they are only checked here."""
+        found = next((problem for problem in problems if problem), None)
+        if found is not None:
+            return found
+        if current is not None:
+            return self.stage(current, params, changes)
+        try:
+            PlannerConfig.from_params({**params, **changes})
+        except ValueError as exc:
+            return f'{type(exc).__name__}: {exc}'
         return None
 
     def take(self) -> StagedPlanner | None:

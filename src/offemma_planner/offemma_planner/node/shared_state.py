@@ -17,13 +17,16 @@ from typing import Any
 
 from offemma_msgs_py import EgoState, stamp_to_sec
 from offemma_msgs_py.legend import load_legend
+from offemma_msgs_py.qos_events import IncompatibleQos
 from offemma_planner.backends import Backend, make_backend
 from offemma_planner.core.history import EgoHistory, OdometryBuffer
 from offemma_planner.guard.plan_guard import PlanGuard, load_guard_config
 from offemma_planner.node.diagnostics import InputTopics, planner_node_statuses
 from offemma_planner.node.frame_guard import NodeGuard
 from offemma_planner.node.frame_slot import Frame, FrameHistory, FrameSlot
+from offemma_planner.node.input_watch import InputLoss
 from offemma_planner.node.inputs import NodeInputs
+from offemma_planner.node.path_frame import EgoPose, pose_at
 from offemma_planner.node.plan_outcome import Outcome, settle
 from offemma_planner.node.planned_record import mark_stale, not_planned_record, planned_record
 from offemma_planner.node.planner_leases import PlannerLeases
@@ -46,6 +49,8 @@ class Work:
     history: FrameHistory
     planner: Planner
     retired: list[Planner]
+    pose: EgoPose | None = None   # the ego pose at the frame's stamp (odometry frame)
+    odometry_frame: str = ''      # that frame's name (the newest odometry's header)
 
 
 class SharedState:
@@ -63,6 +68,7 @@ class SharedState:
                                self.cond, capacity=max(8, 2 * in_flight))
         self.timeline = TimelineGuard(time_jump_tolerance_s)
         self.stats = NodeStats()
+        self.qos_events = IncompatibleQos()   # of the input subscriptions
         self.inputs = NodeInputs(timeline=self.timeline, stats=self.stats,
                                  odometry=self.slot.odometry, slot=self.slot,
                                  labels=self.guard.labels, planners=self.planners,
@@ -79,9 +85,11 @@ class SharedState:
         with self.cond:
             self.inputs.admit(Source.CLOCK, stamp, time.monotonic())
 
-    def on_odometry(self, state: EgoState) -> bool:
+    def on_odometry(self, state: EgoState, frame_id: str = '') -> bool:
         """True for the first sample the buffer holds (NodeInputs.on_odometry)."""
         with self.cond:
+            if frame_id:
+                self.inputs.odometry_frame = frame_id
             return self.inputs.on_odometry(state, time.monotonic())
 
     def on_image(self, msg: Any, stamp: float) -> Frame | None:
@@ -104,11 +112,14 @@ class SharedState:
         with self.cond:
             self.stats.count(name)
 
-    def change(self, staged: StagedPlanner | None, time_jump_tolerance_s: float) -> None:
-        """The values of a parameter change are set: the new tolerance, and the planner
-        built for them (if any) is the next frame's."""
+    def change(self, staged: StagedPlanner | None, time_jump_tolerance_s: float,
+               input_timeout_s: float | None = None) -> None:
+        """The values of a parameter change are set: the new tolerance and input timeout,
+        and the planner built for them (if any) is the next frame's."""
         with self.cond:
             self.timeline.tolerance_s = time_jump_tolerance_s
+            if input_timeout_s is not None:
+                self.inputs.watch.timeout_s = input_timeout_s
             if staged is not None:
                 self.planners.replace(staged.planner, retire=staged.new_backend)
 
@@ -123,7 +134,24 @@ class SharedState:
                 return None
             history = self.slot.history(frame.stamp, self.planners.current.config)
             planner, retired = self.planners.lease(worker, time.monotonic())
-            return Work(frame, history, planner, retired)
+            pose = pose_at(self.slot.odometry.states(), frame.stamp)
+            return Work(frame, history, planner, retired, pose, self.inputs.odometry_frame)
+
+    def check_inputs(self) -> tuple[InputLoss, EgoPose | None, str]:
+        """The lost-input rule now (InputWatch.check), with the newest ego pose and the
+        odometry's frame, for the stop path."""
+        with self.cond:
+            loss = self.inputs.watch.check(time.monotonic())
+            states = self.slot.odometry.states()
+            newest = states[-1] if states else None
+            pose = None if newest is None else EgoPose(newest.x, newest.y, newest.yaw)
+            return loss, pose, self.inputs.odometry_frame
+
+    def deactivated(self) -> None:
+        """The node stops planning: the waiting frames dropped, the inputs awaited afresh."""
+        with self.cond:
+            self.slot.drop()
+            self.inputs.forget_receipts()
 
     def release(self, worker: int) -> None:
         """worker is done with its frame."""
@@ -177,9 +205,10 @@ class SharedState:
 
     def statuses(self, name: str, topics: InputTopics,
                  ages: tuple[float, float]) -> list[dict[str, Any]]:
-        """The statuses of one /diagnostics message (ages: the inputs' WARN and STALE ages,
-        s), gathered under the lock."""
+        """The statuses of one /diagnostics message (ages: the inputs' WARN age and
+        timeout, s), gathered under the lock."""
         with self.cond:
+            lost = self.inputs.watch.check_only(time.monotonic())
             stats = self.stats.snapshot()
             planner = self.planners.current
             now = time.monotonic()
@@ -189,9 +218,11 @@ class SharedState:
                                                    (Source.IMAGE, 'image', topics.image))]
             guard = self.guard.status(f'{name}: plan guard', planner.config.guard_mode,
                                       topics.labels)
-        return planner_node_statuses(name, stats, planner, busy_s=busy_s,
-                                     max_in_flight=self.in_flight, frames_in_flight=in_flight,
-                                     inputs=inputs, guard=guard)
+        statuses = planner_node_statuses(name, stats, planner, busy_s=busy_s,
+                                         max_in_flight=self.in_flight,
+                                         frames_in_flight=in_flight, inputs=inputs, guard=guard,
+                                         input_loss=lost)
+        return [*statuses, self.qos_events.status(f'{name}: input QoS', name)]
 
     def stop(self) -> None:
         """Wake the workers to stop; their frames are left unplanned."""

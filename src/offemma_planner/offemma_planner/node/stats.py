@@ -11,7 +11,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
-from offemma_msgs_py.diagnostics import OK, STALE, WARN
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN
 from offemma_planner.planning.planner import Planner, PlanResult
 
 #: Diagnostic value name -> counter name, in the order they are published.
@@ -119,12 +119,13 @@ class NodeStats:
 def input_status(name: str, hardware_id: str, age_s: float | None, newest_stamp: float | None,
                  ages: tuple[float, float]) -> dict[str, Any]:
     """An input's diagnostic status from the wall time since its last message (None: never);
-    ages: the WARN and STALE ages (s)."""
-    warn_s, stale_s = ages
+    ages: the WARN age and the input timeout (s; 0: never lost). OK, WARN or ERROR only
+    (STALE is the level a diagnostics aggregator gives a status that stopped coming)."""
+    warn_s, timeout_s = ages
     if age_s is None:
-        level, message = STALE, 'no message received yet'
-    elif age_s > stale_s:
-        level, message = STALE, f'no message for {age_s:.1f} s'
+        level, message = WARN, 'no message received yet'
+    elif timeout_s > 0 and age_s > timeout_s:
+        level, message = ERROR, f'lost: no message for {age_s:.1f} s'
     elif age_s > warn_s:
         level, message = WARN, f'last message {age_s:.1f} s ago'
     else:
