@@ -7,6 +7,8 @@ segment_node:
   ros__parameters:
     image_topic: /pylon_camera_node/image_raw
     image_transport: raw            # raw (sensor_msgs/Image) | compressed (CompressedImage)
+    input_qos: sensor_data          # sensor_data (BEST_EFFORT: any camera driver) | reliable
+    input_timeout_s: 1.0            # a camera silent this long is ERROR (0 = off)
     legend_file: legend.yaml
     stage1.backend: builtin         # builtin | segformer | torchscript
     stage1.weights: ''              # checkpoint directory (segformer) or .pt file (torchscript)
@@ -35,7 +37,7 @@ planner_node:
     visual_prompt: overlay          # overlay | mask | raw | none (the ablations)
     odometry_topic: /odometry/filtered
     image_topic: /pylon_camera_node/image_raw   # the camera, read with visual_prompt raw or none
-    base_frame: base_link
+    base_frame: base_link           # the vehicle frame (the Path's with path_frame: base)
     # ego history (paper: speed m/s and curvature 1/m)
     history.step_s: 1.0
     history.steps: 5
@@ -85,6 +87,10 @@ planner_node:
     # the node's own
     diagnostics.period_s: 1.0       # seconds between /diagnostics messages
     diagnostics.warn_age_s: 1.0     # an input older than this is WARN
-    diagnostics.stale_age_s: 3.0    # an input silent this long is STALE
+    input_timeout_s: 1.0            # image/odometry silent this long: one stop path, ERROR (0 = off)
+    input_qos: sensor_data          # sensor_data (BEST_EFFORT: any camera driver) | reliable
+    path_frame: odometry            # odometry (the odometry's frame, for nav2) | base (base_frame)
+    camera_info_topic: ''           # '' = <camera namespace>/camera_info
+    autostart: true                 # configure + activate at start; false: for a lifecycle manager
     max_in_flight: 1                # frames planned at once (1: the newest frame; >1: evaluation)
     time_jump.tolerance_s: 1.0      # a stamp this far behind the newest means time restarted

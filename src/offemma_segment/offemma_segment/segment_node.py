@@ -31,13 +31,13 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
 
 from offemma_msgs_py import topics
-from offemma_msgs_py.diagnostics import OK, WARN, make_diagnostic_array
+from offemma_msgs_py.diagnostics import ERROR, OK, WARN, make_diagnostic_array
 from offemma_msgs_py.image import (
     ImageConversionError,
     compressed_to_rgb,
@@ -47,7 +47,8 @@ from offemma_msgs_py.image import (
 )
 from offemma_msgs_py.image_wire import decode_image, encode_bad_frame, encode_image
 from offemma_msgs_py.parameters import parameter_descriptor
-from offemma_msgs_py.qos import image_qos_keeping
+from offemma_msgs_py.qos import image_qos_keeping, input_qos
+from offemma_msgs_py.qos_events import IncompatibleQos
 from offemma_msgs_py.spin import spin_until_signalled
 from offemma_msgs_py.types import rclpy_types
 
@@ -118,19 +119,24 @@ class SegmentNode(Node):
                                                 event_callbacks=quiet)
         self.pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10,
                                               event_callbacks=quiet)
-        topic = str(params['image_topic'])
+        # the camera as resolved (namespace, -r remapping): <camera>/compressed follows it
+        topic = self.resolve_topic_name(str(params['image_topic']))
+        if transport == 'compressed':
+            topic = topics.compressed_topic(topic)
         # a camera publisher matched (or gone): reported at once, `input_publishers`; a
         # replay waits for it before its first frame, which a reader that has not matched
-        # the writer yet would drop
-        matched = SubscriptionEventCallbacks(matched=lambda _info: self.publish_diagnostics())
+        # the writer yet would drop. Incompatible-QoS events are counted for /diagnostics.
+        self.qos_events = IncompatibleQos()
+        events = self.qos_events.callbacks(topic, matched=lambda _i: self.publish_diagnostics())
+        camera_qos = input_qos(image_qos, str(params['input_qos']))
+        self.input_timeout_s = float(params['input_timeout_s'])
+        self._last_frame_time: float | None = None
         if transport == 'compressed':
-            if not topic.endswith('/compressed'):
-                topic = topic.rstrip('/') + '/compressed'
             self.sub = self.create_subscription(CompressedImage, topic, self._on_image,
-                                                image_qos, event_callbacks=matched)
+                                                camera_qos, event_callbacks=events)
         else:   # raw bytes, decoded by image_wire in the worker: rclpy's copy costs more
-            self.sub = self.create_subscription(Image, topic, self._on_image, image_qos,
-                                                raw=True, event_callbacks=matched)
+            self.sub = self.create_subscription(Image, topic, self._on_image, camera_qos,
+                                                raw=True, event_callbacks=events)
         self.transport = transport
         oracle_topic = str(params['oracle_labels_topic'])
         self.oracle_sub = self.create_subscription(
@@ -196,6 +202,7 @@ class SegmentNode(Node):
         return self._frames.dropped
 
     def _on_image(self, msg: Any) -> None:
+        self._last_frame_time = time.monotonic()
         self._frames.put(msg)
 
     def _work(self) -> None:
@@ -262,6 +269,9 @@ class SegmentNode(Node):
             recent_bad = time.monotonic() - self._last_bad_time < max(
                 1.0, 2.0 * self.diag_timer.timer_period_ns * 1e-9)
             latency = ('' if self.last_latency_ms is None else f'{self.last_latency_ms:.1f}')
+            age = (None if self._last_frame_time is None
+                   else time.monotonic() - self._last_frame_time)
+            input_age = 'never' if age is None else f'{age:.3f}'
             values = {
                 'stage1_backend': self.pipeline.stage1_name,
                 'image_transport': self.transport,
@@ -275,12 +285,16 @@ class SegmentNode(Node):
                 'frames_bad': self.bad,
                 'last_latency_ms': latency,
                 'last_error': self.last_error,
+                'input_age_s': input_age,
+                'input_qos': self.sub.qos_profile.reliability.name.lower(),
             }
             if self.oracle_sub is not None:
                 values.update({'oracle_topic': self.oracle_sub.topic_name,
                                'oracle_frames': self.oracle_used,
                                'oracle_missing': self.oracle_missing})
-        if recent_bad:
+        if age is not None and 0 < self.input_timeout_s < age:
+            level, message = ERROR, f'camera input lost: no frame for {age:.1f} s'
+        elif recent_bad:
             level, message = WARN, self.last_error
         else:
             level, message = OK, f'segmenting; stage 1: {self.pipeline.stage1_name}'
@@ -289,7 +303,8 @@ class SegmentNode(Node):
 
     def publish_diagnostics(self) -> None:
         stamp = self.get_clock().now().to_msg()
-        self.pub_diag.publish(make_diagnostic_array(stamp, [self.status()]))
+        qos = self.qos_events.status(f'{NODE_NAME}: input QoS', self.get_name())
+        self.pub_diag.publish(make_diagnostic_array(stamp, [self.status(), qos]))
 
     def stop(self) -> None:
         with self._lock:

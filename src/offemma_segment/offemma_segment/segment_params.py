@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from offemma_msgs_py import topics
+from offemma_msgs_py.qos import INPUT_QOS_CHOICES
 
 from .pipeline import BACKENDS, PipelineConfig
 
@@ -42,6 +43,13 @@ def _pipeline(name: str, description: str,
 PARAMETERS: dict[str, Param] = {
     'image_topic': Param(topics.CAMERA_IMAGE, 'Camera topic (raw Image; with image_transport '
                          'compressed, CompressedImage on <image_topic>/compressed).'),
+    'input_qos': Param('sensor_data', 'Reliability the camera subscription asks for: '
+                       'sensor_data (BEST_EFFORT, matches BEST_EFFORT and RELIABLE camera '
+                       'drivers) or reliable (RELIABLE publishers only).',
+                       choices=INPUT_QOS_CHOICES),
+    'input_timeout_s': Param(1.0, 'A camera silent this long (s) after its first frame is '
+                             'lost: the status is ERROR until frames return; 0 = off.',
+                             (0.0, 600.0)),
     'image_transport': Param('raw', 'raw (sensor_msgs/Image) or compressed '
                              '(sensor_msgs/CompressedImage).', choices=IMAGE_TRANSPORTS),
     'legend_file': _pipeline('legend_file',

@@ -202,6 +202,18 @@ def _lockstep_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[
     return ('planner_node:history.wait_past_stamp=true',)
 
 
+#: What the replay's own graph is given (issue 24): the Path relative to the vehicle (the
+#: scorer's frame), every odometry sample of a burst (reliable), no stop path when a
+#: lockstep replay sends no frame while one is planned.
+REPLAY_GRAPH_SETS = ('planner_node:path_frame=base', 'planner_node:input_qos=reliable',
+                     'planner_node:input_timeout_s=0.0', 'segment_node:input_qos=reliable')
+
+
+def _replay_graph_sets(args: argparse.Namespace) -> tuple[str, ...]:
+    return () if args.external_graph else tuple(
+        item for item in REPLAY_GRAPH_SETS if not _user_set(args, item.split('=')[0]))
+
+
 def _in_flight_sets(args: argparse.Namespace, settings: ReplaySettings) -> tuple[str, ...]:
     """The settings --in-flight K needs (a graph the replay starts plans K at once, and its
     segment node keeps the K frames sent ahead)."""
@@ -311,8 +323,8 @@ def main(argv: list[str] | None = None) -> int:
         base = RunSpec(params_file=args.config, method=args.method, samples=args.samples,
                        visual_prompt=vp_to_visual_prompt(args.vp, args.config),
                        backend=args.backend, model=args.model,
-                       sets=(*sets, *_lockstep_sets(args, settings),
-                             *_in_flight_sets(args, settings)))
+                       sets=(*sets, *_replay_graph_sets(args),
+                             *_lockstep_sets(args, settings), *_in_flight_sets(args, settings)))
         rows = load_matrix(args.matrix, base) if args.matrix else None
         for spec in rows or [base]:
             spec.planner_params(settings.namespace)   # a bad --set fails before any row runs

@@ -4,12 +4,13 @@ fields."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from offemma_msgs_py import stamp_to_ns
+from offemma_msgs_py import quaternion_to_yaw, stamp_to_ns
 from offemma_planner.evaluation.bags import FrameRef
 from offemma_planner.evaluation.scoring import Prediction
 
@@ -32,9 +33,23 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     """The plan of a nav_msgs/Path: poses at their stamps' offsets, the origin dropped."""
     t0 = stamp_to_ns(msg.header.stamp)
     offsets, xy = [], []
+    # A Path in the odometry frame (an external graph's default) starts at the vehicle, at
+    # its yaw: moved back by that pose it is the plan in the vehicle frame again. A Path in
+    # the vehicle frame starts at (0, 0) with yaw 0 and is read as it is.
+    first = msg.poses[0].pose if msg.poses else None
+    x0, y0 = (float(first.position.x), float(first.position.y)) if first else (0.0, 0.0)
+    try:
+        q = first.orientation if first else None
+        yaw0 = quaternion_to_yaw(q.x, q.y, q.z, q.w) if q is not None else 0.0
+    except ValueError:   # no orientation set: taken as the vehicle frame
+        yaw0 = 0.0
     for pose in msg.poses:
         offset = (stamp_to_ns(pose.header.stamp) - t0) * 1e-9
         point = (float(pose.pose.position.x), float(pose.pose.position.y))
+        if x0 or y0 or yaw0:
+            dx, dy = point[0] - x0, point[1] - y0
+            point = (math.cos(yaw0) * dx + math.sin(yaw0) * dy,
+                     -math.sin(yaw0) * dx + math.cos(yaw0) * dy)
         if offset <= 1e-9:
             continue
         offsets.append(offset)
