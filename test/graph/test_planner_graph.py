@@ -62,7 +62,8 @@ def graph() -> Iterator[GraphProcess]:
         '--set', f'planner_node:history.wait_s={HISTORY_WAIT_S}',
         '--set', 'planner_node:diagnostics.period_s=0.25',
         '--set', 'planner_node:diagnostics.warn_age_s=0.6',
-        '--set', 'planner_node:diagnostics.stale_age_s=1.5',
+        '--set', 'planner_node:input_timeout_s=1.5',
+        '--set', 'planner_node:path_frame=base',   # the plan as planned (test_vehicle_stack: odom)
         '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
         '--remap', f'/odometry/filtered:={ODOM}',
     ])
@@ -232,7 +233,7 @@ def test_parameters_through_the_standard_services(io: Io) -> None:
     listed = io.call(ListParameters, f'{NS}/planner_node/list_parameters',
                      ListParameters.Request()).result.names
     for name in ('samples', 'method', 'history.wait_s', 'image_topic', 'backend',
-                 'diagnostics.stale_age_s', 'use_sim_time'):
+                 'input_timeout_s', 'path_frame', 'use_sim_time'):
         assert name in listed
 
     got = io.call(GetParameters, f'{NS}/planner_node/get_parameters',
@@ -288,7 +289,7 @@ def test_backend_that_cannot_answer_is_counted_and_the_node_lives(io: Io) -> Non
     assert io.record_for(245.0)['failure'] is None
 
 
-def test_odometry_silence_goes_warn_then_stale_and_recovers(io: Io) -> None:
+def test_odometry_silence_goes_warn_then_error_and_recovers(io: Io) -> None:
     io.drive(246.0, 247.0)
     ok_since = time.monotonic()
 
@@ -301,7 +302,7 @@ def test_odometry_silence_goes_warn_then_stale_and_recovers(io: Io) -> None:
 
     io.diagnostics.clear()
     io.diagnostics.wait_for(odom_level(1), timeout=10, what='odometry WARN')
-    io.diagnostics.wait_for(odom_level(3), timeout=10, what='odometry STALE')
+    io.diagnostics.wait_for(odom_level(2), timeout=10, what='odometry ERROR (lost)')
     assert time.monotonic() - ok_since >= 1.0
     io.drive(247.0, 248.0)
     io.diagnostics.clear()

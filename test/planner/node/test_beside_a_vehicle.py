@@ -60,7 +60,12 @@ def test_the_ego_pose_is_interpolated_at_the_stamp_across_the_yaw_wrap() -> None
     mid = pose_at(states, 0.5)
     assert mid is not None and (mid.x, mid.y) == (1.0, 2.0)
     assert abs(abs(mid.yaw) - math.pi) < 1e-9             # the short way round, not through 0
-    assert pose_at(states, 5.0) == EgoPose(2.0, 4.0, -math.pi + 0.1)
+    ahead = pose_at(states, 3.0)   # past the newest: driven on 2 s at 1 m/s, no turn
+    assert ahead is not None and (ahead.x, ahead.y) == pytest.approx((2.0 - 2.0 * math.cos(0.1),
+                                                                      4.0 - 2.0 * math.sin(0.1)))
+    turning = EgoState(stamp=0.0, x=0.0, y=0.0, yaw=0.0, speed=1.0, yaw_rate=0.5)
+    arc = pose_at([turning], 2 * math.pi)   # half a circle of radius 2
+    assert arc is not None and (arc.x, arc.y) == pytest.approx((0.0, 4.0), abs=1e-9)
     assert pose_at(states, -1.0) == EgoPose(0.0, 0.0, math.pi - 0.1)
     assert pose_at([], 0.0) is None
 

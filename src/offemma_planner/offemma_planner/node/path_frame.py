@@ -39,8 +39,9 @@ ORIGIN = EgoPose(0.0, 0.0, 0.0)
 
 def pose_at(states: Sequence[EgoState], stamp: float) -> EgoPose | None:
     """The ego pose at stamp, interpolated between the states around it (states oldest
-    first, as OdometryBuffer holds them; yaw along the shorter arc); the newest state's pose
-    past the newest stamp, the oldest's before the oldest. None without states."""
+    first, as OdometryBuffer holds them; yaw along the shorter arc); past the newest stamp
+    (a frame is planned on odometry up to 0.1 s behind it) the newest state driven on at its
+    speed and yaw rate; before the oldest, the oldest's pose. None without states."""
     if not states:
         return None
     stamps = [s.stamp for s in states]
@@ -48,14 +49,26 @@ def pose_at(states: Sequence[EgoState], stamp: float) -> EgoPose | None:
     if j == 0:
         first = states[0]
         return EgoPose(first.x, first.y, first.yaw)
-    if j == len(states):
-        last = states[-1]
-        return EgoPose(last.x, last.y, last.yaw)
+    if j == len(states):   # odometry within its tolerance behind the stamp: drive on
+        return advanced(states[-1], stamp - states[-1].stamp)
     a, b = states[j - 1], states[j]
     w = (stamp - a.stamp) / (b.stamp - a.stamp) if b.stamp > a.stamp else 0.0
     turn = math.remainder(b.yaw - a.yaw, math.tau)
     return EgoPose(a.x + w * (b.x - a.x), a.y + w * (b.y - a.y),
                    math.remainder(a.yaw + w * turn, math.tau))
+
+
+def advanced(state: EgoState, dt: float) -> EgoPose:
+    """The pose of state after dt seconds at its speed and yaw rate (the exact arc)."""
+    turn = state.yaw_rate * dt
+    if abs(turn) < 1e-9:
+        forward, left = state.speed * dt, 0.0
+    else:
+        radius = state.speed / state.yaw_rate
+        forward, left = radius * math.sin(turn), radius * (1.0 - math.cos(turn))
+    cos, sin = math.cos(state.yaw), math.sin(state.yaw)
+    return EgoPose(state.x + cos * forward - sin * left, state.y + sin * forward + cos * left,
+                   math.remainder(state.yaw + turn, math.tau))
 
 
 def in_odometry_frame(path_frame: str, base_frame: str, odometry_frame: str) -> bool:
