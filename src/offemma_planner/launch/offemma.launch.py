@@ -2,7 +2,9 @@
 
     ros2 launch offemma_planner offemma.launch.py [namespace:=NS] [params_file:=FILE]
         [use_sim_time:=true] [start_segment:=false] [visual_prompt:=overlay|mask|raw|none]
-        [backend:=NAME] [camera_topic:=TOPIC] [odometry_topic:=TOPIC] [log_level:=info]
+        [backend:=NAME] [camera_topic:=TOPIC] [camera_info_topic:=TOPIC]
+        [odometry_topic:=TOPIC] [log_level:=info] [autostart:=true|false]
+        [dds_profile:=auto|shm|udp|none|PATH]
 
 The parameters are resolved per node the way offemma-graph does it (params-file section,
 including a namespaced `/NS/node` one, then backend/visual_prompt/use_sim_time), because a
@@ -30,7 +32,7 @@ from launch_ros.actions import Node
 from offemma_msgs_py import topics
 from offemma_msgs_py.config import config_path
 from offemma_planner.launcher.node_arguments import build_node_params
-from offemma_planner.launcher.transport import transport_environment
+from offemma_planner.launcher.transport import vehicle_transport_environment
 from offemma_planner.node.params import planner_node_parameters
 
 ARGUMENTS = {
@@ -40,9 +42,14 @@ ARGUMENTS = {
     'start_segment': ('true', 'start segment_node (false for visual_prompt raw or none)'),
     'visual_prompt': ('', 'planner input: overlay, mask, raw or none (default: params file)'),
     'backend': ('', 'planner backend override (kinematic, transformers, openai, recorded)'),
-    'camera_topic': (topics.CAMERA_IMAGE, 'camera image topic'),
+    'camera_topic': (topics.CAMERA_IMAGE, 'camera image topic (compressed: <topic>/compressed)'),
+    'camera_info_topic': ('', "camera_info topic ('': <camera namespace>/camera_info)"),
     'odometry_topic': (topics.ODOMETRY, 'odometry topic'),
     'log_level': ('info', 'log level of both nodes'),
+    'autostart': ('true', 'configure and activate the lifecycle nodes (false: a lifecycle '
+                  'manager does)'),
+    'dds_profile': ('auto', 'Fast DDS profile unless FASTRTPS_DEFAULT_PROFILES_FILE is set: '
+                    'auto (shm with LOCALHOST discovery, else udp), shm, udp, none or a path'),
 }
 
 #: The visual prompts segment_node publishes; raw and none read the camera directly.
@@ -99,10 +106,13 @@ def _nodes(context, *_args, **_kwargs):
     start_segment = _true(arg['start_segment'])
     sets = ([('planner_node', 'visual_prompt', arg['visual_prompt'])]
             if arg['visual_prompt'] else [])
+    sets.append(('planner_node', 'autostart', str(_true(arg['autostart'])).lower()))
+    if arg['camera_info_topic']:
+        sets.append(('planner_node', 'camera_info_topic', arg['camera_info_topic']))
     remappings = [(topics.CAMERA_IMAGE, arg['camera_topic']),
                   (topics.ODOMETRY, arg['odometry_topic'])]
-    # The Fast DDS shared-memory profile for raw frames, unless the user set one.
-    env = transport_environment(os.environ)
+    # The discovery range as the environment has it; a Fast DDS profile unless one is set.
+    env = vehicle_transport_environment(os.environ, arg['dds_profile'])
     actions = []
     for package, name in (('offemma_segment', 'segment_node'),
                           ('offemma_planner', 'planner_node')):

@@ -50,3 +50,37 @@ def child_environment() -> dict[str, str]:
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
     env.update(transport_environment(env))
     return env
+
+
+#: The `dds_profile` choices of the launch file: auto picks by the discovery range.
+DDS_PROFILES = {'auto': None, 'shm': FASTDDS_PROFILE, 'udp': FASTDDS_NETWORK_PROFILE,
+                'none': ''}
+
+
+def vehicle_transport_environment(env: Mapping[str, str], profile: str = 'auto'
+                                  ) -> dict[str, str]:
+    """The launch file's transport on a vehicle network: nothing the user set is changed.
+
+    ROS_AUTOMATIC_DISCOVERY_RANGE is honoured as it is (Jazzy's default SUBNET when unset:
+    a camera driver or nav2 on another computer sees the nodes). A Fast DDS profile the
+    environment names stays. Otherwise `profile`: auto (the default) gives the shared-memory
+    profile where discovery is LOCALHOST and the UDP one (which peers on other hosts reach)
+    for SUBNET or unset; shm or udp that one; none Fast DDS's defaults; any other value is a
+    profile file's path."""
+    if env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or env.get('FASTDDS_DEFAULT_PROFILES_FILE'):
+        return {}
+    name = DDS_PROFILES.get(profile, profile)
+    if name is None:
+        local = env.get('ROS_AUTOMATIC_DISCOVERY_RANGE', '').strip().upper() == 'LOCALHOST'
+        name = FASTDDS_PROFILE if local else FASTDDS_NETWORK_PROFILE
+    if not name:
+        return {}
+    if name in (FASTDDS_PROFILE, FASTDDS_NETWORK_PROFILE):
+        try:
+            path = config_dir() / name
+        except FileNotFoundError:
+            return {}
+        if not path.is_file():
+            return {}
+        return {'FASTRTPS_DEFAULT_PROFILES_FILE': str(path)}
+    return {'FASTRTPS_DEFAULT_PROFILES_FILE': name}
