@@ -204,6 +204,8 @@ def _wait_gone(pid: int, timeout: float = 10.0) -> bool:
 def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -> None:
     """segment_node -> overlay -> planner_node -> Path; then SIGKILL the segment_node."""
     graph = GraphProcess(['--backend', 'kinematic', '--set', 'planner_node:samples=2',
+                          '--set', 'planner_node:path_frame=base',
+                          '--set', 'planner_node:input_qos=reliable',
                           '--set', 'planner_node:history.wait_s=1.5',
                           '--set', 'segment_node:stage2.enabled=false'])
     try:

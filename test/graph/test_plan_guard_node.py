@@ -58,6 +58,7 @@ def graph() -> Iterator[GraphProcess]:
     yield from serve_graph([
         '--no-segment', '--namespace', NS.strip('/'), '--backend', 'kinematic',
         '--set', 'planner_node:visual_prompt=raw',
+        '--set', 'planner_node:path_frame=base', '--set', 'planner_node:input_qos=reliable',
         '--set', f'planner_node:samples={SAMPLES}',
         '--set', 'planner_node:history.wait_s=1.5',
         '--set', 'planner_node:guard.mode=stop',

@@ -63,7 +63,8 @@ def graph() -> Iterator[GraphProcess]:
         '--set', 'planner_node:diagnostics.period_s=0.25',
         '--set', 'planner_node:diagnostics.warn_age_s=0.6',
         '--set', 'planner_node:input_timeout_s=1.5',
-        '--set', 'planner_node:path_frame=base',   # the plan as planned (test_vehicle_stack: odom)
+        # the plan as planned, every large frame (test_vehicle_stack: the defaults)
+        '--set', 'planner_node:path_frame=base', '--set', 'planner_node:input_qos=reliable',
         '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
         '--remap', f'/odometry/filtered:={ODOM}',
     ])

@@ -35,6 +35,8 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def graph() -> Iterator[GraphProcess]:
     yield from serve_graph(['--no-segment', '--use-sim-time', '--backend', 'kinematic',
                             '--set', 'planner_node:visual_prompt=raw',
+                            '--set', 'planner_node:path_frame=base',
+                            '--set', 'planner_node:input_qos=reliable',
                             '--set', 'planner_node:samples=2',
                             '--set', 'planner_node:history.wait_s=1.5',
                             '--set', 'planner_node:diagnostics.period_s=0.2'])

@@ -35,7 +35,7 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     offsets, xy = [], []
     # A Path in the odometry frame (an external graph's default) starts at the vehicle, at
     # its yaw: moved back by that pose it is the plan in the vehicle frame again. A Path in
-    # the vehicle frame starts at (0, 0) with yaw 0 and is read as it is.
+    # the vehicle frame starts at (0, 0) and is read as it is.
     first = msg.poses[0].pose if msg.poses else None
     x0, y0 = (float(first.position.x), float(first.position.y)) if first else (0.0, 0.0)
     try:
@@ -46,7 +46,7 @@ def prediction_of_path(msg: Any) -> Prediction | None:
     for pose in msg.poses:
         offset = (stamp_to_ns(pose.header.stamp) - t0) * 1e-9
         point = (float(pose.pose.position.x), float(pose.pose.position.y))
-        if x0 or y0 or yaw0:
+        if x0 or y0:
             dx, dy = point[0] - x0, point[1] - y0
             point = (math.cos(yaw0) * dx + math.sin(yaw0) * dy,
                      -math.sin(yaw0) * dx + math.cos(yaw0) * dy)
