@@ -630,3 +630,120 @@ def test_a_replay_under_timeout_is_not_taken_for_another(tmp_path: Path) -> None
                             capture_output=True, text=True, timeout=60, check=False)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == '[]'
+
+
+# -- issue 28 items 4, 5, 6: hand-edited manifests and a case bag damaged during a suite ----
+
+@pytest.fixture(scope='module')
+def scenario_suite(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A built suite of three cases (one of each type), 8 frames each."""
+    from offemma_planner.evaluation.make_bag import BagSpec, make_bag
+    from offemma_planner.scenario.cli import main as scenario_main
+
+    root = tmp_path_factory.mktemp('hostile_suite')
+    bag = make_bag(root / 'arc.bag', BagSpec(fmt='ros1', frames=20, compression='lz4',
+                                             width=240, height=150, seed=3)).path
+    assert scenario_main(['build', str(root / 'suite'), '--from', str(bag),
+                          '--cases-per-type', '1', '--seed', '7']) == 0
+    return root / 'suite'
+
+
+def _edited_suite(suite: Path, folder: Path, edit: Callable[[dict], object]) -> Path:
+    """A copy of the suite (its bags linked) whose manifest is edited by hand."""
+    import yaml
+
+    data = yaml.safe_load((suite / 'manifest.yaml').read_text())
+    folder.mkdir(parents=True)
+    for case in data['cases']:
+        (folder / case['bag']).symlink_to(suite / case['bag'])
+    edit(data)
+    (folder / 'manifest.yaml').write_text(yaml.safe_dump(data, sort_keys=False))
+    return folder / 'manifest.yaml'
+
+
+def _case(n: int, key: str, value: object) -> Callable[[dict], object]:
+    return lambda data: data['cases'][n].update({key: value})
+
+
+def _obstacle(n: int, key: str, value: object) -> Callable[[dict], object]:
+    return lambda data: data['cases'][n]['obstacle'].update({key: value})
+
+
+@pytest.mark.parametrize(('edit', 'expected'), [
+    (_case(0, 'case_id', '../../escaped_case'), 'must be a plain name'),
+    (_case(0, 'case_id', '/tmp/escaped_case'), 'must be a plain name'),
+    (_case(0, 'case_id', '..'), 'must be a plain name'),
+    (lambda d: d['settings']['vehicle'].update(margin_m=math.nan), 'margin_m must be a finite'),
+    (lambda d: d['settings']['success'].update(step_s=1e-10), 'step_s at least 0.001 s'),
+    (lambda d: d['settings']['success'].update(horizon_s=True), 'horizon_s must be a number'),
+    (lambda d: d['settings']['case'].update(frames=7.5), 'case.frames must be an integer'),
+    (_case(0, 'decision_frames', [0.9, 7.5]), 'decision_frames must be an integer'),
+    (_case(0, 'decision_frames', [8]), 'decision_frames must be 0 to 7'),
+    (_obstacle(0, 'x', True), 'obstacle x must be a number'),
+    (_obstacle(0, 'height', 1e12), 'obstacle height must be in'),
+    (_obstacle(2, 'onset', math.nan), 'obstacle onset must be finite'),
+    (_case(0, 'seed', 1.5), 'seed must be an integer'),
+    (_case(0, 'frames', True), 'frames must be an integer'),
+    (lambda d: d['camera_mount'].update(x=math.inf), 'camera_mount must map'),
+])
+def test_a_hand_edited_manifest_is_refused_at_load_in_one_line(
+        edit: Callable[[dict], object], expected: str, scenario_suite: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    """Refused before any case runs, exit 2, nothing written (a `../../` case id used to be
+    written outside --out; NaN and a 1e-10 s step crashed the suite at its end)."""
+    manifest = _edited_suite(scenario_suite, tmp_path / 'suite', edit)
+    out = tmp_path / 'runs' / 'out'
+    status, err = replay_main('--suite', str(manifest), '--out', str(out))
+    assert status == 2 and expected in err and err.count('\n') == 1, err
+    assert 'Traceback' not in err
+    assert not (tmp_path / 'escaped_case').exists() and not Path('/tmp/escaped_case').exists()
+    assert not (out / 'cases').exists()
+
+
+def test_a_manifest_whose_frames_differ_from_the_bag_is_refused(
+        scenario_suite: Path, tmp_path: Path,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    manifest = _edited_suite(scenario_suite, tmp_path / 'suite', _case(1, 'frames', 9))
+    status, err = replay_main('--suite', str(manifest), '--out', str(tmp_path / 'out'))
+    assert status == 2 and err.count('\n') == 1, err
+    assert 'case dynamic_000: its bag has 8 camera frames, the manifest says 9' in err, err
+
+
+def test_a_case_bag_damaged_during_a_suite_fails_that_case_and_the_suite_goes_on(
+        scenario_suite: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        replay_main: Callable[..., tuple[int, str]]) -> None:
+    """The first case's replay truncates the second case's bag (a disk error, a copy still
+    being written); the second case's replay then reads it as a replay does. The suite ends
+    with its report, naming the failed case and why, and the third case replayed."""
+    import shutil
+
+    from offemma_planner.evaluation import report as rep
+    from offemma_planner.evaluation.bags import iter_frames
+    from offemma_planner.replay import suite as replay_suite
+
+    suite = tmp_path / 'suite'
+    shutil.copytree(scenario_suite, suite)
+    replayed = []
+
+    def fake_replay_one(settings, spec, out, index):
+        out.mkdir(parents=True, exist_ok=True)
+        (out / rep.FRAMES_FILE).write_text('')
+        if not replayed:
+            damaged = suite / 'dynamic_000.bag'
+            os.truncate(damaged, damaged.stat().st_size // 2)
+        for _ in iter_frames(index, {f.index for f in index.frames}):
+            pass
+        replayed.append(spec.name)
+        return 0, None, {}
+
+    monkeypatch.setattr(replay_suite, 'replay_one', fake_replay_one)
+    out = tmp_path / 'out'
+    status, err = replay_main('--suite', str(suite / 'manifest.yaml'), '--out', str(out))
+    assert status == 1, err
+    assert 'Traceback' not in err and 'case dynamic_000 failed: its bag cannot be read' in err
+    assert replayed == ['static_000', 'sudden_000']
+    report = json.loads((out / 'report.json').read_text())
+    assert [c['case_id'] for c in report['failed_cases']] == ['dynamic_000']
+    assert 'cannot be read' in report['failed_cases'][0]['reason']
+    assert report['cases_run'] == 3 and report['complete'] is False
+    assert 'Case dynamic_000 failed: its bag cannot be read' in (out / 'report.md').read_text()

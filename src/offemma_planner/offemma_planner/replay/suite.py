@@ -7,7 +7,9 @@ keys over all frames of all cases plus `table2` (one row per scene type and one 
 `table2_by_seed` too for a suite of several seeds),
 `cases` (every case's decision frames and outcomes) and `scenario` (the manifest and the
 settings it was built with); report.md has the Table 2 layout. With --matrix, every row of the
-matrix replays the whole suite in its own folder and one Table 2 compares them.
+matrix replays the whole suite in its own folder and one Table 2 compares them. A case whose
+bag cannot be read any more (damaged or removed during the suite) fails with its reason in
+`failed_cases` and the suite goes on; the exit status then says a case failed.
 """
 
 from __future__ import annotations
@@ -21,8 +23,14 @@ from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagError, BagIndex, index_bags
 from offemma_planner.evaluation.scoring import aggregate
 from offemma_planner.replay.session import replay_one, row_of
-from offemma_planner.replay.settings import EXIT_OK, ReplaySettings, RunSpec, UsageError
-from offemma_planner.scenario.model import Manifest, ManifestError, load_manifest
+from offemma_planner.replay.settings import (
+    EXIT_FAILED,
+    EXIT_OK,
+    ReplaySettings,
+    RunSpec,
+    UsageError,
+)
+from offemma_planner.scenario.model import Case, Manifest, ManifestError, load_manifest
 from offemma_planner.scenario.suite import (
     CaseRun,
     case_dir,
@@ -46,7 +54,42 @@ def load_suite(path: Path, settings: ReplaySettings) -> tuple[Manifest, dict[str
             indexes[case.case_id] = index_bags([manifest.bag_path(case)], settings.topics)
         except BagError as exc:
             raise UsageError(f'case {case.case_id}: {exc}') from exc
+        found = len(indexes[case.case_id].frames)
+        if found != case.frames:
+            raise UsageError(f'{manifest.root / "manifest.yaml"}: case {case.case_id}: its bag '
+                             f'has {found} camera frames, the manifest says {case.frames}')
     return manifest, indexes
+
+
+def bag_damage(path: Path, loaded: BagIndex) -> str | None:
+    """Why the case's bag is not the one indexed at load any more (unreadable, other
+    frames), read again; None when it still is."""
+    try:
+        index = index_bags([path], loaded.topics)
+    except BagError as exc:
+        return f'its bag cannot be read any more ({exc})'
+    if [f.stamp_ns for f in index.frames] != [f.stamp_ns for f in loaded.frames]:
+        return f'its bag {path} changed during the suite ({len(index.frames)} frames)'
+    return None
+
+
+def replay_case(settings: ReplaySettings, spec: RunSpec, manifest: Manifest, case: Case, *,
+                case_out: Path, index: BagIndex) -> tuple[int, str | None]:
+    """One case replayed into case_out: (exit status, why it failed when its bag broke).
+
+    A damaged bag raises whatever its reader raises (rosbags, lz4, a missing file): that is
+    this case's failure, found by reading the bag again; anything else is not and goes up."""
+    case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out)
+    try:
+        code, _, _ = replay_one(case_settings, replace(spec, name=case.case_id), case_out,
+                                index)
+    except Exception as exc:
+        reason = bag_damage(manifest.bag_path(case), index)
+        if reason is None:
+            raise
+        return EXIT_FAILED, f'{reason}; the replay stopped with {type(exc).__name__}: ' + (
+            str(exc).strip().splitlines() or [''])[0]
+    return code, None
 
 
 def row_label(row: rep.TableRow) -> str:
@@ -59,15 +102,23 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
     """Every case of the suite replayed into out/cases/, then the suite's report in out."""
     out.mkdir(parents=True, exist_ok=True)
     runs: list[CaseRun] = []
+    failed: dict[str, str] = {}
     status = EXIT_OK
     for case in manifest.cases:
         case_out = case_dir(out, case)
-        case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out)
-        code, _, _ = replay_one(case_settings, replace(spec, name=case.case_id), case_out,
-                                indexes[case.case_id])
-        records = sorted({int(r['index']): r for r in rep.read_frames(
-            case_out / rep.FRAMES_FILE)}.values(), key=lambda r: r['index'])
+        code, reason = replay_case(settings, spec, manifest, case, case_out=case_out,
+                                   index=indexes[case.case_id])
+        frames_file = case_out / rep.FRAMES_FILE
+        records = sorted({int(r['index']): r for r in (
+            rep.read_frames(frames_file) if frames_file.exists() else [])}.values(),
+            key=lambda r: r['index'])
         runs.append(CaseRun(case=case, records=records, index=indexes[case.case_id]))
+        if reason is not None:
+            failed[case.case_id] = reason
+            status = EXIT_FAILED
+            print(f'offemma-replay: case {case.case_id} failed: {reason}; the suite goes on',
+                  file=sys.stderr)
+            continue
         write_case_plots(manifest, runs[-1], case_out)
         if code != EXIT_OK:
             status = code
@@ -80,6 +131,7 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
         **summary,
         **suite_report(manifest, manifest.root / 'manifest.yaml', scores),
         'cases_in_suite': len(manifest.cases), 'cases_run': len(runs),
+        'failed_cases': [{'case_id': k, 'reason': v} for k, v in failed.items()],
         'complete': len(runs) == len(manifest.cases) and status == EXIT_OK,
         'backend': row.backend, 'model': row.model, 'method': row.method,
         'visual_prompt': row.visual_prompt,
@@ -96,7 +148,8 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
         [row], settings.scoring.horizons, f'offemma-replay --suite: {out.name}',
         notes=[suite_markdown(row_label(row), report),
                f'Suite: {manifest.root / "manifest.yaml"} ({len(manifest.cases)} cases, '
-               f'{len(runs)} replayed; each in cases/<case_id>/).']))
+               f'{len(runs)} replayed; each in cases/<case_id>/).',
+               *(f'Case {k} failed: {v}.' for k, v in failed.items())]))
     return status, row, report
 
 

@@ -26,6 +26,19 @@ from offemma_planner.core.vehicle import (
     load_vehicle_spec,
     vehicle_from_mapping,
 )
+from offemma_planner.scenario.checks import (
+    MAX_AHEAD_M,
+    MAX_FRAMES,
+    MAX_SAMPLES,
+    MAX_SECONDS,
+    MAX_SIZE_M,
+    MAX_SPEED_MPS,
+    MIN_STEP_S,
+    case_values,
+    integer,
+    number,
+    obstacle_numbers,
+)
 
 SCENE_TYPES = ('static', 'dynamic', 'sudden')
 KINDS = ('rock', 'barrier', 'pole', 'person', 'walker', 'cart')
@@ -133,11 +146,13 @@ class Case:
     @classmethod
     def from_line(cls, data: Mapping[str, Any]) -> Case:
         _check_keys(cls, data, 'keys')
+        case_values(dict(data))
         obstacle_data = dict(data['obstacle'])
         _check_keys(Obstacle, obstacle_data, 'obstacle keys')
+        obstacle_numbers(obstacle_data)
         obstacle = Obstacle(**obstacle_data)
-        case = cls(**{**data, 'sources': tuple(str(s) for s in data['sources']),
-                      'decision_frames': tuple(int(i) for i in data['decision_frames']),
+        case = cls(**{**data, 'sources': tuple(data['sources']),
+                      'decision_frames': tuple(data['decision_frames']),
                       'obstacle': obstacle})
         case.check()
         return case
@@ -213,11 +228,18 @@ class ScenarioSettings:
                     vehicle: VehicleSpec | None = None) -> ScenarioSettings:
         """From the nested layout of config/scenario.yaml (its `vehicle`, as a manifest
         records it, else `vehicle`, else the default spec); ManifestError naming `where`."""
+        def real(section: Mapping[str, Any], name: str, key: str) -> float:
+            return number(section.get(key, getattr(cls, key)), f'{name}.{key}')
+
+        def whole(section: Mapping[str, Any], name: str, key: str) -> int:
+            return integer(section.get(key, getattr(cls, key)), f'{name}.{key}')
+
         try:
             success = data.get('success', {})
             case, place = data.get('case', {}), data.get('placement', {})
             sprites, output = dict(data.get('sprites', {})), data.get('output', {})
-            person_ids = tuple(int(i) for i in sprites.pop('person_label_ids', (17,)))
+            person_ids = tuple(integer(i, 'sprites.person_label_ids', 0, 255)
+                               for i in sprites.pop('person_label_ids', (17,)))
             sizes = {kind: {key: _pair(value) for key, value in dict(spec).items()}
                      for kind, spec in sprites.items()}
             kinds = {scene: tuple(str(k) for k in names)
@@ -227,21 +249,21 @@ class ScenarioSettings:
                 else vehicle or VehicleSpec()
             settings = cls(
                 vehicle=spec,
-                horizon_s=float(success.get('horizon_s', cls.horizon_s)),
-                step_s=float(success.get('step_s', cls.step_s)),
-                visible_fraction=float(success.get('visible_fraction', cls.visible_fraction)),
-                frames=int(case.get('frames', cls.frames)),
-                lead_in_s=float(case.get('lead_in_s', cls.lead_in_s)),
-                tail_s=float(case.get('tail_s', cls.tail_s)),
-                min_speed_mps=float(case.get('min_speed_mps', cls.min_speed_mps)),
+                horizon_s=real(success, 'success', 'horizon_s'),
+                step_s=real(success, 'success', 'step_s'),
+                visible_fraction=real(success, 'success', 'visible_fraction'),
+                frames=whole(case, 'case', 'frames'),
+                lead_in_s=real(case, 'case', 'lead_in_s'),
+                tail_s=real(case, 'case', 'tail_s'),
+                min_speed_mps=real(case, 'case', 'min_speed_mps'),
                 ahead_m=_pair(place.get('ahead_m', cls.ahead_m)),
                 crossing_speed_mps=_pair(place.get('crossing_speed_mps',
                                                    cls.crossing_speed_mps)),
-                min_crossing_m=float(place.get('min_crossing_m', cls.min_crossing_m)),
-                lateral_offset_m=float(place.get('lateral_offset_m', cls.lateral_offset_m)),
-                sudden_frames=int(place.get('sudden_frames', cls.sudden_frames)),
+                min_crossing_m=real(place, 'placement', 'min_crossing_m'),
+                lateral_offset_m=real(place, 'placement', 'lateral_offset_m'),
+                sudden_frames=whole(place, 'placement', 'sudden_frames'),
                 kinds=kinds or cls().kinds, sprites=sizes, person_label_ids=person_ids,
-                image_scale=float(output.get('image_scale', cls.image_scale)),
+                image_scale=real(output, 'output', 'image_scale'),
                 obstacles_topic=str(output.get('obstacles_topic', cls.obstacles_topic)),
                 labels_topic=str(output.get('labels_topic', cls.labels_topic)))
         except (AttributeError, TypeError, ValueError, KeyError) as exc:
@@ -260,16 +282,31 @@ class ScenarioSettings:
             problems.append('success.visible_fraction must be in (0, 1]')
         if self.min_crossing_m < 0 or self.min_speed_mps <= 0:
             problems.append('placement.min_crossing_m >= 0 and case.min_speed_mps > 0')
-        if self.horizon_s <= 0 or not 0 < self.step_s <= self.horizon_s:
-            problems.append('success.horizon_s and step_s must be > 0, step <= horizon')
-        if self.frames < 1 or not 1 <= self.sudden_frames <= self.frames:
-            problems.append('case.frames >= 1 and 1 <= placement.sudden_frames <= frames')
-        if self.tail_s < 3.0 or self.lead_in_s < 0:
-            problems.append('case.tail_s must be at least 3 s (the L2 horizon), lead_in_s >= 0')
-        if not 0 < self.ahead_m[0] <= self.ahead_m[1]:
+        if not 0 < self.horizon_s <= MAX_SECONDS or not MIN_STEP_S <= self.step_s \
+                <= self.horizon_s or self.horizon_s / self.step_s > MAX_SAMPLES:
+            problems.append(f'success.horizon_s must be in (0, {MAX_SECONDS:g}] s and step_s '
+                            f'at least {MIN_STEP_S:g} s, at most horizon_s and at least '
+                            f'horizon_s / {MAX_SAMPLES}')
+        if not 1 <= self.frames <= MAX_FRAMES or not 1 <= self.sudden_frames <= self.frames:
+            problems.append(f'case.frames 1 to {MAX_FRAMES} and 1 <= placement.sudden_frames '
+                            '<= frames')
+        if not 3.0 <= self.tail_s <= MAX_SECONDS or not 0 <= self.lead_in_s <= MAX_SECONDS:
+            problems.append(f'case.tail_s must be 3 s (the L2 horizon) to {MAX_SECONDS:g} s, '
+                            f'lead_in_s 0 to {MAX_SECONDS:g} s')
+        if self.min_speed_mps > MAX_SPEED_MPS or abs(self.lateral_offset_m) > MAX_SIZE_M \
+                or self.min_crossing_m > MAX_SIZE_M:
+            problems.append(f'case.min_speed_mps at most {MAX_SPEED_MPS:g} m/s, '
+                            f'placement.lateral_offset_m and min_crossing_m at most '
+                            f'{MAX_SIZE_M:g} m')
+        if not 0 < self.ahead_m[0] <= self.ahead_m[1] <= MAX_AHEAD_M:
             problems.append('placement.ahead_m must be [min, max] with 0 < min <= max')
-        if not 0 < self.crossing_speed_mps[0] <= self.crossing_speed_mps[1]:
-            problems.append('placement.crossing_speed_mps must be [min, max] with 0 < min')
+        if not 0 < self.crossing_speed_mps[0] <= self.crossing_speed_mps[1] <= MAX_SPEED_MPS:
+            problems.append('placement.crossing_speed_mps must be [min, max] with 0 < min '
+                            f'<= max <= {MAX_SPEED_MPS:g}')
+        if not all(0 < low <= high <= MAX_SIZE_M for spec in self.sprites.values()
+                   for low, high in spec.values()):
+            problems.append(f'sprites sizes must be [min, max] with 0 < min <= max <= '
+                            f'{MAX_SIZE_M:g} m')
         for scene, names in self.kinds.items():
             if scene not in SCENE_TYPES or not names or not set(names) <= set(KINDS):
                 problems.append(f'placement.kinds.{scene} must list kinds of {KINDS}')
@@ -307,10 +344,11 @@ class ScenarioSettings:
 
 
 def _pair(value: Any) -> tuple[float, float]:
-    items = [float(v) for v in (value if isinstance(value, (list, tuple)) else [value, value])]
-    if len(items) != 2 or not all(math.isfinite(v) for v in items):
-        raise ValueError(f'expected [min, max], got {value!r}')
-    return items[0], items[1]
+    items = value if isinstance(value, (list, tuple)) else [value, value]
+    if len(items) != 2 or not all(not isinstance(v, bool) and isinstance(v, (int, float))
+                                  and math.isfinite(v) for v in items):
+        raise ValueError(f'expected [min, max] of two finite numbers, got {value!r}')
+    return float(items[0]), float(items[1])
 
 
 def load_settings(name: str | Path = CONFIG_FILE,
@@ -368,15 +406,16 @@ def load_manifest(path: str | Path) -> Manifest:
                             f'{MANIFEST_VERSION} expected in offemma_scenario_manifest)')
     settings = ScenarioSettings.from_config(data.get('settings') or {}, str(path))
     mount = data.get('camera_mount') or {}
-    if not isinstance(mount, dict) or not all(isinstance(v, (int, float))
-                                              for v in mount.values()):
-        raise ManifestError(f'{path}: camera_mount must map x, y, z, pitch to numbers')
+    if not isinstance(mount, dict) or not all(
+            not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+            for v in mount.values()):
+        raise ManifestError(f'{path}: camera_mount must map x, y, z, pitch to finite numbers')
     raw_cases = data.get('cases')
     if not isinstance(raw_cases, list) or not raw_cases:
         raise ManifestError(f'{path}: no cases')
     cases = []
-    for number, entry in enumerate(raw_cases, start=1):
-        name = entry.get('case_id', f'#{number}') if isinstance(entry, dict) else f'#{number}'
+    for position, entry in enumerate(raw_cases, start=1):
+        name = entry.get('case_id', f'#{position}') if isinstance(entry, dict) else f'#{position}'
         try:
             if not isinstance(entry, dict):
                 raise ValueError('a case is a mapping')
