@@ -81,7 +81,7 @@ planner_node:
     record.path: ''                 # JSONL of every reply (any backend); '' = off
     recorded.path: ''               # JSONL to replay replies from (backend: recorded)
     # plan guard (docs/guard.md): each chain and the fused path checked against the labels
-    guard.mode: report              # off | report | chains | stop
+    guard.mode: report              # off | report | chains | stop | steer
     guard.file: guard.yaml          # unsafe labels, footprint, range, camera mount
     guard.labels_wait_s: 0.5        # how long a planned frame waits for its labels
     # the node's own
@@ -94,3 +94,4 @@ planner_node:
     autostart: true                 # configure + activate at start; false: for a lifecycle manager
     max_in_flight: 1                # frames planned at once (1: the newest frame; >1: evaluation)
     time_jump.tolerance_s: 1.0      # a stamp this far behind the newest means time restarted
+    guard_map_period_s: 1.0         # stamp s between two offemma/guard/traversability grids (0 = off)

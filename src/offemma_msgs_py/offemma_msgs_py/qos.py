@@ -36,6 +36,13 @@ PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 
+# Maps (the plan guard's traversability grid): as nav2's map_server publishes /map, the
+# newest one kept for a subscriber that joins later (transient local, reliable, depth 1).
+# A reader asking for volatile durability matches it too (rviz2's default, ros2 topic echo).
+MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
 
 def image_qos_keeping(frames: int) -> QoSProfile:
     """IMAGE_QOS, keeping `frames` samples where that is more than its depth: K frames sent

@@ -18,6 +18,9 @@ PLANNER_PATH = 'offemma/planner/path'
 PLANNER_CHAINS = 'offemma/planner/chains'
 PLANNER_REASONING = 'offemma/planner/reasoning'
 
+# The plan guard's traversability memory as a nav_msgs/OccupancyGrid, in the odometry frame.
+GUARD_TRAVERSABILITY = 'offemma/guard/traversability'
+
 # Which segmentation output the planner pairs with odometry, by the planner's
 # `visual_prompt` parameter; "raw" is the camera image itself, "none" sends no image.
 VISUAL_PROMPT_TOPICS = {

@@ -141,6 +141,11 @@ class PlannerNodeParameters:
         return str(self._value_of('path_frame'))
 
     @property
+    def guard_map_period_s(self) -> float:
+        """Stamp seconds between two traversability grids (0: none)."""
+        return float(self._value_of('guard_map_period_s'))
+
+    @property
     def use_sim_time(self) -> bool:
         return bool(self._value_of('use_sim_time'))
 

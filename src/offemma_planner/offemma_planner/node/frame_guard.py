@@ -1,18 +1,21 @@
 """What planner_node keeps for the plan guard, without ROS: labels by stamp, the newest
-camera_info, the tally, and the frame's guarded plan.
+camera_info, the traversability memory, the tally, and the frame's guarded plan.
 
 planner_node feeds the messages in from its callbacks and asks for a frame's guarded plan on
 a worker; this class pairs the frame with the labels of its own stamp, picks the camera
 (camera_info intrinsics when their size matches the labels, else the RELLIS camera scaled
-to them) and applies guard.mode. The lock is the node's: every method expects it held,
-except apply(), which takes it only while it waits for the labels.
+to them), feeds the frame into the memory (guard_memory.GuardMemory) and applies guard.mode
+against the labels and the memory. The lock is the node's: every method expects it held,
+except apply(), which takes it only while it waits for the labels and picks the camera.
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -21,7 +24,9 @@ from offemma_msgs_py import image_to_numpy
 from offemma_msgs_py.diagnostics import OK
 from offemma_planner.core.camera import CameraModel
 from offemma_planner.guard.plan_guard import GuardMode, PlanGuard
+from offemma_planner.node.guard_memory import GuardMemory
 from offemma_planner.node.labels_buffer import LabelsBuffer
+from offemma_planner.node.path_frame import EgoPose
 from offemma_planner.planning.guarded_plan import GuardedPlan, GuardTally, guard_plan
 from offemma_planner.planning.planner import PlanResult
 from offemma_planner.planning.planner_config import PlannerConfig
@@ -34,6 +39,16 @@ def labels_of(msg: Any) -> np.ndarray:
     return image_to_numpy(msg)
 
 
+@dataclass(frozen=True)
+class FramePlace:
+    """Where a frame was taken: its timeline epoch, the ego pose at its stamp (odometry
+    frame; None without odometry) and the speed then (m/s; None: the plan's own)."""
+
+    epoch: int
+    pose: EgoPose | None
+    speed_now_mps: float | None = None
+
+
 class NodeGuard:
     """The plan guard's inputs and counts for one node; see the module docstring."""
 
@@ -42,6 +57,7 @@ class NodeGuard:
         self.cond = cond
         self.labels = LabelsBuffer(cond, capacity=capacity)
         self.tally = GuardTally()
+        self.memory = GuardMemory(guard)
         self.camera_info: Any | None = None
         self.labels_received: float | None = None
 
@@ -59,9 +75,12 @@ class NodeGuard:
         return camera
 
     def apply(self, stamp: float, result: PlanResult, cfg: PlannerConfig, wait_s: float,
-              stopping: Callable[[], bool]) -> GuardedPlan:
+              stopping: Callable[[], bool], *, at: FramePlace | None = None,
+              grid_period_s: float = 0.0) -> GuardedPlan:
         """guard.mode applied to a frame's plan, with the labels of its stamp (waiting up to
-        wait_s for them; without them every verdict is unseen). Call without the lock."""
+        wait_s for them; without them, and without a memory, every verdict is unseen) and,
+        given where the frame was taken, the memory fed with them (its grid due every
+        grid_period_s, GuardMemory.frame). Call without the lock."""
         if cfg.guard_mode == GuardMode.OFF.value:
             return guard_plan(result, self.guard, GuardMode.OFF, labels=None, camera=None,
                               config=cfg)
@@ -76,8 +95,14 @@ class NodeGuard:
         if labels is not None:
             with self.cond:
                 camera = self.camera(labels)
-        return guard_plan(result, self.guard, cfg.guard_mode, labels=labels, camera=camera,
-                          config=cfg, labels_error=error)
+        memory = (self.memory.frame(at.epoch, stamp, at.pose, labels, camera,
+                                    period_s=grid_period_s)
+                  if at is not None else contextlib.nullcontext(None))
+        with memory as view:
+            return guard_plan(result, self.guard, cfg.guard_mode, labels=labels,
+                              camera=camera, config=cfg, labels_error=error, memory=view,
+                              vehicle=self.memory.vehicle,
+                              speed_now_mps=at.speed_now_mps if at is not None else None)
 
     def status(self, name: str, mode: str, labels_topic: str) -> dict[str, Any]:
         """The plan guard's /diagnostics status: the tally's level, message and counts."""

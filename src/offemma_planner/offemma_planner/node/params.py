@@ -41,6 +41,11 @@ NODE_ONLY_PARAMETERS: list[ParameterSpec] = [
                   'the plan moved by the ego pose at the frame stamp: nav2, path followers) or '
                   'base (base_frame, relative to the vehicle at the stamp: the replay scorer)',
                   None),
+    ParameterSpec('guard_map_period_s', 1.0,
+                  "Seconds of the frames' stamps between two nav_msgs/OccupancyGrid of the "
+                  "plan guard's traversability memory on offemma/guard/traversability (odometry "
+                  'frame, transient local), each sent after the frame that updated it; 0 = off',
+                  (0.0, 3600.0)),
     ParameterSpec('diagnostics.period_s', 1.0, 'Seconds between /diagnostics messages',
                   (0.1, 60.0)),
     ParameterSpec('diagnostics.warn_age_s', 1.0,

@@ -4,9 +4,9 @@ The ROS wiring around the Planner, as a lifecycle node: configure builds the pla
 (configs, legend, backend, model) and its PlanWorker threads; activate subscribes to the
 image `visual_prompt` names, odometry, labels and camera_info; deactivate stops input and
 output; cleanup releases the model; autostart (the default) configures and activates. The
-Path goes in the odometry frame by default; an input silent for input_timeout_s gives one
-stop path. What the callbacks and workers decide lives in the plain modules of
-offemma_planner.node, reached through shared_state.SharedState, which holds the one lock.
+Path goes in the odometry frame by default, with the plan guard's memory as an OccupancyGrid;
+an input silent for input_timeout_s gives one stop path. What the callbacks and workers
+decide lives in offemma_planner.node's plain modules, through shared_state.SharedState.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ from offemma_planner.node.declared_parameters import (
 )
 from offemma_planner.node.diagnostics import InputTopics
 from offemma_planner.node.inputs import odometry_sample, warm_up_odometry
-from offemma_planner.node.outputs import PlannerOutputs, path_frame_of
+from offemma_planner.node.outputs import GRID_OUTPUT, PlannerOutputs, path_frame_of
 from offemma_planner.node.params import node_value_problem
 from offemma_planner.node.plan_worker import PlanWorker, close_planner
 from offemma_planner.node.planner_switch import PlannerSwitch
@@ -93,7 +93,8 @@ class PlannerNode(LifecycleNode):
                                    chains=self._output(MarkerArray, topics.PLANNER_CHAINS),
                                    reasoning=self._output(String, topics.PLANNER_REASONING),
                                    diagnostics=self._output(DiagnosticArray,
-                                                            topics.DIAGNOSTICS, qos=10))
+                                                            topics.DIAGNOSTICS, qos=10),
+                                   grid=self._output(*GRID_OUTPUT))
         self._out.active = False
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -133,7 +134,7 @@ class PlannerNode(LifecycleNode):
         worker = PlanWorker(self._state, self._out, self.get_logger(),
                             labels_publishers=lambda: self.count_publishers(
                                 topics.SEGMENTATION_LABELS),
-                            path_frame=lambda: self._params.path_frame)
+                            settings=self._params)
         self._skip = worker.skip
         self._workers = [threading.Thread(target=worker.run, args=(n,), daemon=True,
                                           name=f'planner-worker-{n}')

@@ -22,7 +22,7 @@ from offemma_planner.backends import Backend, make_backend
 from offemma_planner.core.history import EgoHistory, OdometryBuffer
 from offemma_planner.guard.plan_guard import PlanGuard, load_guard_config
 from offemma_planner.node.diagnostics import InputTopics, planner_node_statuses
-from offemma_planner.node.frame_guard import NodeGuard
+from offemma_planner.node.frame_guard import FramePlace, NodeGuard
 from offemma_planner.node.frame_slot import Frame, FrameHistory, FrameSlot
 from offemma_planner.node.input_watch import InputLoss
 from offemma_planner.node.inputs import NodeInputs
@@ -148,10 +148,12 @@ class SharedState:
             return loss, pose, self.inputs.odometry_frame
 
     def deactivated(self) -> None:
-        """The node stops planning: the waiting frames dropped, the inputs awaited afresh."""
+        """The node stops planning: the waiting frames dropped, the inputs awaited afresh,
+        the guard's memory of the ground forgotten (activating again starts a run)."""
         with self.cond:
             self.slot.drop()
             self.inputs.forget_receipts()
+        self.guard.memory.reset()
 
     def release(self, worker: int) -> None:
         """worker is done with its frame."""
@@ -159,10 +161,12 @@ class SharedState:
             self.planners.release(worker)
 
     def guard_plan(self, stamp: float, result: PlanResult, cfg: PlannerConfig,
-                   wait_s: float) -> GuardedPlan:
+                   wait_s: float, *, at: FramePlace | None = None,
+                   grid_period_s: float = 0.0) -> GuardedPlan:
         """guard.mode applied to a frame's plan (NodeGuard.apply, waiting up to wait_s for
-        the labels of its stamp unless the node stops)."""
-        return self.guard.apply(stamp, result, cfg, wait_s, lambda: self.slot.stopping)
+        the labels of its stamp unless the node stops; with `at`, against the memory)."""
+        return self.guard.apply(stamp, result, cfg, wait_s, lambda: self.slot.stopping,
+                                at=at, grid_period_s=grid_period_s)
 
     def settle(self, frame: Frame, guarded: GuardedPlan, history: EgoHistory,
                cfg: PlannerConfig, latency_ms: float) -> tuple[Outcome, Record]:

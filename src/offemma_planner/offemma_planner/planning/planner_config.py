@@ -216,7 +216,8 @@ PLANNER_PARAMETERS: list[ParameterSpec] = [
     _spec('guard.mode', f'Plan guard, the path checked against the labels: '
           f'{_choices(GUARD_MODES)} (report: verdicts in the record and diagnostics only; '
           'chains: unsafe chains left out before fusion; stop: an unsafe fused path becomes '
-          'a stop plan)'),
+          'a stop plan; steer: an unsafe fused path becomes the nearest safe chain, else '
+          'the best feasible speed/curvature alternative, else a stop plan)'),
     _spec('guard.file', 'Plan guard settings: unsafe labels, footprint, range (a path, or '
           'relative to the config directory)'),
     _spec('guard.labels_wait_s', 'How long a planned frame waits for the labels of its stamp '
