@@ -12,10 +12,14 @@ a case is made of is in its manifest line, so the same line gives the same bytes
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
+import signal
 import tempfile
-from collections.abc import Mapping, Sequence
+import threading
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -40,6 +44,7 @@ from offemma_planner.evaluation.bags import (
     iter_frames,
 )
 from offemma_planner.evaluation.make_bag import BagSpec, _open_writer, camera_info_msg, odometry_msg
+from offemma_planner.replay.shards import Shard
 from offemma_planner.scenario.model import (
     MANIFEST_FILE,
     SCENE_TYPES,
@@ -82,6 +87,7 @@ class BuildRequest:
     fmt: str | None = None
     person_from: Path | None = None
     force: bool = False
+    shard: Shard | None = None
 
 
 def case_seed(seed: int, scene_type: str, number: int) -> int:
@@ -398,14 +404,103 @@ def _check_out(out: Path, force: bool) -> None:
                          'folder')
 
 
-def _prepare_out(out: Path, force: bool) -> None:
-    """OUT checked, then emptied of an earlier suite's case bags and manifest (only those:
-    other files stay), so no stray bag is left beside the new manifest."""
-    _check_out(out, force)
-    out.mkdir(parents=True, exist_ok=True)
-    for entry in out.iterdir():
-        if entry.name == MANIFEST_FILE or SUITE_ENTRY.match(entry.name):
-            shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+def _suite_entries(folder: Path) -> list[Path]:
+    """An earlier suite's case bags and manifest in `folder` (what --force replaces)."""
+    return [entry for entry in folder.iterdir()
+            if entry.name == MANIFEST_FILE or SUITE_ENTRY.match(entry.name)]
+
+
+@contextmanager
+def _signals_held() -> Iterator[None]:
+    """SIGINT and SIGTERM held off for the few renames that put a written suite in place:
+    one that comes then is dropped, the suite being complete a moment later."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = (signal.SIGINT, signal.SIGTERM)
+    earlier = {signum: signal.signal(signum, signal.SIG_IGN) for signum in caught}
+    try:
+        yield
+    finally:
+        for signum, handler in earlier.items():
+            signal.signal(signum, handler)
+
+
+def _move_in(staging: Path, out: Path, existed: bool) -> None:
+    """The suite written in `staging` becomes OUT: OUT itself when it did not exist, else
+    its entries replace the earlier suite's (the manifest leaves first and comes last, so a
+    manifest never names a bag that is not there)."""
+    if not existed:
+        staging.rename(out)
+        return
+    replaced = staging / '.replaced'
+    replaced.mkdir()
+    for entry in sorted(_suite_entries(out), key=lambda e: e.name != MANIFEST_FILE):
+        entry.rename(replaced / entry.name)
+    for entry in sorted(staging.iterdir(), key=lambda e: e.name == MANIFEST_FILE):
+        if entry != replaced:
+            entry.rename(out / entry.name)
+    shutil.rmtree(staging)
+
+
+def _write_staged(manifest: Manifest, indexes: Mapping[tuple[str, ...], BagIndex],
+                  sprites: SpriteSource) -> None:
+    """write_suite into a hidden folder (in OUT, or beside it while OUT does not exist), then
+    moved into OUT. Anything that stops the build before (an error, Ctrl-C, SIGTERM) removes
+    that folder and the parents it made: OUT is left as it was."""
+    out = Path(os.path.abspath(manifest.root))
+    existed = out.is_dir()
+    home = out if existed else out.parent
+    made = [p for p in (home, *home.parents) if not p.exists()]
+    home.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f'.{out.name}.build-', dir=home))
+    try:
+        write_suite(replace(manifest, root=staging), indexes, sprites)
+        with _signals_held():
+            _move_in(staging, out, existed)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        for folder in made:   # innermost first
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+        raise
+
+
+def _absolute(path: str | Path) -> str:
+    """A source as the manifest records it: absolute (symlinks kept as given), so that a
+    rebuild from any working directory finds it."""
+    return os.path.abspath(path)
+
+
+def _found_sources(case: Case, root: Path) -> tuple[str, ...]:
+    """The case's sources as absolute paths: a relative one (a manifest written before they
+    were absolute, or by hand) beside the manifest, else in the working directory as such a
+    manifest meant; BuildError when neither holds it."""
+    found = []
+    for source in case.sources:
+        if Path(source).is_absolute():
+            found.append(source)
+            continue
+        beside, here = root / source, Path(source)
+        if not beside.exists() and not here.exists():
+            raise BuildError(f'case {case.case_id}: source {source} is neither beside the '
+                             f'manifest ({beside}) nor in the working directory '
+                             f'({_absolute(here)})')
+        found.append(_absolute(beside if beside.exists() else here))
+    return tuple(found)
+
+
+def _shard_of(cases: Sequence[Case], shard: Shard | None) -> list[Case]:
+    """The shard's contiguous block of the cases (all of them without --shard)."""
+    if shard is None:
+        return list(cases)
+    block = shard.block(cases)
+    if not block:
+        raise BuildError(f'--shard {shard}: the suite has {len(cases)} cases, none for this '
+                         'shard; use fewer shards')
+    return block
 
 
 def check_request(request: BuildRequest) -> None:
@@ -428,34 +523,38 @@ def check_request(request: BuildRequest) -> None:
 
 def build_suite(request: BuildRequest, settings: ScenarioSettings, mount: Mapping[str, float],
                 topic_selection: TopicSelection | None = None) -> Manifest:
-    """Plan and write a new suite; BuildError (one line) before any bag is written."""
+    """Plan and write a new suite (with a shard: its block of the cases); BuildError (one
+    line) before any bag is written. Sources are recorded as absolute paths."""
     check_request(request)
     _check_out(request.out, request.force)
     selection = topic_selection or TopicSelection()
-    indexes = [_index([p], selection) for p in request.sources]
+    indexes = [_index([_absolute(p)], selection) for p in request.sources]
     person = load_person(request.person_from, settings)
-    cases = plan_cases(request, settings, indexes, person, mount)
-    _prepare_out(request.out, request.force)
+    cases = _shard_of(plan_cases(request, settings, indexes, person, mount), request.shard)
     manifest = Manifest(settings=settings, camera_mount=dict(mount), cases=tuple(cases),
                         root=request.out)
-    write_suite(manifest, {tuple(str(p) for p in i.paths): i for i in indexes},
-                SpriteSource(person))
+    _write_staged(manifest, {tuple(str(p) for p in i.paths): i for i in indexes},
+                  SpriteSource(person))
     return manifest
 
 
 def rebuild_suite(manifest: Manifest, out: Path, person_from: Path | None, *, force: bool,
-                  topic_selection: TopicSelection | None = None) -> Manifest:
-    """The manifest's cases written again into `out` (the same bytes for the same sources)."""
+                  topic_selection: TopicSelection | None = None,
+                  shard: Shard | None = None) -> Manifest:
+    """The manifest's cases (with a shard: its block) written again into `out`: the same
+    bytes for the same sources, found from any working directory."""
+    same_place = out.resolve() == manifest.root.resolve()
+    _check_out(out, force or same_place)
+    cases = [replace(c, sources=_found_sources(c, manifest.root))
+             for c in _shard_of(manifest.cases, shard)]
     selection = topic_selection or TopicSelection()
     indexes = {sources: _index(list(sources), selection)
-               for sources in dict.fromkeys(c.sources for c in manifest.cases)}
+               for sources in dict.fromkeys(c.sources for c in cases)}
     person = load_person(person_from, manifest.settings) if any(
-        c.obstacle.kind == 'person' for c in manifest.cases) else None
+        c.obstacle.kind == 'person' for c in cases) else None
     sprites = SpriteSource(person)
-    for case in manifest.cases:   # every sprite is available before anything is written
+    for case in cases:   # every sprite is available before anything is written
         sprites.for_case(case)
-    same_place = out.resolve() == manifest.root.resolve()
-    _prepare_out(out, force or same_place)
-    rebuilt = replace(manifest, root=out)
-    write_suite(rebuilt, indexes, sprites)
+    rebuilt = replace(manifest, cases=tuple(cases), root=out)
+    _write_staged(rebuilt, indexes, sprites)
     return rebuilt

@@ -3,21 +3,31 @@
     offemma-scenario build OUT_DIR --from BAG... [--types static,dynamic,sudden]
                      [--cases-per-type 20] [--seed S | --seeds S,S] [--format ros1|mcap]
                      [--person-from DIR] [--frames N] [--image-scale F] [--lateral-offset M]
+                     [--shard I/N|auto|auto/N]
     offemma-scenario build OUT_DIR --manifest SUITE/manifest.yaml [--person-from DIR]
+                     [--shard I/N|auto|auto/N]
 
-Exit status: 0 done, 2 bad input (bag, manifest, options; one line on stderr).
+Exit status: 0 done, 2 bad input (bag, manifest, options; one line on stderr), 130 Ctrl-C,
+143 SIGTERM (OUT_DIR left as it was).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 from offemma_msgs_py.config import load_yaml
+from offemma_planner.core.errors import UsageError
 from offemma_planner.evaluation.bags import TopicSelection
+from offemma_planner.replay.shards import parse_shard, shard_value_joined
 from offemma_planner.scenario.builder import BuildError, BuildRequest, build_suite, rebuild_suite
 from offemma_planner.scenario.model import (
     FORMATS,
@@ -29,6 +39,29 @@ from offemma_planner.scenario.model import (
 )
 
 EXIT_OK, EXIT_USAGE = 0, 2
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143   # 128 + SIGINT, 128 + SIGTERM
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's time limit, `kill`): the build ends as on Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+@contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises Terminated while the build runs, so that it cleans up as on Ctrl-C
+    instead of dying with a half-written suite."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    earlier = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, earlier)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,6 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--lateral-offset', type=float, metavar='M',
                    help='static and sudden obstacles M metres left of the path (< 0: right)')
     b.add_argument('--force', action='store_true', help='replace a suite in OUT_DIR')
+    b.add_argument('--shard', metavar='I/N',
+                   help='write only the I-th (from 0) of N contiguous blocks of the cases, a '
+                        'suite of its own; auto: I and N from SLURM_ARRAY_TASK_ID, _MIN, '
+                        '_STEP and _COUNT, auto/N: I from JOB_COMPLETION_INDEX')
     return p
 
 
@@ -101,11 +138,12 @@ def _seeds(text: str | None) -> tuple[int, ...]:
 
 
 def build(args: argparse.Namespace) -> Manifest:
+    shard = parse_shard(args.shard, os.environ) if args.shard is not None else None
     selection, mount = _replay_defaults(args.replay_config)
     if args.manifest is not None:
         manifest = load_manifest(args.manifest)
         return rebuild_suite(manifest, args.out, args.person_from, force=args.force,
-                             topic_selection=selection)
+                             topic_selection=selection, shard=shard)
     settings = load_settings(args.config, args.vehicle_config)
     changes = {key: value for key, value in (
         ('frames', args.frames), ('image_scale', args.image_scale),
@@ -118,20 +156,25 @@ def build(args: argparse.Namespace) -> Manifest:
         types=tuple(t.strip() for t in args.types.split(',') if t.strip()),
         cases_per_type=args.cases_per_type, seed=args.seed, seeds=_seeds(args.seeds),
         fmt=args.fmt,
-        person_from=args.person_from, force=args.force)
+        person_from=args.person_from, force=args.force, shard=shard)
     return build_suite(request, settings, mount, selection)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = build_parser().parse_args(shard_value_joined(sys.argv[1:] if argv is None
+                                                        else argv))
     started = time.perf_counter()
     try:
-        manifest = build(args)
-    except (BuildError, ManifestError, OSError) as exc:
+        with _sigterm_interrupts():
+            manifest = build(args)
+    except (BuildError, ManifestError, UsageError, OSError) as exc:
         print(f'offemma-scenario: error: {exc}', file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        return 130
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, Terminated)
+        print(f'offemma-scenario: {"terminated" if term else "interrupted"}; {args.out} is as '
+              'it was before the build', file=sys.stderr)
+        return EXIT_TERMINATED if term else EXIT_INTERRUPTED
     counts = {t: sum(c.scene_type == t for c in manifest.cases) for t in SCENE_TYPES}
     kinds = sorted({c.obstacle.kind for c in manifest.cases})
     print(f'offemma-scenario: {len(manifest.cases)} cases ('
