@@ -9,6 +9,7 @@ change its plans.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import subprocess
 import sys
@@ -20,13 +21,14 @@ import pytest
 
 from offemma_planner.evaluation.make_bag import BagSpec, make_bag
 from offemma_planner.evaluation.report import read_frames
+from offemma_planner.replay.cli import REPLAY_GRAPH_SETS
 from offemma_planner.replay.graph_process import GraphProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 REPO = Path(__file__).resolve().parents[2]
 NS = 'scale'
-EXTERNAL = ('--external-graph', '--namespace', NS)  # the raw_graph fixture's graph
+EXTERNAL = ('--external-graph', '--namespace', NS)  # raw_graph's graph
 SCORE_KEYS = ('index', 'stamp', 'status', 'failure', 'l2', 'l2_mean', 'l2_avg', 'l2_mean_avg',
               'pred')
 FRAMES = 9
@@ -55,16 +57,19 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
                             height=150)).path
 
 
-@pytest.fixture(scope='module')
-def raw_graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
-    """One graph for the raw-image runs (planner only, up to 8 frames at once), so that
-    each of them does not start its own."""
+@contextlib.contextmanager
+def raw_graph(log_dir: Path) -> Iterator[None]:
+    """A graph of the planner only (raw image, up to 8 frames at once) to replay into with
+    --external-graph; stopped before a replay starts a graph of its own (one graph a ROS
+    domain). Set as the replay sets its own graph (the Path in
+    the vehicle frame): an odometry-frame Path read back differs from it by rounding."""
     graph = GraphProcess(['--params', str(REPO / 'config' / 'offemma.params.yaml'),
                           '--use-sim-time', '--namespace', NS, '--backend', 'kinematic',
                           '--no-segment', '--set', 'planner_node:visual_prompt=raw',
                           '--set', 'planner_node:max_in_flight=8',
-                          '--set', 'planner_node:history.wait_s=10.0'],
-                         tmp_path_factory.mktemp('raw-graph') / 'graph.log')
+                          '--set', 'planner_node:history.wait_s=10.0',
+                          *(arg for item in REPLAY_GRAPH_SETS for arg in ('--set', item))],
+                         log_dir / 'graph.log')
     graph.start()
     try:
         graph.wait_ready(120)
@@ -82,7 +87,7 @@ def serial(bag: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_frames_in_flight_score_as_a_serial_run(bag: Path, serial: Path, raw_graph: None,
+def test_frames_in_flight_score_as_a_serial_run(bag: Path, serial: Path,
                                                 tmp_path: Path) -> None:
     baseline = scores(serial)
     assert [s['index'] for s in baseline] == list(range(FRAMES))
@@ -93,7 +98,8 @@ def test_frames_in_flight_score_as_a_serial_run(bag: Path, serial: Path, raw_gra
     # First, while the shared graph has heard no other run's /clock: a replay that starts
     # its own graph publishes /clock in this domain too, and the shared graph would take
     # this run's first frames for stragglers of that run.
-    replay(bag, tmp_path / 'k8-kinematic', *EXTERNAL, '--in-flight', '8')
+    with raw_graph(tmp_path):
+        replay(bag, tmp_path / 'k8-kinematic', *EXTERNAL, '--in-flight', '8')
     assert scores(tmp_path / 'k8-kinematic') == baseline
     # the recorded replies at K = 8: same frames.jsonl scores, in frame order
     recorded = replay(bag, tmp_path / 'k8-recorded', '--backend', 'recorded', '--vp', 'on',
