@@ -2,7 +2,9 @@
 the chain markers and /diagnostics.
 
 One graph for the module (--no-segment, visual_prompt raw, kinematic backend, guard.mode
-stop); this process publishes camera, odometry and the labels a segment node would.
+stop); this process publishes camera, odometry and the labels a segment node would. Each
+frame is judged on its own labels: guard.yaml's memory is off here (test_guard_map_node.py
+has it), so the verdicts are the one-frame guard's.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry, Path
 from sensor_msgs.msg import Image
@@ -20,6 +23,7 @@ from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from offemma_msgs_py import decode_reasoning, path_to_trajectory
+from offemma_msgs_py.config import config_path
 from offemma_msgs_py.diagnostics import ERROR, WARN
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_planner.core.camera import CameraModel, ground_under_pixels
@@ -54,14 +58,18 @@ SKY, GRASS, OBSTACLE = 1, 2, 7
 
 
 @pytest.fixture(scope='module')
-def graph() -> Iterator[GraphProcess]:
+def graph(tmp_path_factory: pytest.TempPathFactory) -> Iterator[GraphProcess]:
+    settings = yaml.safe_load(config_path('guard.yaml').read_text(encoding='utf-8'))
+    settings['memory']['enabled'] = False
+    guard_file = tmp_path_factory.mktemp('guard') / 'guard.yaml'
+    guard_file.write_text(yaml.safe_dump(settings), encoding='utf-8')
     yield from serve_graph([
         '--no-segment', '--namespace', NS.strip('/'), '--backend', 'kinematic',
         '--set', 'planner_node:visual_prompt=raw',
         '--set', 'planner_node:path_frame=base', '--set', 'planner_node:input_qos=reliable',
         '--set', f'planner_node:samples={SAMPLES}',
         '--set', 'planner_node:history.wait_s=1.5',
-        '--set', 'planner_node:guard.mode=stop',
+        '--set', 'planner_node:guard.mode=stop', '--set', f'planner_node:guard.file={guard_file}',
         '--set', f'planner_node:guard.labels_wait_s={LABELS_WAIT_S}',
         '--set', 'planner_node:diagnostics.period_s=0.25',
         '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
