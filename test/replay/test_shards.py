@@ -13,10 +13,10 @@ import pytest
 
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.scoring import ScoringConfig, aggregate
+from offemma_planner.evaluation.shards import Shard, parse_shard
 from offemma_planner.replay.merge import merge
 from offemma_planner.replay.out_dir import check_out
 from offemma_planner.replay.settings import RUN_FILE, ReplaySettings, RunSpec, UsageError
-from offemma_planner.replay.shards import Shard, parse_shard
 
 
 @pytest.mark.parametrize('frames', [0, 1, 7, 10, 41])
@@ -63,6 +63,18 @@ def test_bad_shards_are_one_line_usage_errors(text: str, environ: dict[str, str]
     with pytest.raises(UsageError, match=message) as info:
         parse_shard(text, environ)
     assert '\n' not in str(info.value)
+
+
+@pytest.mark.parametrize('argv', [['--shard', '-1/2'], ['--shard=-1/2']])
+def test_a_negative_shard_is_our_one_line_error(argv: list[str], tmp_path: Path,
+                                                capsys: pytest.CaptureFixture[str]) -> None:
+    """Not argparse's "expected one argument": argparse takes '-1/2' for an option."""
+    from offemma_planner.replay.cli import main
+
+    bag = tmp_path / 'missing.bag'
+    assert main([str(bag), *argv, '--out', str(tmp_path / 'out')]) == 2
+    err = capsys.readouterr().err
+    assert '--shard takes I/N' in err and 'expected one argument' not in err, err
 
 
 def record(index: int, l2: float | None, status: str = 'ok') -> dict[str, Any]:

@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from offemma_planner.core.errors import UsageError
-from offemma_planner.replay.shards import parse_shard, shard_value_joined
+from offemma_planner.evaluation.shards import parse_shard, shard_value_joined
 from offemma_planner.scenario import builder
 from offemma_planner.scenario.cli import main as scenario_main
 from offemma_planner.scenario.model import MANIFEST_FILE, load_manifest

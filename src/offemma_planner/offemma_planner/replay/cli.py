@@ -27,6 +27,7 @@ from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_yaml
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagError, TopicSelection, bag_topics, index_bags
 from offemma_planner.evaluation.scoring import ScoringConfig
+from offemma_planner.evaluation.shards import parse_shard, shard_value_joined
 from offemma_planner.planning.planner_config import PLANNER_PARAMETERS
 from offemma_planner.replay.matrix import load_matrix, run_matrix
 from offemma_planner.replay.merge import merge
@@ -44,7 +45,6 @@ from offemma_planner.replay.settings import (
     UsageError,
     vp_to_visual_prompt,
 )
-from offemma_planner.replay.shards import parse_shard
 from offemma_planner.replay.suite import load_suite, run_suite
 from offemma_segment.segment_params import PARAMETERS as SEGMENT_PARAMETERS
 
@@ -298,7 +298,7 @@ def _interrupt_on_sigterm(signum: int, frame: object) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(shard_value_joined(sys.argv[1:] if argv is None else argv))
     if args.merge and (args.bags or args.suite is not None):
         parser.error('--merge OUT SHARD_DIR... takes no BAG or --suite')
     if not args.bags and not args.merge and args.suite is None:

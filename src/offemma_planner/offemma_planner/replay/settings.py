@@ -16,9 +16,9 @@ from offemma_msgs_py.config import DEFAULT_PARAMS_FILE, config_path, load_node_p
 from offemma_planner.core.errors import UsageError
 from offemma_planner.evaluation.bags import TopicSelection
 from offemma_planner.evaluation.scoring import ScoringConfig
+from offemma_planner.evaluation.shards import Shard
 from offemma_planner.launcher import graph as launcher
 from offemma_planner.planning.planner_config import METHODS
-from offemma_planner.replay.shards import Shard
 
 __all__ = ['EXIT_FAILED', 'EXIT_INTERRUPTED', 'EXIT_OK', 'EXIT_USAGE', 'METHODS', 'RUN_FILE',
            'Pacing', 'ReplaySettings', 'RunSpec', 'RunnerConfig', 'UsageError',

@@ -13,13 +13,9 @@ a case is made of is in its manifest line, so the same line gives the same bytes
 from __future__ import annotations
 
 import os
-import re
 import shutil
-import signal
 import tempfile
-import threading
-from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -44,7 +40,7 @@ from offemma_planner.evaluation.bags import (
     iter_frames,
 )
 from offemma_planner.evaluation.make_bag import BagSpec, _open_writer, camera_info_msg, odometry_msg
-from offemma_planner.replay.shards import Shard
+from offemma_planner.evaluation.shards import Shard
 from offemma_planner.scenario.model import (
     MANIFEST_FILE,
     SCENE_TYPES,
@@ -61,17 +57,12 @@ from offemma_planner.scenario.sprites import (
     person_sprite,
     procedural_sprite,
 )
+from offemma_planner.scenario.suite_folder import BuildError, check_out, staged
 
 MARKER_NS = 'offemma_scenario'
 CASE_COMPRESSION = {'ros1': 'lz4', 'mcap': 'zstd'}   # fast to write, small
 MARKER_RGBA = (1.0, 0.1, 0.1, 0.8)
 MAX_CASES_PER_TYPE = 100
-#: what a suite folder holds that --force may replace: case bags and the manifest
-SUITE_ENTRY = re.compile(r'^(static|dynamic|sudden)(_s\d+)?_\d{3}(\.bag)?$')
-
-
-class BuildError(ValueError):
-    """A suite that cannot be built (bag, placement, sprite, output folder); one line."""
 
 
 @dataclass(frozen=True)
@@ -394,78 +385,12 @@ def write_suite(manifest: Manifest, indexes: Mapping[tuple[str, ...], BagIndex],
     tmp.replace(root / MANIFEST_FILE)
 
 
-def _check_out(out: Path, force: bool) -> None:
-    """OUT must be a folder that is empty or absent, unless --force."""
-    if out.exists() and not out.is_dir():
-        raise BuildError(f'{out} exists and is not a folder')
-    if out.is_dir() and any(out.iterdir()) and not force:
-        what = f'a suite ({MANIFEST_FILE})' if (out / MANIFEST_FILE).exists() else 'files'
-        raise BuildError(f'{out} already holds {what}; use --force to replace it or another '
-                         'folder')
-
-
-def _suite_entries(folder: Path) -> list[Path]:
-    """An earlier suite's case bags and manifest in `folder` (what --force replaces)."""
-    return [entry for entry in folder.iterdir()
-            if entry.name == MANIFEST_FILE or SUITE_ENTRY.match(entry.name)]
-
-
-@contextmanager
-def _signals_held() -> Iterator[None]:
-    """SIGINT and SIGTERM held off for the few renames that put a written suite in place:
-    one that comes then is dropped, the suite being complete a moment later."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught = (signal.SIGINT, signal.SIGTERM)
-    earlier = {signum: signal.signal(signum, signal.SIG_IGN) for signum in caught}
-    try:
-        yield
-    finally:
-        for signum, handler in earlier.items():
-            signal.signal(signum, handler)
-
-
-def _move_in(staging: Path, out: Path, existed: bool) -> None:
-    """The suite written in `staging` becomes OUT: OUT itself when it did not exist, else
-    its entries replace the earlier suite's (the manifest leaves first and comes last, so a
-    manifest never names a bag that is not there)."""
-    if not existed:
-        staging.rename(out)
-        return
-    replaced = staging / '.replaced'
-    replaced.mkdir()
-    for entry in sorted(_suite_entries(out), key=lambda e: e.name != MANIFEST_FILE):
-        entry.rename(replaced / entry.name)
-    for entry in sorted(staging.iterdir(), key=lambda e: e.name == MANIFEST_FILE):
-        if entry != replaced:
-            entry.rename(out / entry.name)
-    shutil.rmtree(staging)
-
-
 def _write_staged(manifest: Manifest, indexes: Mapping[tuple[str, ...], BagIndex],
                   sprites: SpriteSource) -> None:
-    """write_suite into a hidden folder (in OUT, or beside it while OUT does not exist), then
-    moved into OUT. Anything that stops the build before (an error, Ctrl-C, SIGTERM) removes
-    that folder and the parents it made: OUT is left as it was."""
-    out = Path(os.path.abspath(manifest.root))
-    existed = out.is_dir()
-    home = out if existed else out.parent
-    made = [p for p in (home, *home.parents) if not p.exists()]
-    home.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f'.{out.name}.build-', dir=home))
-    try:
+    """write_suite into a hidden folder, moved into OUT when every bag and the manifest are
+    written (suite_folder.staged): a build stopped before leaves OUT as it was."""
+    with staged(Path(manifest.root)) as staging:
         write_suite(replace(manifest, root=staging), indexes, sprites)
-        with _signals_held():
-            _move_in(staging, out, existed)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        for folder in made:   # innermost first
-            try:
-                folder.rmdir()
-            except OSError:
-                break
-        raise
 
 
 def _absolute(path: str | Path) -> str:
@@ -526,7 +451,7 @@ def build_suite(request: BuildRequest, settings: ScenarioSettings, mount: Mappin
     """Plan and write a new suite (with a shard: its block of the cases); BuildError (one
     line) before any bag is written. Sources are recorded as absolute paths."""
     check_request(request)
-    _check_out(request.out, request.force)
+    check_out(request.out, request.force)
     selection = topic_selection or TopicSelection()
     indexes = [_index([_absolute(p)], selection) for p in request.sources]
     person = load_person(request.person_from, settings)
@@ -544,7 +469,7 @@ def rebuild_suite(manifest: Manifest, out: Path, person_from: Path | None, *, fo
     """The manifest's cases (with a shard: its block) written again into `out`: the same
     bytes for the same sources, found from any working directory."""
     same_place = out.resolve() == manifest.root.resolve()
-    _check_out(out, force or same_place)
+    check_out(out, force or same_place)
     cases = [replace(c, sources=_found_sources(c, manifest.root))
              for c in _shard_of(manifest.cases, shard)]
     selection = topic_selection or TopicSelection()

@@ -27,7 +27,7 @@ from pathlib import Path
 from offemma_msgs_py.config import load_yaml
 from offemma_planner.core.errors import UsageError
 from offemma_planner.evaluation.bags import TopicSelection
-from offemma_planner.replay.shards import parse_shard, shard_value_joined
+from offemma_planner.evaluation.shards import parse_shard, shard_value_joined
 from offemma_planner.scenario.builder import BuildError, BuildRequest, build_suite, rebuild_suite
 from offemma_planner.scenario.model import (
     FORMATS,
