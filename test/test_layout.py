@@ -155,3 +155,13 @@ def test_no_per_file_exemption_for_imports_inside_functions() -> None:
     exempt = [line for line in text.splitlines()
               if re.match(r'\s*"src/[^"]*"\s*=', line) and 'PLC0415' in line]
     assert exempt == []
+
+
+def test_test_modules_have_names_of_their_own() -> None:
+    """pytest imports a test module without a package (__init__.py) by its file name alone:
+    two files of one name stop the whole suite at collection."""
+    seen: dict[str, list[str]] = {}
+    for path in (REPO / 'test').rglob('test_*.py'):
+        if not (path.parent / '__init__.py').exists():
+            seen.setdefault(path.name, []).append(str(path.relative_to(REPO)))
+    assert {name: paths for name, paths in seen.items() if len(paths) > 1} == {}
