@@ -166,6 +166,25 @@ def test_discovery_beyond_the_host_gets_the_network_profile() -> None:
     assert launcher.transport_environment({'FASTDDS_DEFAULT_PROFILES_FILE': '/x.xml'}) == {}
 
 
+def test_the_launcher_leaves_the_discovery_range_as_the_environment_has_it(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Unset (Jazzy's SUBNET) is not pinned to LOCALHOST: a camera driver or nav2 on another
+    computer of the vehicle must see the nodes; they get the UDP profile, which reaches it."""
+    monkeypatch.delenv('FASTRTPS_DEFAULT_PROFILES_FILE', raising=False)
+    monkeypatch.delenv('FASTDDS_DEFAULT_PROFILES_FILE', raising=False)
+    for discovery in (None, 'SUBNET'):
+        if discovery is None:
+            monkeypatch.delenv('ROS_AUTOMATIC_DISCOVERY_RANGE')
+        else:
+            monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', discovery)
+        env = launcher.child_environment()
+        assert env.get('ROS_AUTOMATIC_DISCOVERY_RANGE') == discovery
+        assert Path(env['FASTRTPS_DEFAULT_PROFILES_FILE']).name == 'fastdds_udp.xml'
+    assert Path(launcher.child_environment('shm')['FASTRTPS_DEFAULT_PROFILES_FILE']).name == \
+        'fastdds_shm.xml'
+    assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in launcher.child_environment('none')
+
+
 def test_no_profile_where_the_install_lacks_it(monkeypatch: pytest.MonkeyPatch,
                                                tmp_path: Path) -> None:
     (tmp_path / 'legend.yaml').write_text('labels: []\n')
@@ -259,6 +278,23 @@ def test_signal_stops_everything_with_exit_0(probe: RosProbe, sig: int, prompt: 
         assert _wait_gone(pid)
         assert graph.lines[-1] == 'offemma-graph: stopped'
         assert any(f'{signal.Signals(sig).name}: stopping' in line for line in graph.lines)
+    finally:
+        graph.kill()
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_no_autostart_is_started_once_the_unconfigured_planner_is_in_the_graph() -> None:
+    """--no-autostart leaves planner_node for a lifecycle manager: it subscribes to nothing,
+    so the ready check takes its presence in the graph, and says what to do next."""
+    graph = GraphProcess(['--no-segment', '--set', 'planner_node:visual_prompt=raw',
+                          '--backend', 'kinematic', '--no-autostart', '--namespace', 'manual'])
+    try:
+        graph.wait_ready()
+        note = graph.wait_for_line('unconfigured (autostart false)', timeout=5)
+        assert 'ros2 lifecycle set planner_node configure' in note
+        assert not any('planner_node ready' in line for line in graph.lines)
+        assert graph.stop(signal.SIGINT) == 0, '\n'.join(graph.lines[-20:])
     finally:
         graph.kill()
 

@@ -291,3 +291,52 @@ def test_start_segment_false_warns_when_the_planner_reads_segmentation(ros2: Ros
     finally:
         warned.kill()
         raw.kill()
+
+
+def lifecycle_state(ros2: Ros2, node: str, expected: str) -> str:
+    """`ros2 lifecycle get NODE` until it names `expected` (a just-started node takes a
+    moment to be discovered)."""
+    return ros2_until(ros2, ('lifecycle', 'get', node, '--no-daemon', '--spin-time', '3'),
+                      lambda out: out.startswith(expected), tries=6).stdout
+
+
+def image_subscriptions(ros2: Ros2, node: str) -> set[str]:
+    """The topics `node` subscribes to with an image type, as `ros2 node info` lists them."""
+    info = ros2.run('node', 'info', node, '--no-daemon', '--spin-time', '3').stdout
+    subscribers = info.split('Subscribers:', 1)[-1].split('Publishers:', 1)[0]
+    return {line.split(':', 1)[0].strip() for line in subscribers.splitlines()
+            if 'sensor_msgs/msg/Image' in line}
+
+
+def test_ros2_lifecycle_brings_an_unconfigured_planner_up_and_down(ros2: Ros2):
+    """autostart:=false leaves planner_node unconfigured for a lifecycle manager; the real
+    `ros2 lifecycle` configures and activates it (the camera subscribed only while active),
+    deactivates it (the subscription gone: no frame planned, no Path) and cleans it up."""
+    launch = ros2.start(*LAUNCH, 'start_segment:=false', 'visual_prompt:=raw',
+                        'backend:=kinematic', 'autostart:=false')
+    node = '/planner_node'
+    camera = topics.CAMERA_IMAGE
+    try:
+        nodes = ros2_until(ros2, ('lifecycle', 'nodes', '--no-daemon', '--spin-time', '3'),
+                           lambda out: node in out.split())
+        assert nodes.returncode == 0, nodes
+        assert lifecycle_state(ros2, node, 'unconfigured').startswith('unconfigured [1]')
+        assert camera not in image_subscriptions(ros2, node)
+        for transition, state in (('configure', 'inactive [2]'), ('activate', 'active [3]')):
+            done = ros2.run('lifecycle', 'set', node, transition, '--no-daemon',
+                            '--spin-time', '5', timeout=120)
+            assert 'Transitioning successful' in done.stdout, (done, launch.output())
+            assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
+        assert camera in image_subscriptions(ros2, node)
+        for transition, state in (('deactivate', 'inactive [2]'),
+                                  ('cleanup', 'unconfigured [1]')):
+            done = ros2.run('lifecycle', 'set', node, transition, '--no-daemon',
+                            '--spin-time', '5', timeout=120)
+            assert 'Transitioning successful' in done.stdout, (done, launch.output())
+            assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
+            assert camera not in image_subscriptions(ros2, node)
+        launch.interrupt()
+        assert launch.wait() == 0, launch.output()
+        assert launch.left_behind() == []
+    finally:
+        launch.kill()

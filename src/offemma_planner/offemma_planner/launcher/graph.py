@@ -205,6 +205,15 @@ def make_parser() -> argparse.ArgumentParser:
                         help='stop the nodes and exit when process PID, the one that started '
                              'this graph, dies, even by SIGKILL (Linux; offemma-replay '
                              'passes its own)')
+    parser.add_argument('--no-autostart', action='store_true',
+                        help='leave planner_node unconfigured for a lifecycle manager '
+                             '(--set planner_node:autostart=false); the graph counts as '
+                             'started once it is in the ROS graph')
+    parser.add_argument('--dds-profile', default='auto', metavar='auto|shm|udp|none|FILE',
+                        help='Fast DDS profile of the nodes unless FASTRTPS_DEFAULT_PROFILES_'
+                             'FILE is set: auto (default) shared memory for LOCALHOST '
+                             'discovery, UDP for SUBNET or unset (Jazzy\'s default, which '
+                             'this leaves as it is)')
     parser.add_argument('--log-level', default=None,
                         choices=('debug', 'info', 'warn', 'error', 'fatal',
                                  'DEBUG', 'INFO', 'WARN', 'ERROR', 'FATAL'))
@@ -222,6 +231,8 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f'params file: {exc}') from None
         check_namespace(args.namespace)
         sets = [parse_set(text) for text in args.sets]
+        if args.no_autostart:
+            sets.append(('planner_node', 'autostart', 'false'))
         remaps = [parse_remap(text) for text in args.remaps]
         specs = [s for s in NODES if not (args.no_segment and s.name == 'segment_node')]
         if args.no_segment and any(node == 'segment_node' for node, _, _ in sets):
@@ -248,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         graph.stop_requested.set()
 
     previous = {sig: signal.signal(sig, request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
-    env = child_environment()
+    env = child_environment(args.dds_profile)
+    unconfigured = [name for name, params in node_params.items()
+                    if params.get('autostart') is False]
     with tempfile.TemporaryDirectory(prefix='offemma-graph-') as tmp:
         try:
             for spec in specs:
@@ -262,8 +275,12 @@ def main(argv: list[str] | None = None) -> int:
                                                     args.log_level), env)
             graph.forward_logs()
             if wait_until_ready([s.name for s in specs], args.namespace, running=graph.running,
-                                pause=graph.stop_requested.wait, say=graph.say):
+                                pause=graph.stop_requested.wait, say=graph.say,
+                                environment=env, unconfigured=unconfigured):
                 graph.say(READY_LINE)
+                for name in unconfigured:
+                    graph.say(f'offemma-graph: {name} is unconfigured (autostart false): '
+                              f'ros2 lifecycle set {name} configure, then activate')
             while graph.running():
                 graph.stop_requested.wait(0.2)
                 if args.parent_pid is not None and os.getppid() != args.parent_pid:

@@ -43,12 +43,15 @@ def transport_environment(env: Mapping[str, str]) -> dict[str, str]:
     return extra
 
 
-def child_environment() -> dict[str, str]:
-    """The launcher's environment plus unbuffered output and the Fast DDS transport."""
+def child_environment(profile: str = 'auto') -> dict[str, str]:
+    """The launcher's environment plus unbuffered output and the Fast DDS transport: the
+    launch file's (vehicle_transport_environment), which changes nothing the user set. The
+    replay pins its graph to this host before (transport_environment), so its children get
+    the shared-memory profile and LOCALHOST discovery."""
     env = dict(os.environ)
     env['PYTHONUNBUFFERED'] = '1'
     env.setdefault('RCUTILS_COLORIZED_OUTPUT', '0')
-    env.update(transport_environment(env))
+    env.update(vehicle_transport_environment(env, profile))
     return env
 
 
