@@ -73,6 +73,10 @@ def graph(servers: list[StandinServer]) -> Iterator[GraphProcess]:
         '--set', 'planner_node:openai.retries=0',
         '--set', 'planner_node:visual_prompt=raw',
         '--set', f'planner_node:max_in_flight={IN_FLIGHT}',
+        # K frames back to back, as the replay sends them: read RELIABLE as the replay's
+        # own graph does (BEST_EFFORT may drop some of a burst; a camera driver's next
+        # frame replaces a lost one, a burst's does not)
+        '--set', 'planner_node:input_qos=reliable',
         '--set', 'planner_node:history.wait_s=2.0',
         '--set', 'planner_node:diagnostics.period_s=0.25',
         '--remap', f'/pylon_camera_node/image_raw:={CAMERA}',
