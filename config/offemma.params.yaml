@@ -30,6 +30,7 @@ segment_node:
     oracle_wait_s: 1.0              # how long a frame waits for its oracle labels
     queue_size: 1                   # frames kept for the worker (1: the newest only)
     opencv_threads: 1               # OpenCV's threads in this process (0: one per core)
+    autostart: true                 # configure + activate at start; false: for a lifecycle manager
 
 planner_node:
   ros__parameters:

@@ -98,6 +98,9 @@ PARAMETERS: dict[str, Param] = {
                             "the graph's nodes already work in parallel.", (0, 256)),
     'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
+    'autostart': Param(True, 'Configure and activate at start; false: the node waits '
+                       'unconfigured for a lifecycle manager (ros2 lifecycle set '
+                       '/segment_node configure, then activate).'),
     'warn_throttle_s': Param(5.0, 'At most one bad-frame warning in the log per this many '
                              'seconds (all are counted and reported on /diagnostics).',
                              (0.0, 3600.0)),
