@@ -258,7 +258,10 @@ def test_full_graph_camera_to_path_then_a_dying_node_stops_it(probe: RosProbe) -
 def test_signal_stops_everything_with_exit_0(probe: RosProbe, sig: int, prompt: str) -> None:
     """Plans one camera frame (raw image, or none: text only on the camera's stamps), then
     a signal to the launcher stops the node and the launcher with status 0."""
+    # the camera read RELIABLE: this test's frames come from a participant on Fast DDS's
+    # default transports (this process), whose BEST_EFFORT frames a loaded machine drops
     graph = GraphProcess(['--no-segment', '--set', f'planner_node:visual_prompt={prompt}',
+                          '--set', 'planner_node:input_qos=reliable',
                           '--set', 'planner_node:history.wait_s=1.5',
                           '--set', 'planner_node:samples=1', '--namespace', f'sig_{prompt}'])
     try:

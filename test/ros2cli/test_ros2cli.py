@@ -188,7 +188,7 @@ def test_replay_against_the_launch_plans_every_frame_seen_by_topic_echo(
         path_echo.kill()
         record_echo.kill()
     path = echoed(path_echo.output())
-    assert path['header']['frame_id'] == 'base_link'
+    assert path['header']['frame_id'] == 'odom'   # the launch's default: the odometry frame
     assert len(path['poses']) >= 2
     record = json.loads(echoed(record_echo.output())['data'])   # the full, valid JSON
     assert record['backend'] == 'kinematic'
