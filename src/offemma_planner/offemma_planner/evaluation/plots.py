@@ -13,15 +13,20 @@ from pathlib import Path
 from typing import Any
 
 import cv2
-import matplotlib
-
-matplotlib.use('Agg')
-import matplotlib.pyplot as plt
 import numpy as np
 
 from offemma_planner.backends.png import encode_png
 from offemma_planner.core.camera import CameraModel
 from offemma_planner.evaluation.scoring import horizon_key
+
+
+def _pyplot() -> Any:
+    """matplotlib.pyplot on Agg, imported at the first plot: 0.8 s that a replay would
+    otherwise spend before its graph starts (the camera overlays need none of it)."""
+    import matplotlib  # noqa: PLC0415 - see the docstring
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt  # noqa: PLC0415 - see the docstring
+    return plt
 
 
 def _xy(value: Any) -> np.ndarray | None:
@@ -47,7 +52,7 @@ def _panel_grid(count: int) -> tuple[Any, list[Any]]:
     """A figure of `count` bird's-eye panels, three a row; the unused cells blank."""
     cols = min(3, count)
     rows = (count + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+    fig, axes = _pyplot().subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
     cells = list(axes.ravel())
     for ax in cells[count:]:
         ax.axis('off')
@@ -64,7 +69,7 @@ def _save_panels(fig: Any, axes: list[Any], path: Path) -> Path:
     axes[0].legend(fontsize=8, loc='upper left')
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 
@@ -104,7 +109,7 @@ def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
     scored = [r for r in records if r.get('status') != 'no_gt']
     if not scored:
         return None
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig, ax = _pyplot().subplots(figsize=(9, 4))
     t = np.array([r.get('t_rel', 0.0) for r in scored])
     for h in horizons:
         key = horizon_key('l2', h)
@@ -119,7 +124,7 @@ def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    plt.close(fig)
+    _pyplot().close(fig)
     return path
 
 

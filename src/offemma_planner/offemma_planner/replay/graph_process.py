@@ -11,6 +11,7 @@ from __future__ import annotations
 import collections
 import contextlib
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -80,6 +81,13 @@ class GraphProcess:
             if time.monotonic() > deadline:
                 raise ReplayError(f'offemma-graph not ready after {timeout_s:.0f} s (see '
                                   f'{self.log_path})')
+
+    def request_stop(self) -> None:
+        """SIGINT to offemma-graph, which stops its nodes; stop() waits for it (and goes on
+        up the ladder). Sent first, the nodes shut down while the replay writes its report."""
+        if self.proc is not None and self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGINT)
 
     def stop(self, grace_s: float = 20.0) -> int | None:
         proc = self.proc

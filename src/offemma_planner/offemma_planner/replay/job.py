@@ -54,3 +54,4 @@ class RunResult:
     replay_s: float = 0.0
     new_records: list[dict[str, Any]] = field(default_factory=list)
     recording: Path | None = None
+    startup: dict[str, float] = field(default_factory=dict)   # step -> wall time (Unix s)

@@ -41,6 +41,17 @@ from offemma_planner.replay.recorder import McapRecorder
 from offemma_planner.replay.settings import RunnerConfig
 from offemma_planner.replay.wire import MARKER_ARRAY_TYPE, first_marker_stamp_ns, odometry_cdr
 
+#: Seconds between looks at the graph's endpoints while waiting for them.
+GRAPH_POLL_S = 0.02
+#: After the graph's endpoints matched ours, before the first frame: the pairs inside the
+#: graph (segment node -> planner) match in the same discovery round; the graph's Fast DDS
+#: profiles announce every participant each 0.25 s (config/fastdds_*.xml).
+GRAPH_SETTLE_S = 0.25
+#: How long the camera reader's report is awaited before a probe writer asks again, and
+#: how often a probe is renewed after that (see confirm_camera_reader).
+CAMERA_REPORT_WAIT_S = 0.3
+CAMERA_PROBE_EVERY_S = 1.0
+
 
 def _key(stamp_sec: float) -> int:
     """Microsecond key of a float stamp (reasoning records carry float seconds)."""
@@ -60,6 +71,11 @@ class ReplayNode:
         clock_qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                durability=DurabilityPolicy.VOLATILE)
         n = self.node
+        # /diagnostics first: the segment node reports our camera writer matched the moment
+        # its reader matches it, and a report sent before its writer has matched this reader
+        # is lost (endpoints are announced in the order they are made)
+        self.diagnostics_sub = n.create_subscription(
+            DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics, 10)
         # no default QoS event handlers on what the replay publishes: the executor would add
         # each to its wait set at every wake-up, and the graph's subscriptions report an
         # incompatible QoS themselves (planner_node.OUTPUT_EVENTS)
@@ -67,8 +83,13 @@ class ReplayNode:
         self.clock_pub = n.create_publisher(Clock, topic_names.CLOCK, clock_qos,
                                             event_callbacks=quiet)
         image_qos = image_qos_keeping(config.in_flight)   # frames sent ahead kept until taken
+        self._image_qos, self._quiet = image_qos, quiet
         self.image_pub = n.create_publisher(Image, topic_names.CAMERA_IMAGE, image_qos,
                                             event_callbacks=quiet)
+        # a second camera writer made only to have the segment node report again (see
+        # confirm_camera_reader); None when there is none
+        self._camera_probe: Any = None
+        self.first_frame_at: float | None = None   # wall time the first frame went out
         self.info_pub = n.create_publisher(CameraInfo, topic_names.CAMERA_INFO,
                                            CAMERA_INFO_QOS, event_callbacks=quiet)
         self.odom_pub = n.create_publisher(Odometry, topic_names.ODOMETRY, ODOMETRY_QOS,
@@ -101,8 +122,6 @@ class ReplayNode:
             n.create_subscription(Image, topic, self._on_segmentation(topic), image_qos,
                                   raw=True)
             for topic in config.segmentation_topics]
-        n.create_subscription(DiagnosticArray, topic_names.DIAGNOSTICS, self._on_diagnostics,
-                              10)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(n)
         self._spinner = threading.Thread(target=self._spin, name='replay-spin', daemon=True)
@@ -265,6 +284,8 @@ class ReplayNode:
             self.info_pub.publish(info)
             self._record(topic_names.CAMERA_INFO, info, stamp_to_ns(info.header.stamp))
         self.image_pub.publish(encode_image_message(image))
+        if self.first_frame_at is None:
+            self.first_frame_at = time.time()   # report.json's startup (bench_startup)
         self._record(topic_names.CAMERA_IMAGE, image, stamp_to_ns(image.header.stamp))
 
     # -- waiting ------------------------------------------------------------------------
@@ -292,21 +313,63 @@ class ReplayNode:
         """Until the segment node reports a camera publisher matched on its reader's side
         (`input_publishers` on /diagnostics, sent at once when one matches). wait_for_graph
         sees our writer matched; a frame sent before the reader has matched the writer in
-        turn is lost, and with frames in flight the first K would all be. A segment node
-        runs where config.segment_node says so or its outputs have a publisher. True at once
-        when none runs (the planner takes the camera; the odometry handshake covers its
-        participant) or it does not report the count; False on timeout."""
+        turn is lost (a BEST_EFFORT reader loses it silently), and with frames in flight the
+        first K would all be. A segment node runs where config.segment_node says so or its
+        outputs have a publisher. True at once when none runs (the planner takes the camera;
+        the odometry handshake covers its participant) or it does not report the count;
+        False on timeout.
+
+        Its report can still be lost (sent before its writer matched our reader), and its
+        periodic one follows sim time, which stands still until the first /clock: without a
+        report soon, a second camera writer is made for a moment, whose match the node
+        reports again; while it lives only a count of two proves ours matched."""
         if not self.config.segment_node and not self._segment_outputs_published():
             return True
-        with self._cond:   # -1: a node that does not report the count
-            return self._wait_locked(lambda: self.camera_publishers_matched not in (None, 0),
-                                     time.monotonic() + timeout_s)
+        deadline = time.monotonic() + timeout_s
+        next_probe = time.monotonic() + CAMERA_REPORT_WAIT_S
+        try:
+            with self._cond:
+                while not self._camera_reader_matched():
+                    why = self.abort_check()
+                    if why:
+                        raise ReplayError(why)
+                    now = time.monotonic()
+                    if now >= deadline:
+                        return False
+                    if now >= next_probe:
+                        self._renew_camera_probe()
+                        next_probe = now + CAMERA_PROBE_EVERY_S
+                    self._cond.wait(max(0.0, min(deadline, next_probe) - now))
+                return True
+        finally:
+            self._drop_camera_probe()
+
+    def _camera_reader_matched(self) -> bool:
+        """With self._cond held: the last report proves our camera writer matched (-1: a node
+        that does not report the count)."""
+        matched = self.camera_publishers_matched
+        if matched is None or matched == 0:
+            return False
+        return matched < 0 or matched >= (2 if self._camera_probe is not None else 1)
+
+    def _renew_camera_probe(self) -> None:
+        """A new probe writer, the old one gone first: at most one lives at a time, so a
+        report of two always counts ours."""
+        self._drop_camera_probe()
+        self._camera_probe = self.node.create_publisher(
+            Image, topic_names.CAMERA_IMAGE, self._image_qos, event_callbacks=self._quiet)
+
+    def _drop_camera_probe(self) -> None:
+        probe, self._camera_probe = self._camera_probe, None
+        if probe is not None:
+            self.node.destroy_publisher(probe)
 
     def wait_for_graph(self, timeout_s: float) -> None:
         """Until the graph's endpoints have matched ours: its subscriptions to our camera and
         odometry, and its reasoning publisher to our subscription. Matched, not merely
         discovered: a volatile sample sent before its pair matched is lost. Then, with a
-        segment node, until it reports our camera matched on its side too."""
+        segment node, until it reports our camera matched on its side too, and at least
+        GRAPH_SETTLE_S after the endpoints matched (the graph's own inner pairs)."""
         deadline = time.monotonic() + timeout_s
         needs = {
             'a subscriber of ' + self.resolved(topic_names.CAMERA_IMAGE):
@@ -320,12 +383,15 @@ class ReplayNode:
             missing = [what for what, ok in needs.items() if not ok()]
             if not missing:
                 break
+            why = self.abort_check()
+            if why:
+                raise ReplayError(why)
             if time.monotonic() > deadline:
                 raise ReplayError(f'graph not found after {timeout_s:.0f} s: no '
                                   + ', no '.join(missing)
                                   + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
-            time.sleep(0.1)
-        time.sleep(0.5)  # the other side of each pair, and the graph's own inner pairs
+            time.sleep(GRAPH_POLL_S)
+        settled = time.monotonic() + GRAPH_SETTLE_S
         # the camera pair's other side, where a segment node takes it (see there); as long
         # as the planner gets to report the first odometry sample
         wait_s = self.config.odometry_confirm_s
@@ -334,6 +400,7 @@ class ReplayNode:
                   f'{self.resolved(topic_names.CAMERA_IMAGE)} matched within {wait_s:.0f} s '
                   f'(input_publishers on /diagnostics); the first frames may be lost',
                   file=sys.stderr)
+        time.sleep(max(0.0, settled - time.monotonic()))
 
     def answering_nodes(self) -> list[str]:
         """The nodes publishing reasoning records to this replay (one graph: one)."""

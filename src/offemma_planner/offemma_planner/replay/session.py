@@ -151,9 +151,12 @@ def _segmentation_topics(planner: dict[str, Any], record_images: str) -> tuple[s
             topic_names.SEGMENTATION_LABELS)
 
 
-def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
+def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
+        stopping: list[GraphProcess] | None = None) -> RunResult:
     """Start the graph (unless external) and the replay node, feed the frames left, stop
-    everything; Ctrl-C and a dead graph end it with the frames done kept."""
+    everything; Ctrl-C and a dead graph end it with the frames done kept. `stopping`: the
+    graph is only told to stop and put there, for the caller to finish_stop once the
+    report is written (the graph's nodes shut down meanwhile)."""
     result = RunResult()
     todo = job.todo
     graph: GraphProcess | None = None
@@ -171,11 +174,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                 graph = GraphProcess(job.run.graph_args(settings.namespace),
                                      job.out / 'graph.log')
                 graph.start()
-            # while the graph starts: rosbags' odometry writer, the first frames read
-            warm_up(index)
-            reading = read_ahead(index, todo, settings.runner.prefetch_frames)
-            if graph is not None:
-                graph.wait_ready(settings.startup_timeout_s)
+            result.startup['graph_started'] = time.time()
             # the planner holds history.buffer_s of odometry: more before the first frame
             # changes nothing
             config = replace(settings.runner, odometry_lead_s=float(
@@ -183,10 +182,20 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                 segmentation_topics=_segmentation_topics(job.planner, settings.record_images),
                 segment_node=(not settings.external_graph
                               and _segment_prompt(job.planner) is not None))
+            # while the graph starts: our endpoints, there before the nodes make theirs, so
+            # that each of theirs matches ours as it is made (docs/replay.md, Start-up);
+            # rosbags' odometry writer; the first frames read
             node = ReplayNode(config, recorder)
+            result.startup['replay_node'] = time.time()
             if graph is not None:
                 node.abort_check = graph.death
+            warm_up(index)
+            reading = read_ahead(index, todo, settings.runner.prefetch_frames)
+            if graph is not None:
+                graph.wait_ready(settings.startup_timeout_s)
+                result.startup['graph_ready'] = time.time()
             node.wait_for_graph(settings.startup_timeout_s)
+            result.startup['graph_matched'] = time.time()
             answering = node.answering_nodes()
             if graph is not None and len(answering) > 1:
                 raise ReplayError(f'another graph answers in this ROS domain besides the one '
@@ -207,6 +216,8 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
             finally:
                 overlays.close()   # in the loop's time: the overlays are the loop's work
                 result.replay_s = time.monotonic() - loop_started
+                if node.first_frame_at is not None:
+                    result.startup['first_frame'] = node.first_frame_at
                 log.close()
     except KeyboardInterrupt:
         result.interrupted = True
@@ -228,7 +239,10 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex) -> RunResult:
                 progress.close()
             if node is not None:
                 node.close()
-            if graph is not None:
+            if graph is not None and stopping is not None:
+                graph.request_stop()
+                stopping.append(graph)
+            elif graph is not None:
                 graph.stop()
             try:
                 result.recording = recorder.close() if recorder is not None else None
@@ -277,6 +291,9 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
         'frames_this_run': len(new),
         'wall_s': wall_s,
         'replay_s': result.replay_s,
+        # wall times (Unix s) of the start's steps: graph_started, replay_node, graph_ready
+        # (offemma-graph's ready line), graph_matched (wait_for_graph), first_frame
+        'startup': result.startup,
         'throughput_fps': len(new) / result.replay_s if new and result.replay_s > 0 else None,
         'interrupted': result.interrupted,
         'error': result.error,
@@ -324,7 +341,13 @@ def replay_one(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: Ba
     """Replay one configuration into `out`; returns (exit status, table row, report)."""
     job = prepare(settings, run_spec, out, index)
     started = time.monotonic()
-    result = run(settings, job, index)
+    stopping: list[GraphProcess] = []
+    result = run(settings, job, index, stopping)
     with signals_deferred(result):
-        row, report = write_report(settings, job, index, result, time.monotonic() - started)
+        try:
+            row, report = write_report(settings, job, index, result,
+                                       time.monotonic() - started)
+        finally:
+            for graph in stopping:
+                graph.stop()
     return result.status, row, report
