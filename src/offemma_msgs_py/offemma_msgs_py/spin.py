@@ -2,10 +2,10 @@
 
 rclpy's own signal handlers shut the context down from another thread while the executor
 may be taking a message, which now and then ends the process with a traceback and a
-non-zero status. Here a signal only sets a flag (or, while the node is still being built,
-abandons the build), the executor spins in short slices, and the clean-up runs afterwards
-in this thread: exit status 0 however the signal falls, a second signal while exiting
-included.
+non-zero status. Here a signal only sets a flag (or, while the node is still being built or
+a lifecycle node configures, abandons the build or the model load), the executor spins in
+short slices, and the clean-up runs afterwards in this thread: exit status 0 however the
+signal falls, a second signal while exiting included.
 
 A `--params-file` that cannot be read, or ROS arguments rcl refuses, end the node with one
 line and exit status 2 before rcl starts, instead of rcl's RCLError traceback.
@@ -95,6 +95,14 @@ def _rcl_message(exc: BaseException) -> str:
     return ' '.join(str(exc).split(', at /')[0].split())
 
 
+def configuring(node: Node | None) -> bool:
+    """Whether `node` is a lifecycle node in its configure transition now, a model load that
+    runs in the executor's thread (this one) until it returns. rclpy's state machine is the
+    one place that says so; a plain node never is."""
+    machine = getattr(node, '_state_machine', None)
+    return machine is not None and machine.current_state[1] == 'configuring'
+
+
 def spin_until_signalled(args: list[str] | None, node_name: str, make_node: Callable[[], NodeT],
                          close: Callable[[NodeT], None] | None = None,
                          startup_errors: tuple[type[BaseException], ...] = (Exception,)) -> int:
@@ -113,11 +121,14 @@ def spin_until_signalled(args: list[str] | None, node_name: str, make_node: Call
         return EXIT_USAGE
     stop = threading.Event()
     starting = [True]
+    spinning: list[Node | None] = [None]   # the node while the executor spins it
 
     def on_signal(_signum: int, _frame: object) -> None:
         stop.set()
-        if starting[0]:
-            raise KeyboardInterrupt   # abandon a model load in progress
+        # a model load in progress is abandoned: the node's own build, or a configure that
+        # a lifecycle manager asked for (the executor would see the flag only after it)
+        if starting[0] or configuring(spinning[0]):
+            raise KeyboardInterrupt
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node: NodeT | None = None
@@ -134,12 +145,13 @@ def spin_until_signalled(args: list[str] | None, node_name: str, make_node: Call
         starting[0] = False
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        spinning[0] = node
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        starting[0] = False
+        starting[0], spinning[0] = False, None   # an abandoned configure stays 'configuring'
         if node is not None and close is not None:
             close(node)
         if executor is not None:
