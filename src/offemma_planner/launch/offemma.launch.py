@@ -106,7 +106,9 @@ def _nodes(context, *_args, **_kwargs):
     start_segment = _true(arg['start_segment'])
     sets = ([('planner_node', 'visual_prompt', arg['visual_prompt'])]
             if arg['visual_prompt'] else [])
-    sets.append(('planner_node', 'autostart', str(_true(arg['autostart'])).lower()))
+    autostart = str(_true(arg['autostart'])).lower()
+    sets.extend((name, 'autostart', autostart) for name in ('segment_node', 'planner_node')
+                if start_segment or name == 'planner_node')
     if arg['camera_info_topic']:
         sets.append(('planner_node', 'camera_info_topic', arg['camera_info_topic']))
     remappings = [(topics.CAMERA_IMAGE, arg['camera_topic']),

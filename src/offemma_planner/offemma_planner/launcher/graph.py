@@ -206,9 +206,10 @@ def make_parser() -> argparse.ArgumentParser:
                              'this graph, dies, even by SIGKILL (Linux; offemma-replay '
                              'passes its own)')
     parser.add_argument('--no-autostart', action='store_true',
-                        help='leave planner_node unconfigured for a lifecycle manager '
-                             '(--set planner_node:autostart=false); the graph counts as '
-                             'started once it is in the ROS graph')
+                        help='leave both nodes unconfigured for a lifecycle manager '
+                             '(--set NODE:autostart=false for segment_node, where it runs, '
+                             'and planner_node); the graph counts as started once they are '
+                             'in the ROS graph')
     parser.add_argument('--dds-profile', default='auto', metavar='auto|shm|udp|none|FILE',
                         help='Fast DDS profile of the nodes unless FASTRTPS_DEFAULT_PROFILES_'
                              'FILE is set: auto (default) shared memory for LOCALHOST '
@@ -231,8 +232,9 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError(f'params file: {exc}') from None
         check_namespace(args.namespace)
         sets = [parse_set(text) for text in args.sets]
-        if args.no_autostart:
-            sets.append(('planner_node', 'autostart', 'false'))
+        if args.no_autostart:   # both lifecycle nodes, segment_node where it runs
+            sets.extend((name, 'autostart', 'false') for name in ('segment_node', 'planner_node')
+                        if not (args.no_segment and name == 'segment_node'))
         remaps = [parse_remap(text) for text in args.remaps]
         specs = [s for s in NODES if not (args.no_segment and s.name == 'segment_node')]
         if args.no_segment and any(node == 'segment_node' for node, _, _ in sets):
