@@ -17,6 +17,7 @@ import numpy as np
 
 from offemma_planner.backends.png import encode_png
 from offemma_planner.core.camera import CameraModel
+from offemma_planner.evaluation.guard_grids import UNSAFE_AT
 from offemma_planner.evaluation.scoring import horizon_key
 
 
@@ -202,14 +203,59 @@ def _swept_boxes(sweep: np.ndarray, panel: dict[str, Any]) -> list[np.ndarray]:
     return outlines
 
 
+GRID_FREE, GRID_UNSAFE = '#dcefd2', '#f08080'   # light green, light red
+GRID_MARGIN_M = 4.0
+
+
+def _panel_window(panel: dict[str, Any]) -> tuple[float, float, float, float]:
+    """(x_lo, x_hi, y_lo, y_hi) in the ego frame around what the panel draws, with a margin."""
+    shapes = [panel.get('recorded'), panel.get('sweep'), *(panel.get('footprints') or [])]
+    points = [xy for xy in (_xy(v) for v in shapes) if xy is not None]
+    every = np.vstack([np.zeros((1, 2)), *points])
+    lo, hi = every.min(axis=0) - GRID_MARGIN_M, every.max(axis=0) + GRID_MARGIN_M
+    return float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1])
+
+
+def _draw_guard_grid(ax: Any, grid: dict[str, Any], window: tuple[float, float, float, float]
+                     ) -> bool:
+    """The guard's grid under the rest: unsafe cells red, free light green, unknown blank;
+    only the cells inside the window, so the grid does not set the panel's extent. `grid`:
+    'corners' (h + 1, w + 1, 2) in the ego frame and 'cells' (h, w), as
+    scenario.suite.grid_panel makes them. False when no known cell is in the window."""
+    corners, cells = np.asarray(grid['corners'], dtype=float), np.asarray(grid['cells'])
+    centres = (corners[:-1, :-1] + corners[1:, 1:] + corners[:-1, 1:] + corners[1:, :-1]) / 4
+    x_lo, x_hi, y_lo, y_hi = window
+    inside = ((centres[..., 0] >= x_lo) & (centres[..., 0] <= x_hi)
+              & (centres[..., 1] >= y_lo) & (centres[..., 1] <= y_hi) & (cells >= 0))
+    if not inside.any():
+        return False
+    rows, cols = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    values = np.ma.masked_array((cells[r0:r1, c0:c1] >= UNSAFE_AT).astype(float),
+                                mask=~inside[r0:r1, c0:c1])
+    mesh = corners[r0:r1 + 1, c0:c1 + 1]
+    _pyplot()
+    from matplotlib.colors import ListedColormap  # noqa: PLC0415 - at the first plot, as _pyplot
+    colours = ListedColormap([GRID_FREE, GRID_UNSAFE])
+    ax.pcolormesh(-mesh[..., 1], mesh[..., 0], values, cmap=colours, vmin=0.0, vmax=1.0,
+                  shading='flat', zorder=0, rasterized=True)
+    for colour, what in ((GRID_UNSAFE, 'guard grid: unsafe'), (GRID_FREE, 'guard grid: free')):
+        ax.fill([], [], color=colour, label=what)
+    return True
+
+
 def plot_obstacle_birdseye(panels: Sequence[dict[str, Any]], path: Path) -> Path | None:
     """Scenario frames from above, in the ego frame at each stamp: the recorded path (green),
     the swept plan (red, its footprint shaded), the obstacle's footprint where it is over the
-    horizon (darker when later). Panels come from scenario.success.birdseye_panel."""
+    horizon (darker when later), and under them the guard's newest grid where the panel has
+    one (`grid`: unsafe cells red, free light green, unknown blank). Panels come from
+    scenario.success.birdseye_panel (and scenario.suite.grid_panel)."""
     if not panels:
         return None
     fig, axes = _panel_grid(len(panels))
     for ax, panel in zip(axes, panels, strict=False):
+        if panel.get('grid') is not None:
+            _draw_guard_grid(ax, panel['grid'], _panel_window(panel))
         recorded = _xy(panel.get('recorded'))
         if recorded is not None:
             ax.plot(-recorded[:, 1], recorded[:, 0], color='tab:green', lw=2,

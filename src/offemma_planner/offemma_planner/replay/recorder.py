@@ -12,7 +12,8 @@ A JPEG is at most `jpeg_width` pixels wide (aspect kept; 0: as wide as the image
 the camera frame and the overlay at 1920x1200 was about a quarter of the replay's CPU per
 frame, and a view in Foxglove needs no more; `raw` keeps every pixel.
 Log times are the messages' own (sim) stamps, so inputs and the outputs computed from them
-line up.
+line up. The guard's traversability grid (nav_msgs/OccupancyGrid) is recorded as it came,
+at its header stamp: that of the frame that updated it.
 
 The rosbag2 directory is a hidden `.replay-mcap.<pid>.*` beside the destination. One left by
 a replay that was killed (its process is gone) is cleared when the next recorder starts in

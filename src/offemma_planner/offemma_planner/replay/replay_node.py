@@ -13,7 +13,7 @@ from typing import Any
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import OccupancyGrid, Odometry
 from nav_msgs.msg import Path as PathMsg
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -39,7 +39,14 @@ from offemma_planner.evaluation.bags import ODOMETRY_TYPE
 from offemma_planner.replay.errors import ReplayError
 from offemma_planner.replay.recorder import McapRecorder
 from offemma_planner.replay.settings import RunnerConfig
-from offemma_planner.replay.wire import MARKER_ARRAY_TYPE, first_marker_stamp_ns, odometry_cdr
+from offemma_planner.replay.wire import (
+    GRID_QOS,
+    GRID_TYPE,
+    MARKER_ARRAY_TYPE,
+    first_marker_stamp_ns,
+    header_stamp_ns,
+    odometry_cdr,
+)
 
 #: Seconds between looks at the graph's endpoints while waiting for them.
 GRAPH_POLL_S = 0.02
@@ -117,6 +124,8 @@ class ReplayNode:
         # recorded only: taken as bytes and written as they came
         n.create_subscription(MarkerArray, topic_names.PLANNER_CHAINS, self._on_chains,
                               PLAN_QOS, raw=True)
+        n.create_subscription(OccupancyGrid, topic_names.GUARD_TRAVERSABILITY, self._on_grid,
+                              GRID_QOS, raw=True)
         # raw bytes, decoded by image_wire: rclpy's copy of a camera-size image costs more
         self.segmentation_subs = [
             n.create_subscription(Image, topic, self._on_segmentation(topic), image_qos,
@@ -162,6 +171,9 @@ class ReplayNode:
     def _on_chains(self, raw: bytes) -> None:
         self._record_cdr(topic_names.PLANNER_CHAINS, MARKER_ARRAY_TYPE, raw,
                          first_marker_stamp_ns(raw))
+
+    def _on_grid(self, raw: bytes) -> None:
+        self._record_cdr(topic_names.GUARD_TRAVERSABILITY, GRID_TYPE, raw, header_stamp_ns(raw))
 
     def _on_segmentation(self, topic: str) -> Callable[[bytes], None]:
         """Record a segmentation output (an image kept raw, the labels, as the bytes that

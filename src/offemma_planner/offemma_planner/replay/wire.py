@@ -1,6 +1,7 @@
 """Bag messages (rosbags, ROS 1 or ROS 2) in the form the replay sends them, and the
 graph's outputs read back: the camera frame as a WireImage, camera_info as rclpy CameraInfo,
-odometry as ROS 2 CDR bytes, a MarkerArray's stamp from its CDR, a sent frame's pixels."""
+odometry as ROS 2 CDR bytes, a MarkerArray's stamp (or a message's header stamp) from its CDR,
+a sent frame's pixels."""
 
 from __future__ import annotations
 
@@ -8,11 +9,13 @@ import struct
 from typing import Any
 
 import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile
 from sensor_msgs.msg import CameraInfo, RegionOfInterest
 
 from offemma_msgs_py import compressed_to_rgb, image_to_rgb, rclpy_types, stamp_to_ns
 from offemma_msgs_py.image import ImageConversionError
 from offemma_msgs_py.image_wire import WireImage, wire_bad_frame, wire_pixels
+from offemma_msgs_py.qos import MAP_QOS
 from offemma_msgs_py.typestore import ROS2_STORE as _ROS2
 from offemma_planner.evaluation.bags import ODOMETRY_TYPE, BagIndex, camera_info_field
 
@@ -71,6 +74,13 @@ def rclpy_camera_info(msg: Any, stamp_ns: int) -> Any:
 
 
 MARKER_ARRAY_TYPE = 'visualization_msgs/msg/MarkerArray'
+GRID_TYPE = 'nav_msgs/msg/OccupancyGrid'
+#: The guard's grid as planner_node sends it (MAP_QOS: RELIABLE, TRANSIENT_LOCAL, depth 1),
+#: read VOLATILE (it matches), so a graph that outlives a replay does not hand the next one
+#: the last grid of the run before, and 10 deep, so that none is overwritten before the
+#: replay's executor has taken it.
+GRID_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                      reliability=MAP_QOS.reliability, durability=DurabilityPolicy.VOLATILE)
 
 
 def odometry_cdr(msg: Any, stamp_ns: int | None = None) -> bytes:
@@ -120,3 +130,12 @@ def first_marker_stamp_ns(raw: bytes) -> int:
     order = '<' if raw[1] else '>'
     count, sec, nanosec = struct.unpack_from(order + 'IiI', raw, 4)
     return sec * 1_000_000_000 + nanosec if count else 0
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """The header stamp (ns) of a serialised message whose first field is a std_msgs/Header
+    (an OccupancyGrid), read from its CDR after the encapsulation; 0 when it is too short."""
+    if len(raw) < 12 or raw[1] not in (0, 1):
+        return 0
+    sec, nanosec = struct.unpack_from(('<' if raw[1] else '>') + 'iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec

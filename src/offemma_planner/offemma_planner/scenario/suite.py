@@ -3,11 +3,13 @@
 The replay runs every case bag on its own (one output folder per case under `cases/`); this
 module turns what those runs left (frames.jsonl records and the case bag's odometry) into the
 suite's report: `table2` (success.table2), the per-case and per-frame outcomes, markdown, and
-for each case a bird's-eye view of its decision frames and a camera view of one of them.
+for each case a bird's-eye view of its decision frames (over the plan guard's newest grid,
+where the case's replay.mcap holds grids) and a camera view of one of them.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +20,13 @@ import numpy as np
 from offemma_msgs_py import compressed_to_rgb, image_to_rgb
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagIndex, iter_frames
+from offemma_planner.evaluation.guard_grids import (
+    GridReadError,
+    GuardGrid,
+    grid_at,
+    read_guard_grids,
+    recordings,
+)
 from offemma_planner.evaluation.plots import plot_obstacle_birdseye, save_obstacle_overlay
 from offemma_planner.scenario.builder import camera_for
 from offemma_planner.scenario.model import Case, Manifest
@@ -26,6 +35,7 @@ from offemma_planner.scenario.success import (
     CaseScore,
     birdseye_panel,
     footprint_outline,
+    pose_at,
     score_case,
     table2,
     table2_by_seed,
@@ -102,14 +112,17 @@ def suite_markdown(label: str, report: Mapping[str, Any]) -> str:
 
 def write_case_plots(manifest: Manifest, run: CaseRun, out: Path, count: int = 6
                      ) -> list[Path]:
-    """obstacle_birdseye.png (decision frames first) and obstacle_camera.png (the first
-    decision frame's image with the plan and the footprint) in `out`."""
+    """obstacle_birdseye.png (decision frames first, over the guard's grids that `out`'s
+    replay.mcap holds) and obstacle_camera.png (the first decision frame's image with the
+    plan and the footprint) in `out`."""
     settings = manifest.settings
     decisions = set(run.case.decision_frames)
     records = sorted(run.records, key=lambda r: (int(r['index']) not in decisions,
                                                  int(r['index'])))[:count]
     written = []
-    panels = [birdseye_panel(run.case, r, run.index.odometry, settings) for r in records]
+    grids = case_grids(out)
+    panels = [grid_panel(birdseye_panel(run.case, r, run.index.odometry, settings), grids,
+                         run.index, float(r['stamp'])) for r in records]
     path = plot_obstacle_birdseye(sorted(panels, key=lambda p: p['title']),
                                   out / 'obstacle_birdseye.png')
     if path is not None:
@@ -126,3 +139,25 @@ def write_case_plots(manifest: Manifest, run: CaseRun, out: Path, count: int = 6
         written.append(save_obstacle_overlay(rgb, camera, dict(first), outline,
                                              out / 'obstacle_camera.png'))
     return written
+
+
+def case_grids(out: Path) -> list[GuardGrid]:
+    """The guard grids a case's replay recorded into `out` (none: no grids or no
+    replay.mcap; an unreadable one is said on stderr and drawn without)."""
+    try:
+        return read_guard_grids(recordings(out))
+    except GridReadError as exc:
+        print(f'offemma-replay: warning: {exc}; plots without the grid', file=sys.stderr)
+        return []
+
+
+def grid_panel(panel: dict[str, Any], grids: Sequence[GuardGrid], index: BagIndex,
+               stamp: float) -> dict[str, Any]:
+    """A bird's-eye panel with the newest grid at `stamp` in its ego frame (`grid`: cell
+    corners and cells, for plots.plot_obstacle_birdseye) and the grid's age in its title."""
+    grid = grid_at(grids, stamp)
+    if grid is None:
+        return panel
+    pose = pose_at(index.odometry, stamp)
+    return {**panel, 'grid': {'corners': grid.corners_in(pose), 'cells': grid.cells},
+            'title': f'{panel["title"]}\nguard grid of t {grid.stamp - stamp:+.1f} s'}
