@@ -156,3 +156,32 @@ def test_bytes_that_are_no_odometry_and_no_rotation_are_value_errors() -> None:
     no_rotation.pose.pose.orientation.w = 0.0   # a zero quaternion
     with pytest.raises(ValueError, match='odometry at t='):
         odometry_state(serialize_message(no_rotation))
+
+
+def test_a_new_run_is_told_apart_by_the_reset_not_by_time() -> None:
+    """Deactivate then activate (one graph replaying case after case): the new run's first
+    stamps may repeat or follow the old run's; neither is a straggler nor a time jump, the
+    old run's odometry, labels, waiting frame and in-flight frames are gone."""
+    inputs = Inputs()
+    with inputs.slot.cond:
+        inputs.admit(Source.CLOCK, 50.0, now=0.0)
+        for t in (10.0, 11.0, 12.0):
+            assert inputs.on_odometry(state(t), now=0.1) is (t == 10.0)
+        inputs.labels.put(12.0, 'old labels')
+        inputs.admit(Source.CLOCK, 10.0, now=0.2)   # /clock jumped back: straggler window
+        taken = inputs.on_image('in flight', 12.0, now=0.2)
+        assert taken is None and inputs.slot.pending is not None
+        old_epoch = inputs.slot.pending.epoch
+        inputs.new_run()
+        assert len(inputs.odometry) == 0 and inputs.labels.get(12.0) is None
+        assert inputs.slot.pending is None
+        assert not inputs.timeline.is_current(old_epoch)
+        # the same stamps again: admitted (no straggler, no jump back told)
+        jumps = list(inputs.jumps)
+        assert inputs.admit(Source.CLOCK, 55.0, now=0.3)
+        assert inputs.on_odometry(state(12.0), now=0.3)
+        frame_accepted = inputs.on_image('new', 12.0, now=0.3)
+        assert frame_accepted is None and inputs.slot.pending.msg == 'new'
+        assert inputs.timeline.is_current(inputs.slot.pending.epoch)
+        assert inputs.jumps == jumps
+    assert inputs.values().get('stragglers_dropped', 0) == 0

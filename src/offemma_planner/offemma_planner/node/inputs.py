@@ -83,6 +83,17 @@ class NodeInputs:
         self._received.clear()
         self.watch.reset()
 
+    def new_run(self) -> None:
+        """Deactivated: the next activation starts a run of its own (TimelineGuard.new_run),
+        with no odometry, labels, waiting frame or remembered intent of this one; its frames
+        still being planned belong to the old epoch and get no record."""
+        self.timeline.new_run()
+        self.odometry.reset()
+        self.labels.reset()
+        self.planners.current.reset()
+        self.slot.drop()
+        self.forget_receipts()
+
     def admit(self, source: Source, stamp: float, now: float) -> bool:
         """Whether a stamp belongs to the timeline (resetting it when time went back); a
         straggler of the run before a /clock jump is dropped and counted."""

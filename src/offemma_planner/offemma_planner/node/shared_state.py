@@ -148,11 +148,12 @@ class SharedState:
             return loss, pose, self.inputs.odometry_frame
 
     def deactivated(self) -> None:
-        """The node stops planning: the waiting frames dropped, the inputs awaited afresh,
-        the guard's memory of the ground forgotten (activating again starts a run)."""
+        """The node stops planning: activating again starts a new run (NodeInputs.new_run:
+        a new epoch, the buffers and remembered intent emptied, the inputs awaited afresh),
+        the guard's memory of the ground forgotten."""
         with self.cond:
-            self.slot.drop()
-            self.inputs.forget_receipts()
+            self.inputs.new_run()
+            self.cond.notify_all()
         self.guard.memory.reset()
 
     def release(self, worker: int) -> None:

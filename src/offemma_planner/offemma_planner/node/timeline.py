@@ -66,6 +66,16 @@ class TimelineGuard:
         self._newest[source] = stamp if newest is None or jumped else max(stamp, newest)
         return f'{source.value} {newest:.3f} -> {stamp:.3f}' if jumped else None
 
+    def new_run(self) -> None:
+        """A run told apart by an explicit start (the node deactivated, then activated), not
+        by its stamps: a new epoch, so that whatever the run before left in flight is
+        dropped by epoch, and no straggler window (nothing is guessed from /clock)."""
+        self.epoch += 1
+        self._newest.clear()
+        self._last_published = None
+        self._stragglers_until = 0.0
+        self._clock_before_jump = None
+
     def is_current(self, epoch: int) -> bool:
         """Whether a frame of this epoch still belongs to the running timeline."""
         return epoch == self.epoch

@@ -160,12 +160,26 @@ def _ancestors(pid: int) -> set[int]:
     return found
 
 
+def _graph_of(pid: int, starter: int) -> bool:
+    """Whether pid is (or runs under) an offemma-graph that `starter` started: its command
+    line ends with `--parent-pid STARTER` (GraphProcess); a suite keeps one for its cases."""
+    for ancestor in _ancestors(pid) - {1, starter}:
+        try:
+            argv = (Path(f'/proc/{ancestor}/cmdline').read_bytes().split(b'\0'))
+        except OSError:
+            continue
+        if b'--parent-pid' in argv and str(starter).encode() in argv:
+            return True
+    return False
+
+
 def graphs_running(namespace: str | None, environ: dict[str, str] | None = None,
                    programs: frozenset[str] = frozenset({'offemma-graph', 'planner_node',
                                                          'segment_node'})) -> list[str]:
     """The OFF-EMMA processes of `programs` already running on this host in this ROS domain
     (and namespace; None: any), as 'pid N (program)' or 'pid N (program in /ns)': they would
-    answer a replay's frames too. Read from /proc (Linux; other users' are not seen)."""
+    answer a replay's frames too. A graph this process started (the one a suite keeps for
+    its cases) is not counted. Read from /proc (Linux; other users' are not seen)."""
     env = os.environ if environ is None else environ
     domain = env.get('ROS_DOMAIN_ID', '').strip() or '0'
     wanted = None if namespace is None else '/' + namespace.strip('/')
@@ -187,7 +201,8 @@ def graphs_running(namespace: str | None, environ: dict[str, str] | None = None,
                          for item in (proc / 'environ').read_bytes().split(b'\0') if item)
         except OSError:   # gone meanwhile, or not ours to read
             continue
-        if (their.get('ROS_DOMAIN_ID', '').strip() or '0') == domain:
+        if (their.get('ROS_DOMAIN_ID', '').strip() or '0') == domain \
+                and not _graph_of(int(proc.name), os.getpid()):
             where = f' in {theirs}' if wanted is None and theirs != '/' else ''
             found.append(f'pid {proc.name} ({program}{where})')
     return found

@@ -37,6 +37,7 @@ from offemma_planner.replay.graph_process import (
     replays_running,
     use_graph_transport,
 )
+from offemma_planner.replay.graph_runs import SharedGraph, graph_nodes, start_new_run
 from offemma_planner.replay.job import Prepared, RunResult
 from offemma_planner.replay.out_dir import check_out
 from offemma_planner.replay.pacing import read_ahead, run_frames
@@ -152,11 +153,14 @@ def _segmentation_topics(planner: dict[str, Any], record_images: str) -> tuple[s
 
 
 def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
-        stopping: list[GraphProcess] | None = None) -> RunResult:
+        stopping: list[GraphProcess] | None = None,
+        shared: SharedGraph | None = None) -> RunResult:
     """Start the graph (unless external) and the replay node, feed the frames left, stop
     everything; Ctrl-C and a dead graph end it with the frames done kept. `stopping`: the
     graph is only told to stop and put there, for the caller to finish_stop once the
-    report is written (the graph's nodes shut down meanwhile)."""
+    report is written (the graph's nodes shut down meanwhile). `shared`: the graph is the
+    one of several replays (graph_runs): started only when it is not running with these
+    arguments, else given a new run, and left running at the end."""
     result = RunResult()
     todo = job.todo
     graph: GraphProcess | None = None
@@ -170,7 +174,13 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
             recorder = McapRecorder(_mcap_path(job.out), settings.record_images,
                                     settings.record_jpeg_width) \
                 if settings.record_images != 'off' else None
-            if not settings.external_graph:
+            fresh = True
+            if shared is not None and not settings.external_graph:
+                graph, fresh = shared.graph_for(job.run.graph_args(settings.namespace))
+                if not fresh:   # before our endpoints: they match the new run's only
+                    start_new_run(settings.namespace, graph_nodes(shared.args),
+                                  settings.startup_timeout_s)
+            elif not settings.external_graph:
                 graph = GraphProcess(job.run.graph_args(settings.namespace),
                                      job.out / 'graph.log')
                 graph.start()
@@ -191,7 +201,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
                 node.abort_check = graph.death
             warm_up(index)
             reading = read_ahead(index, todo, settings.runner.prefetch_frames)
-            if graph is not None:
+            if graph is not None and fresh:
                 graph.wait_ready(settings.startup_timeout_s)
                 result.startup['graph_ready'] = time.time()
             node.wait_for_graph(settings.startup_timeout_s)
@@ -239,7 +249,9 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
                 progress.close()
             if node is not None:
                 node.close()
-            if graph is not None and stopping is not None:
+            if shared is not None:
+                pass   # the suite's graph: it stops it
+            elif graph is not None and stopping is not None:
                 graph.request_stop()
                 stopping.append(graph)
             elif graph is not None:
@@ -336,13 +348,14 @@ def write_report(settings: ReplaySettings, job: Prepared, index: BagIndex, resul
     return row, report
 
 
-def replay_one(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex
-               ) -> tuple[int, rep.TableRow, dict[str, Any]]:
-    """Replay one configuration into `out`; returns (exit status, table row, report)."""
+def replay_one(settings: ReplaySettings, run_spec: RunSpec, out: Path, index: BagIndex,
+               shared: SharedGraph | None = None) -> tuple[int, rep.TableRow, dict[str, Any]]:
+    """Replay one configuration into `out` (on `shared`'s graph when given); returns (exit
+    status, table row, report)."""
     job = prepare(settings, run_spec, out, index)
     started = time.monotonic()
     stopping: list[GraphProcess] = []
-    result = run(settings, job, index, stopping)
+    result = run(settings, job, index, stopping, shared)
     with signals_deferred(result):
         try:
             row, report = write_report(settings, job, index, result,

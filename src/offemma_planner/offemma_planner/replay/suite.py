@@ -22,6 +22,7 @@ from typing import Any
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagError, BagIndex, index_bags
 from offemma_planner.evaluation.scoring import aggregate
+from offemma_planner.replay.graph_runs import SharedGraph
 from offemma_planner.replay.session import replay_one, row_of
 from offemma_planner.replay.settings import (
     EXIT_FAILED,
@@ -74,7 +75,8 @@ def bag_damage(path: Path, loaded: BagIndex) -> str | None:
 
 
 def replay_case(settings: ReplaySettings, spec: RunSpec, manifest: Manifest, case: Case, *,
-                case_out: Path, index: BagIndex) -> tuple[int, str | None]:
+                case_out: Path, index: BagIndex, shared: SharedGraph | None = None
+                ) -> tuple[int, str | None]:
     """One case replayed into case_out: (exit status, why it failed when its bag broke).
 
     A damaged bag raises whatever its reader raises (rosbags, lz4, a missing file): that is
@@ -82,7 +84,7 @@ def replay_case(settings: ReplaySettings, spec: RunSpec, manifest: Manifest, cas
     case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out)
     try:
         code, _, _ = replay_one(case_settings, replace(spec, name=case.case_id), case_out,
-                                index)
+                                index, shared)
     except Exception as exc:
         reason = bag_damage(manifest.bag_path(case), index)
         if reason is None:
@@ -104,25 +106,31 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
     runs: list[CaseRun] = []
     failed: dict[str, str] = {}
     status = EXIT_OK
-    for case in manifest.cases:
-        case_out = case_dir(out, case)
-        code, reason = replay_case(settings, spec, manifest, case, case_out=case_out,
-                                   index=indexes[case.case_id])
-        frames_file = case_out / rep.FRAMES_FILE
-        records = sorted({int(r['index']): r for r in (
-            rep.read_frames(frames_file) if frames_file.exists() else [])}.values(),
-            key=lambda r: r['index'])
-        runs.append(CaseRun(case=case, records=records, index=indexes[case.case_id]))
-        if reason is not None:
-            failed[case.case_id] = reason
-            status = EXIT_FAILED
-            print(f'offemma-replay: case {case.case_id} failed: {reason}; the suite goes on',
-                  file=sys.stderr)
-            continue
-        write_case_plots(manifest, runs[-1], case_out)
-        if code != EXIT_OK:
-            status = code
-            break
+    # one graph for every case, each case a new run on it (graph_runs)
+    shared = None if settings.external_graph else SharedGraph(out / 'graph.log')
+    try:
+        for case in manifest.cases:
+            case_out = case_dir(out, case)
+            code, reason = replay_case(settings, spec, manifest, case, case_out=case_out,
+                                       index=indexes[case.case_id], shared=shared)
+            frames_file = case_out / rep.FRAMES_FILE
+            records = sorted({int(r['index']): r for r in (
+                rep.read_frames(frames_file) if frames_file.exists() else [])}.values(),
+                key=lambda r: r['index'])
+            runs.append(CaseRun(case=case, records=records, index=indexes[case.case_id]))
+            if reason is not None:
+                failed[case.case_id] = reason
+                status = EXIT_FAILED
+                print(f'offemma-replay: case {case.case_id} failed: {reason}; the suite goes '
+                      'on', file=sys.stderr)
+                continue
+            write_case_plots(manifest, runs[-1], case_out)
+            if code != EXIT_OK:
+                status = code
+                break
+    finally:
+        if shared is not None:
+            shared.close()
     scores = score_runs(manifest, runs)
     records = [dict(r) for run in runs for r in run.records]
     summary = aggregate(records, settings.scoring)

@@ -1,0 +1,119 @@
+"""One graph for several replays (the cases of a suite, the rows of a matrix that start the
+same graph), each a run of its own.
+
+A graph is started once and kept while the next replay asks for the same offemma-graph
+arguments; other arguments stop it and start the graph they name. Before each replay the
+graph's lifecycle nodes are deactivated and activated again through their
+`change_state` services: that is the planner's explicit new run (a new timeline epoch, no
+ego history, labels, waiting frame, remembered intent or guard memory of the run before;
+an answer of the run before that comes late belongs to the old epoch and gets no record)
+and the segment node's queue dropped. Nothing is guessed from time: /clock jumping back
+between two cases is then no jump at all, only a new run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from lifecycle_msgs.msg import State, Transition
+from lifecycle_msgs.srv import ChangeState, GetState
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from offemma_planner.replay.errors import ReplayError
+from offemma_planner.replay.graph_process import GraphProcess
+
+#: The graph's lifecycle nodes, in the order a new run restarts them (the planner last: it
+#: subscribes to the segment node's output).
+LIFECYCLE_NODES = ('segment_node', 'planner_node')
+#: deactivate, then activate: the new run.
+NEW_RUN = (Transition.TRANSITION_DEACTIVATE, Transition.TRANSITION_ACTIVATE)
+
+
+class SharedGraph:
+    """The graph the replays of one suite (or matrix) share; `close()` stops it."""
+
+    def __init__(self, log_path: Path) -> None:
+        self.log_path = log_path
+        self.graph: GraphProcess | None = None
+        self.args: list[str] = []   # the running graph's offemma-graph arguments
+        self.runs = 0   # replays served by the graph now running
+
+    def graph_for(self, args: Sequence[str]) -> tuple[GraphProcess, bool]:
+        """The running graph when it was started with `args` and is still alive, else a new
+        one started (the old stopped); True when it is new (wait for its ready line)."""
+        if self.graph is not None and self.args == list(args) and self.graph.death() is None:
+            self.runs += 1
+            return self.graph, False
+        self.close()
+        self.log_path.parent.mkdir(parents=True, exist_ok=True)
+        self.graph, self.args, self.runs = GraphProcess(args, self.log_path), list(args), 1
+        self.graph.start()
+        return self.graph, True
+
+    def close(self) -> None:
+        graph, self.graph, self.args = self.graph, None, []
+        if graph is not None:
+            graph.stop()
+
+
+def graph_nodes(args: Sequence[str]) -> tuple[str, ...]:
+    """The lifecycle nodes offemma-graph runs with these arguments."""
+    return tuple(n for n in LIFECYCLE_NODES if not ('--no-segment' in args
+                                                     and n == 'segment_node'))
+
+
+def start_new_run(namespace: str, nodes: Sequence[str], timeout_s: float) -> list[str]:
+    """Deactivate and activate each of `nodes` (in `namespace`) that is active: a new run
+    on a graph that served a replay before. Returns the nodes restarted; ReplayError when a
+    node does not answer within timeout_s or refuses a transition."""
+    context = rclpy.Context()
+    rclpy.init(args=['offemma-replay'], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)
+    node = None
+    try:
+        node = rclpy.create_node('offemma_replay_run_reset', context=context,
+                                 start_parameter_services=False, enable_rosout=False)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
+        restarted = []
+        for name in nodes:
+            service = f'{prefix}/{name}'
+            get_state = node.create_client(GetState, f'{service}/get_state')
+            if not get_state.wait_for_service(timeout_sec=timeout_s):
+                raise ReplayError(f'{service} does not answer on {service}/get_state within '
+                                  f'{timeout_s:.0f} s: cannot start a new run on the graph')
+            state = _call(executor, get_state, GetState.Request(), timeout_s, service)
+            if state.current_state.id != State.PRIMARY_STATE_ACTIVE:
+                continue   # left inactive by its manager: not ours to bring up
+            change = node.create_client(ChangeState, f'{service}/change_state')
+            if not change.wait_for_service(timeout_sec=timeout_s):
+                raise ReplayError(f'{service}/change_state does not answer')
+            for transition in NEW_RUN:
+                answer = _call(executor, change,
+                               ChangeState.Request(transition=Transition(id=transition)),
+                               timeout_s, service)
+                if not answer.success:
+                    raise ReplayError(f'{service} refused the transition {transition} of a '
+                                      'new run (see graph.log)')
+            restarted.append(name)
+        return restarted
+    finally:
+        if node is not None:
+            with contextlib.suppress(Exception):
+                node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def _call(executor: SingleThreadedExecutor, client: Any, request: Any, timeout_s: float,
+          service: str) -> Any:
+    future = client.call_async(request)
+    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
+    if not future.done() or future.result() is None:
+        raise ReplayError(f'{service}: no answer within {timeout_s:.0f} s')
+    return future.result()
