@@ -21,13 +21,12 @@ from offemma_planner.evaluation.guard_grids import UNSAFE_AT
 from offemma_planner.evaluation.scoring import horizon_key
 
 
-def _pyplot() -> Any:
-    """matplotlib.pyplot on Agg, imported at the first plot: 0.8 s that a replay would
-    otherwise spend before its graph starts (the camera overlays need none of it)."""
-    import matplotlib  # noqa: PLC0415 - see the docstring
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt  # noqa: PLC0415 - see the docstring
-    return plt
+def _figure(**kwargs: Any) -> Any:
+    """A matplotlib Figure drawn by Agg, without pyplot's global state (so that a suite can
+    draw one case's plots on a thread while it replays the next), imported at the first
+    plot: 0.8 s that a replay would otherwise spend before its graph starts."""
+    from matplotlib.figure import Figure  # noqa: PLC0415 - see the docstring
+    return Figure(**kwargs)
 
 
 def _xy(value: Any) -> np.ndarray | None:
@@ -53,7 +52,8 @@ def _panel_grid(count: int) -> tuple[Any, list[Any]]:
     """A figure of `count` bird's-eye panels, three a row; the unused cells blank."""
     cols = min(3, count)
     rows = (count + cols - 1) // cols
-    fig, axes = _pyplot().subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+    fig = _figure(figsize=(4.2 * cols, 4.6 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     cells = list(axes.ravel())
     for ax in cells[count:]:
         ax.axis('off')
@@ -70,7 +70,6 @@ def _save_panels(fig: Any, axes: list[Any], path: Path) -> Path:
     axes[0].legend(fontsize=8, loc='upper left')
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    _pyplot().close(fig)
     return path
 
 
@@ -110,7 +109,8 @@ def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
     scored = [r for r in records if r.get('status') != 'no_gt']
     if not scored:
         return None
-    fig, ax = _pyplot().subplots(figsize=(9, 4))
+    fig = _figure(figsize=(9, 4))
+    ax = fig.subplots()
     t = np.array([r.get('t_rel', 0.0) for r in scored])
     for h in horizons:
         key = horizon_key('l2', h)
@@ -125,7 +125,6 @@ def plot_l2_over_time(records: Sequence[dict[str, Any]], path: Path,
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
-    _pyplot().close(fig)
     return path
 
 
@@ -234,8 +233,7 @@ def _draw_guard_grid(ax: Any, grid: dict[str, Any], window: tuple[float, float, 
     values = np.ma.masked_array((cells[r0:r1, c0:c1] >= UNSAFE_AT).astype(float),
                                 mask=~inside[r0:r1, c0:c1])
     mesh = corners[r0:r1 + 1, c0:c1 + 1]
-    _pyplot()
-    from matplotlib.colors import ListedColormap  # noqa: PLC0415 - at the first plot, as _pyplot
+    from matplotlib.colors import ListedColormap  # noqa: PLC0415 - at the first plot, as _figure
     colours = ListedColormap([GRID_FREE, GRID_UNSAFE])
     ax.pcolormesh(-mesh[..., 1], mesh[..., 0], values, cmap=colours, vmin=0.0, vmax=1.0,
                   shading='flat', zorder=0, rasterized=True)

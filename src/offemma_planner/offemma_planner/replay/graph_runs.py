@@ -4,7 +4,7 @@ same graph), each a run of its own.
 A graph is started once and kept while the next replay asks for the same offemma-graph
 arguments; other arguments stop it and start the graph they name. Before each replay the
 graph's lifecycle nodes are deactivated and activated again through their
-`change_state` services: that is the planner's explicit new run (a new timeline epoch, no
+`change_state` services (RunStarter, one participant for all the replays): that is the planner's explicit new run (a new timeline epoch, no
 ego history, labels, waiting frame, remembered intent or guard memory of the run before;
 an answer of the run before that comes late belongs to the old epoch and gets no record)
 and the segment node's queue dropped. Nothing is guessed from time: /clock jumping back
@@ -42,6 +42,7 @@ class SharedGraph:
         self.graph: GraphProcess | None = None
         self.args: list[str] = []   # the running graph's offemma-graph arguments
         self.runs = 0   # replays served by the graph now running
+        self._starter: RunStarter | None = None
 
     def graph_for(self, args: Sequence[str]) -> tuple[GraphProcess, bool]:
         """The running graph when it was started with `args` and is still alive, else a new
@@ -55,8 +56,17 @@ class SharedGraph:
         self.graph.start()
         return self.graph, True
 
+    def new_run(self, namespace: str, timeout_s: float) -> list[str]:
+        """A new run on the running graph (RunStarter.new_run of its lifecycle nodes)."""
+        if self._starter is None:
+            self._starter = RunStarter()
+        return self._starter.new_run(namespace, graph_nodes(self.args), timeout_s)
+
     def close(self) -> None:
         graph, self.graph, self.args = self.graph, None, []
+        starter, self._starter = self._starter, None
+        if starter is not None:
+            starter.close()
         if graph is not None:
             graph.stop()
 
@@ -67,35 +77,45 @@ def graph_nodes(args: Sequence[str]) -> tuple[str, ...]:
                                                      and n == 'segment_node'))
 
 
-def start_new_run(namespace: str, nodes: Sequence[str], timeout_s: float) -> list[str]:
-    """Deactivate and activate each of `nodes` (in `namespace`) that is active: a new run
-    on a graph that served a replay before. Returns the nodes restarted; ReplayError when a
-    node does not answer within timeout_s or refuses a transition."""
-    context = rclpy.Context()
-    rclpy.init(args=['offemma-replay'], context=context,
-               signal_handler_options=SignalHandlerOptions.NO)
-    node = None
-    try:
-        node = rclpy.create_node('offemma_replay_run_reset', context=context,
-                                 start_parameter_services=False, enable_rosout=False)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+class RunStarter:
+    """A participant of its own that starts new runs on a graph (one for the suite: a new
+    participant a case would cost a discovery round each time); close() ends it."""
+
+    def __init__(self) -> None:
+        self._context = rclpy.Context()
+        rclpy.init(args=['offemma-replay'], context=self._context,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        self._node = rclpy.create_node('offemma_replay_run_starter', context=self._context,
+                                       start_parameter_services=False, enable_rosout=False)
+        self._executor = SingleThreadedExecutor(context=self._context)
+        self._executor.add_node(self._node)
+        self._clients: dict[str, tuple[Any, Any]] = {}
+
+    def _clients_of(self, service: str) -> tuple[Any, Any]:
+        if service not in self._clients:
+            self._clients[service] = (
+                self._node.create_client(GetState, f'{service}/get_state'),
+                self._node.create_client(ChangeState, f'{service}/change_state'))
+        return self._clients[service]
+
+    def new_run(self, namespace: str, nodes: Sequence[str], timeout_s: float) -> list[str]:
+        """Deactivate and activate each of `nodes` (in `namespace`) that is active: a new
+        run on a graph that served a replay before. Returns the nodes restarted; ReplayError
+        when a node does not answer within timeout_s or refuses a transition."""
         prefix = '/' + namespace.strip('/') if namespace.strip('/') else ''
         restarted = []
         for name in nodes:
             service = f'{prefix}/{name}'
-            get_state = node.create_client(GetState, f'{service}/get_state')
-            if not get_state.wait_for_service(timeout_sec=timeout_s):
-                raise ReplayError(f'{service} does not answer on {service}/get_state within '
-                                  f'{timeout_s:.0f} s: cannot start a new run on the graph')
-            state = _call(executor, get_state, GetState.Request(), timeout_s, service)
+            get_state, change = self._clients_of(service)
+            for client in (get_state, change):
+                if not client.wait_for_service(timeout_sec=timeout_s):
+                    raise ReplayError(f'{service} does not answer on {client.srv_name} '
+                                      f'within {timeout_s:.0f} s: cannot start a new run')
+            state = _call(self._executor, get_state, GetState.Request(), timeout_s, service)
             if state.current_state.id != State.PRIMARY_STATE_ACTIVE:
                 continue   # left inactive by its manager: not ours to bring up
-            change = node.create_client(ChangeState, f'{service}/change_state')
-            if not change.wait_for_service(timeout_sec=timeout_s):
-                raise ReplayError(f'{service}/change_state does not answer')
             for transition in NEW_RUN:
-                answer = _call(executor, change,
+                answer = _call(self._executor, change,
                                ChangeState.Request(transition=Transition(id=transition)),
                                timeout_s, service)
                 if not answer.success:
@@ -103,11 +123,12 @@ def start_new_run(namespace: str, nodes: Sequence[str], timeout_s: float) -> lis
                                       'new run (see graph.log)')
             restarted.append(name)
         return restarted
-    finally:
-        if node is not None:
-            with contextlib.suppress(Exception):
-                node.destroy_node()
-        rclpy.shutdown(context=context)
+
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self._node.destroy_node()
+        with contextlib.suppress(Exception):
+            rclpy.shutdown(context=self._context)
 
 
 def _call(executor: SingleThreadedExecutor, client: Any, request: Any, timeout_s: float,

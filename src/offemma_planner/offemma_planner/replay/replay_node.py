@@ -57,7 +57,7 @@ GRAPH_SETTLE_S = 0.25
 #: How long the camera reader's report is awaited before a probe writer asks again, and
 #: how often a probe is renewed after that (see confirm_camera_reader).
 CAMERA_REPORT_WAIT_S = 0.3
-CAMERA_PROBE_EVERY_S = 1.0
+CAMERA_PROBE_EVERY_S = 0.3
 
 
 def _key(stamp_sec: float) -> int:
@@ -376,12 +376,13 @@ class ReplayNode:
         if probe is not None:
             self.node.destroy_publisher(probe)
 
-    def wait_for_graph(self, timeout_s: float) -> None:
+    def wait_for_graph(self, timeout_s: float, inner_since: float | None = None) -> None:
         """Until the graph's endpoints have matched ours: its subscriptions to our camera and
         odometry, and its reasoning publisher to our subscription. Matched, not merely
         discovered: a volatile sample sent before its pair matched is lost. Then, with a
         segment node, until it reports our camera matched on its side too, and at least
-        GRAPH_SETTLE_S after the endpoints matched (the graph's own inner pairs)."""
+        GRAPH_SETTLE_S after the graph's own inner pairs were made: when our endpoints
+        matched, or `inner_since` (monotonic s: a running graph's nodes activated again)."""
         deadline = time.monotonic() + timeout_s
         needs = {
             'a subscriber of ' + self.resolved(topic_names.CAMERA_IMAGE):
@@ -403,7 +404,7 @@ class ReplayNode:
                                   + ', no '.join(missing)
                                   + ' (is it running, in this namespace and ROS_DOMAIN_ID?)')
             time.sleep(GRAPH_POLL_S)
-        settled = time.monotonic() + GRAPH_SETTLE_S
+        settled = (time.monotonic() if inner_since is None else inner_since) + GRAPH_SETTLE_S
         # the camera pair's other side, where a segment node takes it (see there); as long
         # as the planner gets to report the first odometry sample
         wait_s = self.config.odometry_confirm_s

@@ -37,7 +37,7 @@ from offemma_planner.replay.graph_process import (
     replays_running,
     use_graph_transport,
 )
-from offemma_planner.replay.graph_runs import SharedGraph, graph_nodes, start_new_run
+from offemma_planner.replay.graph_runs import SharedGraph
 from offemma_planner.replay.job import Prepared, RunResult
 from offemma_planner.replay.out_dir import check_out
 from offemma_planner.replay.pacing import read_ahead, run_frames
@@ -174,12 +174,13 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
             recorder = McapRecorder(_mcap_path(job.out), settings.record_images,
                                     settings.record_jpeg_width) \
                 if settings.record_images != 'off' else None
-            fresh = True
+            fresh, activated = True, None
             if shared is not None and not settings.external_graph:
                 graph, fresh = shared.graph_for(job.run.graph_args(settings.namespace))
                 if not fresh:   # before our endpoints: they match the new run's only
-                    start_new_run(settings.namespace, graph_nodes(shared.args),
-                                  settings.startup_timeout_s)
+                    result.startup['new_run'] = time.time()
+                    shared.new_run(settings.namespace, settings.startup_timeout_s)
+                    activated = time.monotonic()
             elif not settings.external_graph:
                 graph = GraphProcess(job.run.graph_args(settings.namespace),
                                      job.out / 'graph.log')
@@ -204,7 +205,7 @@ def run(settings: ReplaySettings, job: Prepared, index: BagIndex,
             if graph is not None and fresh:
                 graph.wait_ready(settings.startup_timeout_s)
                 result.startup['graph_ready'] = time.time()
-            node.wait_for_graph(settings.startup_timeout_s)
+            node.wait_for_graph(settings.startup_timeout_s, inner_since=activated)
             result.startup['graph_matched'] = time.time()
             answering = node.answering_nodes()
             if graph is not None and len(answering) > 1:

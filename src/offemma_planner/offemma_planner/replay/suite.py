@@ -15,6 +15,7 @@ bag cannot be read any more (damaged or removed during the suite) fails with its
 from __future__ import annotations
 
 import sys
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -81,7 +82,10 @@ def replay_case(settings: ReplaySettings, spec: RunSpec, manifest: Manifest, cas
 
     A damaged bag raises whatever its reader raises (rosbags, lz4, a missing file): that is
     this case's failure, found by reading the bag again; anything else is not and goes up."""
-    case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out)
+    # no birdseye.png a case: its obstacle_birdseye.png has those frames from above, with
+    # the obstacle and the swept plan (and 0.6 s a case goes to drawing it)
+    case_settings = replace(settings, bags=[manifest.bag_path(case)], out=case_out,
+                            birdseye_frames=0)
     try:
         code, _, _ = replay_one(case_settings, replace(spec, name=case.case_id), case_out,
                                 index, shared)
@@ -108,6 +112,10 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
     status = EXIT_OK
     # one graph for every case, each case a new run on it (graph_runs)
     shared = None if settings.external_graph else SharedGraph(out / 'graph.log')
+    # a case's plots drawn on a thread of their own while the next case replays (the
+    # replay process mostly waits on the graph meanwhile)
+    drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix='case-plots')
+    plots: list[Future[Any]] = []
     try:
         for case in manifest.cases:
             case_out = case_dir(out, case)
@@ -124,13 +132,16 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
                 print(f'offemma-replay: case {case.case_id} failed: {reason}; the suite goes '
                       'on', file=sys.stderr)
                 continue
-            write_case_plots(manifest, runs[-1], case_out)
+            plots.append(drawing.submit(write_case_plots, manifest, runs[-1], case_out))
             if code != EXIT_OK:
                 status = code
                 break
     finally:
         if shared is not None:
             shared.close()
+        drawing.shutdown(wait=True)
+    for done in plots:
+        done.result()   # a plot that failed fails the suite here, as it did in the loop
     scores = score_runs(manifest, runs)
     records = [dict(r) for run in runs for r in run.records]
     summary = aggregate(records, settings.scoring)
