@@ -94,7 +94,8 @@ def main() -> int:
     print(row('plain replay, frames/s in the loop (throughput_fps)', loop_fps))
     print(row('suite, frames/s (command wall time)', suite_fps))
     print(row('suite, seconds', suite_s))
-    print(row('suite / plain (wall time)', [s / p for s, p in zip(suite_fps, plain_fps, strict=True)]))
+    ratios = [s / p for s, p in zip(suite_fps, plain_fps, strict=True)]
+    print(row('suite / plain (wall time)', ratios))
     return 0
 
 

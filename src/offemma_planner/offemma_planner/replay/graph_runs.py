@@ -3,12 +3,12 @@ same graph), each a run of its own.
 
 A graph is started once and kept while the next replay asks for the same offemma-graph
 arguments; other arguments stop it and start the graph they name. Before each replay the
-graph's lifecycle nodes are deactivated and activated again through their
-`change_state` services (RunStarter, one participant for all the replays): that is the planner's explicit new run (a new timeline epoch, no
-ego history, labels, waiting frame, remembered intent or guard memory of the run before;
-an answer of the run before that comes late belongs to the old epoch and gets no record)
-and the segment node's queue dropped. Nothing is guessed from time: /clock jumping back
-between two cases is then no jump at all, only a new run.
+graph's lifecycle nodes are deactivated and activated again through their `change_state`
+services (RunStarter, one participant for all the replays): that is the planner's explicit
+new run (a new timeline epoch, no ego history, labels, waiting frame, remembered intent or
+guard memory of the run before; an answer of the run before that comes late belongs to the
+old epoch and gets no record) and the segment node's queue dropped. Nothing is guessed from
+time: /clock jumping back between two cases is then no jump at all, only a new run.
 """
 
 from __future__ import annotations
