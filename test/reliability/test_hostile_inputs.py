@@ -725,7 +725,7 @@ def test_a_case_bag_damaged_during_a_suite_fails_that_case_and_the_suite_goes_on
     shutil.copytree(scenario_suite, suite)
     replayed = []
 
-    def fake_replay_one(settings, spec, out, index):
+    def fake_replay_one(settings, spec, out, index, shared=None):
         out.mkdir(parents=True, exist_ok=True)
         (out / rep.FRAMES_FILE).write_text('')
         if not replayed:

@@ -86,6 +86,30 @@ def test_matrix_rows_reach_the_graph(tmp_path: Path):
         assert {f['samples'] for f in frames} == {samples}
     assert (out / 'matrix.md').exists()
     assert set(json.loads((out / 'matrix.json').read_text())['rows']) == {'zs', 'offemma'}
+    assert (out / 'graph.log').read_text().count('$ ') == 2   # rows of other graphs
+
+
+def test_matrix_rows_of_one_graph_share_it_and_score_alike(tmp_path: Path):
+    """Rows whose graph is the same (here: the same settings under two names) run on one
+    graph, the second as a new run on it, and score exactly as the first."""
+    bag = make_bag(tmp_path / 'arc.bag', BagSpec(fmt='ros1', frames=4, rate_hz=5.0,
+                                                 **SMALL)).path
+    matrix = tmp_path / 'matrix.yaml'
+    matrix.write_text('common: {backend: kinematic, vp: on, samples: 2}\n'
+                      'rows:\n  - {name: first}\n  - {name: again}\n')
+    out = tmp_path / 'out'
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--matrix', str(matrix),
+         '--out', str(out), '--no-progress', '--timeout', '30'],
+        capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (out / 'graph.log').read_text().count('$ ') == 1
+    keys = ('index', 'stamp', 'status', 'failure', 'l2', 'l2_avg', 'pred')
+    first, again = ([{k: f.get(k) for k in keys}
+                     for f in map(json.loads, (out / name / 'frames.jsonl').open())]
+                    for name in ('first', 'again'))
+    assert len(first) == 4 and all(f['status'] == 'ok' for f in first)
+    assert again == first
 
 
 def test_a_graph_that_dies_stops_the_replay_with_the_frames_kept(tmp_path: Path):

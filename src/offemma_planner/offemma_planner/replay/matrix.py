@@ -18,6 +18,7 @@ from typing import Any
 from offemma_msgs_py.config import load_yaml
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagIndex
+from offemma_planner.replay.graph_runs import SharedGraph
 from offemma_planner.replay.session import replay_one
 from offemma_planner.replay.settings import (
     EXIT_OK,
@@ -84,15 +85,23 @@ def run_matrix(settings: ReplaySettings, rows: list[RunSpec], index: BagIndex) -
     table_rows: list[rep.TableRow] = []
     reports: dict[str, Any] = {}
     status = EXIT_OK
-    for spec in rows:
-        code, row, report = replay_one(settings, spec, settings.out / spec.name, index)
-        table_rows.append(row)
-        reports[spec.name] = {k: v for k, v in report.items()
-                              if k not in ('versions', 'bags', 'configuration')}
-        reports[spec.name]['configuration'] = report['configuration']
-        if code != EXIT_OK:
-            status = code
-            break
+    # rows that start the same graph share it, each a new run on it (graph_runs); a row
+    # that needs another graph stops this one and starts its own
+    shared = None if settings.external_graph else SharedGraph(settings.out / 'graph.log')
+    try:
+        for spec in rows:
+            code, row, report = replay_one(settings, spec, settings.out / spec.name, index,
+                                           shared)
+            table_rows.append(row)
+            reports[spec.name] = {k: v for k, v in report.items()
+                                  if k not in ('versions', 'bags', 'configuration')}
+            reports[spec.name]['configuration'] = report['configuration']
+            if code != EXIT_OK:
+                status = code
+                break
+    finally:
+        if shared is not None:
+            shared.close()
     horizons = settings.scoring.horizons
     markdown = rep.render_markdown(
         table_rows, horizons, 'offemma-replay matrix',
