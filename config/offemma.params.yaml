@@ -3,7 +3,7 @@
 # or `offemma-replay --config`. Every parameter is declared, with its description and range,
 # by its node; `ros2 param describe` shows them.
 
-segment_node:
+/**/segment_node:
   ros__parameters:
     image_topic: /pylon_camera_node/image_raw
     image_transport: raw            # raw (sensor_msgs/Image) | compressed (CompressedImage)
@@ -32,7 +32,7 @@ segment_node:
     opencv_threads: 1               # OpenCV's threads in this process (0: one per core)
     autostart: true                 # configure + activate at start; false: for a lifecycle manager
 
-planner_node:
+/**/planner_node:
   ros__parameters:
     # inputs
     visual_prompt: overlay          # overlay | mask | raw | none (the ablations)

@@ -154,6 +154,20 @@ def test_params_file_wildcard_namespace_and_flattening(tmp_path):
     assert load_node_params('planner_node', path, namespace='car')['samples'] == 7
 
 
+def test_a_node_in_any_namespace_section_applies_in_every_namespace(tmp_path):
+    """`/**/planner_node` (the shipped file's form) as rcl applies it: in the root namespace
+    and under a namespace alike, below a namespaced section."""
+    path = tmp_path / 'p.yaml'
+    path.write_text('/**/planner_node:\n  ros__parameters:\n    samples: 4\n'
+                    '/**/segment_node:\n  ros__parameters:\n    queue_size: 2\n'
+                    '/car/planner_node:\n  ros__parameters:\n    method: zero-shot\n')
+    for namespace in ('', 'car', 'fleet/car2'):
+        assert load_node_params('planner_node', path, namespace)['samples'] == 4
+        assert 'samples' not in load_node_params('segment_node', path, namespace)
+    assert load_node_params('planner_node', path, 'car')['method'] == 'zero-shot'
+    assert 'method' not in load_node_params('planner_node', path, 'fleet/car2')
+
+
 def test_shipped_params_file_has_both_nodes():
     assert load_node_params('planner_node')['method'] == 'cot-sc'
     assert 'image_topic' in load_node_params('segment_node')

@@ -99,14 +99,15 @@ def load_node_params(node_name: str, params_file: str | os.PathLike[str] | None 
                      namespace: str = '') -> dict[str, Any]:
     """The ros__parameters a params file gives a node, as `--params-file` would apply them.
 
-    Honours the `/**` wildcard and fully qualified names (`/ns/node`); later, more specific
-    entries win. Nested dicts are flattened to dotted names, as ROS 2 does.
+    Honours the `/**` wildcard, `/**/node` (the node in any namespace: the shipped file's
+    sections, which rcl applies under `-r __ns:=/car1` too) and fully qualified names
+    (`/ns/node`); later, more specific entries win. Nested dicts are flattened to dotted names, as ROS 2 does.
     """
     data = load_yaml(params_file or DEFAULT_PARAMS_FILE) or {}
     if not isinstance(data, dict):
         raise ValueError(f'{params_file}: a params file maps node names to ros__parameters')
     ns = '/' + namespace.strip('/') if namespace.strip('/') else ''
-    keys = ['/**', '**', node_name, f'/{node_name}', f'{ns}/{node_name}']
+    keys = ['/**', '**', f'/**/{node_name}', node_name, f'/{node_name}', f'{ns}/{node_name}']
     params: dict[str, Any] = {}
     for key in keys:
         entry = data.get(key)
