@@ -24,7 +24,7 @@
     overlay.alpha: 0.5              # weight of the mask in the overlay
     overlay.names: true             # draw label names on large regions (Set-of-Mark style)
     overlay.min_region: 0.02        # smallest named region, fraction of the image
-    diagnostics_period_s: 1.0
+    diagnostics.period_s: 1.0
     warn_throttle_s: 5.0            # at most one bad-frame warning per this many seconds
     oracle_labels_topic: ''         # ground-truth labels replacing stage 1 where given ('' = off)
     oracle_wait_s: 1.0              # how long a frame waits for its oracle labels

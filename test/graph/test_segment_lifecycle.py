@@ -128,7 +128,7 @@ def test_labels_are_published_only_while_active(probe: RosProbe) -> None:
     from offemma_msgs_py.qos import IMAGE_QOS
 
     node = NodeProcess(segment_command('-p', 'autostart:=false', '-p', 'image_topic:=/lc/camera',
-                                       '-p', 'diagnostics_period_s:=0.2', '-r', '__ns:=/lc'))
+                                       '-p', 'diagnostics.period_s:=0.2', '-r', '__ns:=/lc'))
     try:
         labels = probe.collect(Image, '/lc/offemma/segmentation/labels', IMAGE_QOS)
         diagnostics = probe.collect(DiagnosticArray, '/diagnostics', 50)

@@ -156,7 +156,7 @@ def check_outputs(probe: Probe, sec: int, prefix: str = '') -> None:
 
 def test_raw_and_bayer_frames_then_bad_frames(probe: Probe) -> None:
     params_file = Path(__file__).resolve().parents[2] / 'config' / 'offemma.params.yaml'
-    proc = start_node('--params-file', str(params_file), '-p', 'diagnostics_period_s:=0.5',
+    proc = start_node('--params-file', str(params_file), '-p', 'diagnostics.period_s:=0.5',
                       '-p', 'warn_throttle_s:=0.0')
     try:
         for name in ('mask', 'overlay', 'labels'):
@@ -209,7 +209,7 @@ def test_raw_and_bayer_frames_then_bad_frames(probe: Probe) -> None:
 
 def test_compressed_transport_in_a_namespace(probe: Probe) -> None:
     proc = start_node('-p', 'image_transport:=compressed', '-p', 'image_topic:=/test_cam/image',
-                      '-p', 'diagnostics_period_s:=0.5', '-r', '__ns:=/cam2')
+                      '-p', 'diagnostics.period_s:=0.5', '-r', '__ns:=/cam2')
     try:
         for name in ('mask', 'overlay', 'labels'):
             probe.listen(f'c_{name}', Image, f'/cam2/offemma/segmentation/{name}')
@@ -288,7 +288,7 @@ def test_network_backend_is_named_in_diagnostics(probe: Probe, tmp_path: Path) -
     torch.jit.script(Ground()).save(str(weights))
     proc = start_node('-p', 'stage1.backend:=torchscript', '-p', f'stage1.weights:={weights}',
                       '-p', 'stage1.class_map:=groups', '-p', 'stage1.input_width:=64',
-                      '-p', 'stage1.input_height:=64', '-p', 'diagnostics_period_s:=0.5',
+                      '-p', 'stage1.input_height:=64', '-p', 'diagnostics.period_s:=0.5',
                       '-r', '__ns:=/net')
     try:
         probe.listen('n_labels', Image, '/net/offemma/segmentation/labels')
@@ -472,7 +472,7 @@ def test_a_matched_camera_publisher_is_reported_at_once(probe: Probe) -> None:
     """`input_publishers` counts the camera publishers the node's reader has matched, and a
     match is reported on /diagnostics at once, not at the next period (here 60 s): a replay
     waits for it before its first frame."""
-    proc = start_node('-p', 'diagnostics_period_s:=60.0', '-r', '__ns:=/matched')
+    proc = start_node('-p', 'diagnostics.period_s:=60.0', '-r', '__ns:=/matched')
     try:
         probe.listen('m_diag', DiagnosticArray, '/diagnostics', 50)
 

@@ -10,7 +10,7 @@ from offemma_segment.segment_params import PARAMETERS
 def test_the_runtime_ones_are_parameters_and_the_model_and_topics_are_not_among_them() -> None:
     assert RUNTIME_PARAMETERS.issubset(PARAMETERS)
     for name in ('image_topic', 'image_transport', 'input_qos', 'legend_file', 'queue_size',
-                 'oracle_labels_topic', 'diagnostics_period_s', 'autostart', 'opencv_threads'):
+                 'oracle_labels_topic', 'diagnostics.period_s', 'autostart', 'opencv_threads'):
         assert name not in RUNTIME_PARAMETERS
     assert not any(name.startswith('stage1.') for name in RUNTIME_PARAMETERS)
 

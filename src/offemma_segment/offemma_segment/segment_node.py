@@ -103,7 +103,7 @@ class SegmentNode(LifecycleNode):
         self._change = RuntimeChange()
         self.add_on_set_parameters_callback(self._check_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
-        self.diag_timer = self.create_timer(float(self._param('diagnostics_period_s')),
+        self.diag_timer = self.create_timer(float(self._param('diagnostics.period_s')),
                                             self.publish_diagnostics)
         if bool(self._param('autostart')):
             if self.trigger_configure() != SUCCESS:

@@ -96,7 +96,7 @@ PARAMETERS: dict[str, Param] = {
                             "0: OpenCV's default, one per core. With one, a 1920x1200 frame "
                             'took about 4 ms longer and 25 ms less CPU on a 2-core machine: '
                             "the graph's nodes already work in parallel.", (0, 256)),
-    'diagnostics_period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
+    'diagnostics.period_s': Param(1.0, 'Period of the /diagnostics status, seconds.',
                                   (0.05, 60.0)),
     'autostart': Param(True, 'Configure and activate at start; false: the node waits '
                        'unconfigured for a lifecycle manager (ros2 lifecycle set '
