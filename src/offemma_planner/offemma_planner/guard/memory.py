@@ -97,7 +97,7 @@ class TraversabilityMemory:
         self.footprint = Footprint(front_m=cfg.front_m + cfg.margin_m,
                                    rear_m=vehicle.rear_m + cfg.margin_m,
                                    half_width_m=cfg.half_width_m + cfg.margin_m)
-        self.tracker = ObstacleTracker(cfg.tracking)
+        self.tracker = ObstacleTracker(cfg.tracking, cell_m=self.config.resolution_m)
         self.cells = max(2, round(self.config.size_m / self.config.resolution_m))
         # Per label id: ignore (unseen labels), free, unsafe, or unsafe and tracked.
         kinds = np.full(256, _IGNORE, dtype=np.uint8)
@@ -178,10 +178,16 @@ class TraversabilityMemory:
         if self.guard.config.tracking.enabled:
             moving = touched[mine[:, _TRACKED] >= need]
             res, n = self.config.resolution_m, self.cells
+            groups = regions_of(moving // n, moving % n, (n, n))
             regions = [np.column_stack([(rc[:, 1] + self.origin[0] + 0.5) * res,
                                         (rc[:, 0] + self.origin[1] + 0.5) * res])
-                       for rc in regions_of(moving // n, moving % n, (n, n))]
-            self.tracker.update(regions, stamp)
+                       for rc in groups]
+            c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+            viewpoint = (pose.x + c * camera.mount_x - s * camera.mount_y,
+                         pose.y + s * camera.mount_x + c * camera.mount_y)
+            edges = [_at_edge(centres, camera=camera, pose=pose, cell_m=res)
+                     for centres in regions]
+            self.tracker.update(regions, stamp, viewpoint=viewpoint, edges=edges)
         return MemoryUpdate(cells_free=int(now_free.sum()), cells_unsafe=int(now_unsafe.sum()),
                             tracks=len(self.tracker.tracks))
 
@@ -285,6 +291,23 @@ class MemoryView:
             trajectories, dt_s, pose=(self.pose.x, self.pose.y, self.pose.yaw),
             stamp=self.stamp, footprint=memory.footprint,
             cell_m=memory.config.resolution_m)
+
+
+def _at_edge(centres: np.ndarray, *, camera: CameraModel, pose: Pose2D,
+             cell_m: float) -> np.ndarray:
+    """(k,) which of the odometry cell `centres` have the ground a cell's diagonal nearer
+    to the camera below the image (or behind the camera): the view's near edge cuts the
+    region there. Ground beside the image is not a cut of the region's near face."""
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    dx, dy = centres[:, 0] - pose.x, centres[:, 1] - pose.y
+    bx, by = c * dx + s * dy, -s * dx + c * dy
+    rx, ry = bx - camera.mount_x, by - camera.mount_y
+    reach = np.maximum(np.hypot(rx, ry), 1e-9)
+    step = cell_m * math.sqrt(2.0) / reach
+    nearer = np.column_stack([bx - rx * step, by - ry * step, np.zeros(len(bx))])
+    uv, in_front = camera.project(nearer)
+    return ~in_front | ((uv[:, 1] >= camera.height) & (uv[:, 0] >= 0)
+                        & (uv[:, 0] < camera.width))
 
 
 def _shifted(array: np.ndarray, dy: int, dx: int, fill: float) -> np.ndarray:

@@ -3,16 +3,28 @@
 Each frame, the memory hands over the cells it saw as an obstacle class (tracking.labels,
 `obstacle` by default: terrain such as non_traversable does not move). They are grouped into
 connected regions (8-neighbour), and each region is associated with the track whose
-predicted centroid is nearest, within a gate. A track's velocity is the least-squares slope
-of its last `history` centroids. The plan is then checked against each region moved along
-its velocity, at every `step_s` of the horizon, the way the scenario scorer checks a plan:
-the vehicle where it is at t against the obstacle where it is at t.
+predicted position is nearest, within a gate: tracking.gate_m (the position's error: a cell
+and the projection's) plus the speed the track may have (its uncertainty once tracked, else
+max_speed_mps) times the time since its last position. A track's velocity is the
+least-squares slope of its last `history` positions. The plan is then checked against each
+region moved along its velocity, at every `step_s` of the horizon, the way the scenario
+scorer checks a plan: the vehicle where it is at t against the obstacle where it is at t.
+
+A region's position is its contact with the ground, not its centroid. Read as flat ground,
+an upright body's pixels make a streak from where it stands out along the viewing ray to the
+range; the streak's far end moves with the vehicle, so its centroid did too (a standing pole
+got 1-3 m/s). The region's cells within a cell's diagonal of its nearest range from the
+camera are where the body meets the ground (the whole near face of a barrier across the
+view, the near end of one along it): the position is their mean. A region whose near face
+has, a cell's diagonal nearer, ground below the image (the view's near edge) is cut there, so
+its position says nothing: it keeps its track alive (cells, time) without a new position.
 
 A region seen once, or for less than min_track_s, has no velocity to trust: it may move at
 worst_case_speed_mps in any direction, so it grows by that speed times the time. A tracked
 one grows by speed_uncertainty_mps times the time. A tracked region slower than
-static_speed_mps is left to the memory, which already holds it as unsafe ground. Plain
-numpy, no ROS.
+static_speed_mps stands: it is checked where it is, with no growth, on a finer time step (the
+vehicle moves at most a cell a step), so a thin pole the footprint's samples step over is
+still met where the scorer's rectangle meets it. Plain numpy, no ROS.
 """
 
 from __future__ import annotations
@@ -41,17 +53,26 @@ class Track:
     """One obstacle region over time, in the odometry frame."""
 
     id: int
-    first_seen: float
-    last_seen: float
+    first_seen: float                   # its first position's stamp
+    last_seen: float                    # its last sighting's, cut by the view's edge or not
     cells: np.ndarray                   # (k, 2) cell centres when last seen
+    position: tuple[float, float] = (0.0, 0.0)   # the last sighting's contact, cut or not
     centroids: deque[tuple[float, float, float]] = field(default_factory=deque)
-    hits: int = 1
+    hits: int = 0                       # sightings with a position (not cut)
     velocity: tuple[float, float] = (0.0, 0.0)
 
     @property
     def centroid(self) -> tuple[float, float]:
+        """Its last position (the contact of its last sighting that was not cut)."""
+        if not self.centroids:
+            return self.position
         _, x, y = self.centroids[-1]
         return x, y
+
+    @property
+    def fixed_at(self) -> float:
+        """The stamp of its last position (its last sighting when it has none)."""
+        return self.centroids[-1][0] if self.centroids else self.last_seen
 
     @property
     def speed_mps(self) -> float:
@@ -60,12 +81,21 @@ class Track:
     def tracked(self, config: TrackingConfig) -> bool:
         """Seen often and long enough for its velocity to be trusted."""
         return self.hits >= config.min_hits and \
-            self.last_seen - self.first_seen >= config.min_track_s - 1e-9
+            self.fixed_at - self.first_seen >= config.min_track_s - 1e-9
 
     def predicted_centroid(self, stamp: float) -> tuple[float, float]:
         x, y = self.centroid
-        elapsed = stamp - self.last_seen
+        elapsed = stamp - self.fixed_at
         return x + self.velocity[0] * elapsed, y + self.velocity[1] * elapsed
+
+    def describe(self, config: TrackingConfig) -> str:
+        """How the motion check takes it: standing, its speed, or not yet tracked."""
+        if self.tracked(config):
+            return 'standing' if self.speed_mps < config.static_speed_mps \
+                else f'{self.speed_mps:.1f} m/s'
+        seen = 'seen once' if self.hits <= 1 else \
+            f'seen {self.hits} times in {self.fixed_at - self.first_seen:.1f} s'
+        return f'{seen}, up to {config.worst_case_speed_mps:g} m/s'
 
     def to_record(self, config: TrackingConfig) -> dict[str, object]:
         x, y = self.centroid
@@ -73,6 +103,19 @@ class Track:
                 'vx': round(self.velocity[0], 3), 'vy': round(self.velocity[1], 3),
                 'cells': len(self.cells), 'hits': self.hits,
                 'tracked': self.tracked(config), 'last_seen': self.last_seen}
+
+
+def contact_of(cells: np.ndarray, viewpoint: tuple[float, float] | None, cell_m: float
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Where a region ((k, 2) odometry cell centres) meets the ground seen from `viewpoint`
+    (the camera, odometry): its cells within a cell's diagonal of its nearest range. Returns
+    their mean and the (k,) mask of them; without a viewpoint, the centroid and every cell."""
+    cells = np.asarray(cells, dtype=float).reshape(-1, 2)
+    if viewpoint is None or len(cells) == 0:
+        return cells.mean(axis=0), np.ones(len(cells), dtype=bool)
+    reach = np.hypot(cells[:, 0] - viewpoint[0], cells[:, 1] - viewpoint[1])
+    front = reach <= float(reach.min()) + cell_m * math.sqrt(2.0) + 1e-9
+    return cells[front].mean(axis=0), front
 
 
 def connected_regions(mask: np.ndarray) -> list[np.ndarray]:
@@ -117,30 +160,39 @@ def regions_of(rows: np.ndarray, cols: np.ndarray, shape: tuple[int, ...]
 class ObstacleTracker:
     """Tracks of the obstacle regions the memory sees; see the module docstring."""
 
-    def __init__(self, config: TrackingConfig) -> None:
+    def __init__(self, config: TrackingConfig, cell_m: float = 0.2) -> None:
         self.config = config
+        self.cell_m = cell_m
         self.tracks: list[Track] = []
         self._next_id = 1
 
     def reset(self) -> None:
         self.tracks = []
 
-    def update(self, regions: list[np.ndarray], stamp: float) -> None:
+    def update(self, regions: list[np.ndarray], stamp: float, *,
+               viewpoint: tuple[float, float] | None = None,
+               edges: list[np.ndarray] | None = None) -> None:
         """Associate this frame's regions ((k, 2) odometry-frame cell centres each) with the
-        tracks, start tracks for the rest, drop those unseen for keep_s."""
+        tracks, start tracks for the rest, drop those unseen for keep_s. viewpoint: the
+        camera in odometry (positions are contacts seen from it; None: centroids). edges:
+        per region, a (k,) mask of its cells at the edge of the view (None: none are)."""
         cfg = self.config
         self.tracks = [t for t in self.tracks if stamp - t.last_seen <= cfg.keep_s
                        and stamp > t.last_seen - 1e-9]
-        centroids = [cells.mean(axis=0) for cells in regions]
+        contacts, cut = [], []
+        for r, cells in enumerate(regions):
+            point, front = contact_of(cells, viewpoint, self.cell_m)
+            contacts.append(point)
+            cut.append(edges is not None and bool((front & edges[r]).any()))
         pairs = []
-        for r, centre in enumerate(centroids):
+        for r, centre in enumerate(contacts):
             for t, track in enumerate(self.tracks):
                 if track.last_seen >= stamp:
                     continue
                 px, py = track.predicted_centroid(stamp)
                 gap = math.hypot(centre[0] - px, centre[1] - py)
                 speed = cfg.speed_uncertainty_mps if track.tracked(cfg) else cfg.max_speed_mps
-                if gap <= cfg.gate_m + speed * (stamp - track.last_seen):
+                if gap <= cfg.gate_m + speed * (stamp - track.fixed_at):
                     pairs.append((gap, r, t))
         used_regions: set[int] = set()
         used_tracks: set[int] = set()
@@ -149,21 +201,27 @@ class ObstacleTracker:
                 continue
             used_regions.add(r)
             used_tracks.add(t)
-            self._extend(self.tracks[t], regions[r], centroids[r], stamp)
+            self._extend(self.tracks[t], regions[r], contacts[r], stamp, cut=cut[r])
         for r, cells in enumerate(regions):
             if r not in used_regions:
                 track = Track(id=self._next_id, first_seen=stamp, last_seen=stamp, cells=cells)
-                track.centroids.append((stamp, float(centroids[r][0]), float(centroids[r][1])))
                 self._next_id += 1
+                self._extend(track, cells, contacts[r], stamp, cut=cut[r])
                 self.tracks.append(track)
 
-    def _extend(self, track: Track, cells: np.ndarray, centre: np.ndarray,
-                stamp: float) -> None:
+    def _extend(self, track: Track, cells: np.ndarray, point: np.ndarray, stamp: float, *,
+                cut: bool) -> None:
         cfg = self.config
-        track.centroids.append((stamp, float(centre[0]), float(centre[1])))
+        track.cells, track.last_seen = cells, stamp
+        track.position = (float(point[0]), float(point[1]))
+        if cut:
+            return
+        if track.hits == 0:
+            track.first_seen = stamp
+        track.centroids.append((stamp, float(point[0]), float(point[1])))
         while len(track.centroids) > cfg.history:
             track.centroids.popleft()
-        track.cells, track.last_seen, track.hits = cells, stamp, track.hits + 1
+        track.hits += 1
         history = np.array(track.centroids)
         t = history[:, 0] - history[:, 0].mean()
         spread = float(t @ t)
@@ -176,33 +234,80 @@ class ObstacleTracker:
             track.velocity = (vx, vy)
 
     def movers(self) -> list[Track]:
-        """The tracks the plan must be checked against: untracked ones (any may move), and
-        tracked ones at static_speed_mps or faster."""
+        """The tracks checked as moving: untracked ones (any may move), and tracked ones at
+        static_speed_mps or faster."""
         cfg = self.config
         return [t for t in self.tracks
                 if not t.tracked(cfg) or t.speed_mps >= cfg.static_speed_mps]
+
+    def standing(self) -> list[Track]:
+        """The tracked ones slower than static_speed_mps: checked where they are."""
+        cfg = self.config
+        return [t for t in self.tracks
+                if t.tracked(cfg) and t.speed_mps < cfg.static_speed_mps]
 
     def conflicts(self, trajectories: np.ndarray, dt_s: float, *, pose: tuple[float, float,
                   float], stamp: float, footprint: Footprint, cell_m: float
                   ) -> list[MovingConflict | None]:
         """For each (n, 2) base-frame path of a (T, n, 2) stack (the base frame at `pose`
-        in odometry at `stamp`), the first time a moving region comes within its growth
-        radius of the vehicle's rectangle, or None."""
+        in odometry at `stamp`), the first time a tracked region comes within its radius of
+        the vehicle's rectangle, or None. Movers are checked every step_s; standing ones on
+        a step that moves the vehicle at most a cell, so no cell is stepped over."""
         cfg = self.config
         paths = np.asarray(trajectories, dtype=float)
         count, n = paths.shape[:2]
-        movers = self.movers()
-        if not movers or n == 0:
+        movers, standing = self.movers(), self.standing()
+        if not (movers or standing) or n == 0:
             return [None] * count
-        times = np.arange(math.floor(n * dt_s / cfg.step_s + 1e-9) + 1) * cfg.step_s
-        # Obstacle points at each time, in the base frame at `pose`: (S, P, 2), radius (S, P).
+        horizon = n * dt_s
+        found: list[list[tuple[float, float, Track]]] = [[] for _ in range(count)]
+        if movers:
+            times = np.arange(math.floor(horizon / cfg.step_s + 1e-9) + 1) * cfg.step_s
+            for t, hit in enumerate(self._first_hits(paths, dt_s, movers, times, pose=pose,
+                                                     stamp=stamp, footprint=footprint,
+                                                     cell_m=cell_m, moving=True)):
+                if hit is not None:
+                    found[t].append(hit)
+        if standing:
+            full = np.concatenate([np.zeros((count, 1, 2)), paths], axis=1)
+            longest = float(np.hypot(*np.diff(full, axis=1).transpose(2, 0, 1)).max())
+            per_step = max(1, math.ceil(longest / dt_s * cfg.step_s / cell_m - 1e-9))
+            step = cfg.step_s / per_step
+            times = np.arange(math.floor(horizon / step + 1e-9) + 1) * step
+            for t, hit in enumerate(self._first_hits(paths, dt_s, standing, times, pose=pose,
+                                                     stamp=stamp, footprint=footprint,
+                                                     cell_m=cell_m, moving=False)):
+                if hit is not None:
+                    found[t].append(hit)
+        out: list[MovingConflict | None] = []
+        for hits in found:
+            if not hits:
+                out.append(None)
+                continue
+            t_s, driven, track = min(hits, key=lambda hit: hit[0])
+            out.append(MovingConflict(t_s=t_s, distance_m=driven,
+                                      what=f'obstacle track {track.id} '
+                                           f'({track.describe(cfg)})'))
+        return out
+
+    def _first_hits(self, paths: np.ndarray, dt_s: float, tracks: list[Track],
+                    times: np.ndarray, *, pose: tuple[float, float, float], stamp: float,
+                    footprint: Footprint, cell_m: float, moving: bool
+                    ) -> list[tuple[float, float, Track] | None]:
+        """Per path, the first (time, distance driven, track) at which one of `tracks`
+        meets the rectangle at `times`, or None. The rectangle is lengthened at each time by
+        half the way to the next and from the last, so the rectangles at the times cover
+        what the vehicle sweeps between them on a straight (on a curve within a few
+        millimetres at the standing ones' step)."""
+        cfg = self.config
         x0, y0, yaw = pose
         c, s = math.cos(yaw), math.sin(yaw)
         points, speeds, bounds, ages = [], [], [], []
-        for track in movers:
+        for track in tracks:
             tracked = track.tracked(cfg)
-            velocity = np.array(track.velocity) if tracked else np.zeros(2)
-            growth = cfg.speed_uncertainty_mps if tracked else cfg.worst_case_speed_mps
+            velocity = np.array(track.velocity) if tracked and moving else np.zeros(2)
+            growth = (cfg.speed_uncertainty_mps if tracked else cfg.worst_case_speed_mps) \
+                if moving else 0.0
             rel = track.cells - np.array([x0, y0])
             points.append(np.column_stack([c * rel[:, 0] + s * rel[:, 1],
                                            -s * rel[:, 0] + c * rel[:, 1]]))
@@ -210,35 +315,48 @@ class ObstacleTracker:
                                -s * velocity[0] + c * velocity[1]])
             speeds.append(np.repeat(v_base[None], len(rel), axis=0))
             bounds.append(np.full(len(rel), growth))
-            ages.append(np.full(len(rel), max(0.0, stamp - track.last_seen)))
+            ages.append(np.full(len(rel), max(0.0, stamp - track.fixed_at) if moving else 0.0))
+        owners = np.concatenate([np.full(len(p), i) for i, p in enumerate(points)])
         base_pts, vel = np.concatenate(points), np.concatenate(speeds)
         grow, age = np.concatenate(bounds), np.concatenate(ages)
+        where, heading, driven = _poses_at(paths, dt_s, times)        # (T, S, 2), (T, S)
+        travel = np.diff(driven, axis=1)
+        zero = np.zeros((len(paths), 1))
+        slack = 0.5 * np.maximum(np.concatenate([zero, travel], axis=1),
+                                 np.concatenate([travel, zero], axis=1))[..., None]
+        margin = (cfg.margin_m if moving else 0.0) + cell_m * math.sqrt(0.5)
+        if not moving:                  # only the cells a rectangle on some path can reach
+            full = np.concatenate([np.zeros((len(paths), 1, 2)), paths], axis=1)
+            seg = float(np.hypot(*np.diff(full, axis=1).transpose(2, 0, 1)).max())
+            reach = seg + float(slack.max()) + margin + math.hypot(
+                max(footprint.front_m, footprint.rear_m), footprint.half_width_m)
+            gap = np.hypot(*(full.reshape(-1, 1, 2) - base_pts[None]).transpose(2, 0, 1))
+            near = gap.min(axis=0) <= reach
+            if not near.any():
+                return [None] * len(paths)
+            base_pts, vel, grow, age = base_pts[near], vel[near], grow[near], age[near]
+            owners = owners[near]
         elapsed = age[None, :] + times[:, None]                       # (S, P)
         obstacles = base_pts[None] + vel[None] * elapsed[..., None]   # (S, P, 2)
-        radius = cfg.margin_m + grow[None] * elapsed + cell_m * math.sqrt(0.5)
-        # The vehicle on each path at each time: position, heading, distance driven.
-        where, heading, driven = _poses_at(paths, dt_s, times)        # (T, S, 2), (T, S)
+        radius = margin + grow[None] * elapsed
         rel = obstacles[None] - where[:, :, None, :]                  # (T, S, P, 2)
         ch, sh = np.cos(heading)[..., None], np.sin(heading)[..., None]
         along = ch * rel[..., 0] + sh * rel[..., 1]
         across = -sh * rel[..., 0] + ch * rel[..., 1]
-        dx = np.maximum(np.maximum(along - footprint.front_m, -footprint.rear_m - along), 0.0)
+        dx = np.maximum(np.maximum(along - footprint.front_m - slack,
+                                   -footprint.rear_m - slack - along), 0.0)
         dy = np.maximum(np.abs(across) - footprint.half_width_m, 0.0)
         hit = (np.hypot(dx, dy) <= radius[None]).any(axis=2)          # (T, S)
-        owners = np.concatenate([np.full(len(p), i) for i, p in enumerate(points)])
-        out: list[MovingConflict | None] = []
-        for t in range(count):
+        out: list[tuple[float, float, Track] | None] = []
+        for t in range(len(paths)):
             first = np.flatnonzero(hit[t])
             if not len(first):
                 out.append(None)
                 continue
             j = int(first[0])
             gaps = np.hypot(dx[t, j], dy[t, j]) - radius[j]
-            track = movers[int(owners[int(np.argmin(gaps))])]
-            speed = (f'{track.speed_mps:.1f} m/s' if track.tracked(cfg)
-                     else f'seen once, up to {cfg.worst_case_speed_mps:g} m/s')
-            out.append(MovingConflict(t_s=float(times[j]), distance_m=float(driven[t, j]),
-                                      what=f'obstacle track {track.id} ({speed})'))
+            out.append((float(times[j]), float(driven[t, j]),
+                        tracks[int(owners[int(np.argmin(gaps))])]))
         return out
 
 
