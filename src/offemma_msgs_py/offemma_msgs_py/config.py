@@ -101,7 +101,8 @@ def load_node_params(node_name: str, params_file: str | os.PathLike[str] | None 
 
     Honours the `/**` wildcard, `/**/node` (the node in any namespace: the shipped file's
     sections, which rcl applies under `-r __ns:=/car1` too) and fully qualified names
-    (`/ns/node`); later, more specific entries win. Nested dicts are flattened to dotted names, as ROS 2 does.
+    (`/ns/node`); later, more specific entries win. Nested dicts are flattened to dotted
+    names, as ROS 2 does.
     """
     data = load_yaml(params_file or DEFAULT_PARAMS_FILE) or {}
     if not isinstance(data, dict):
