@@ -296,16 +296,27 @@ def test_start_segment_false_warns_when_the_planner_reads_segmentation(ros2: Ros
 def lifecycle_state(ros2: Ros2, node: str, expected: str) -> str:
     """`ros2 lifecycle get NODE` until it names `expected` (a just-started node takes a
     moment to be discovered)."""
-    return ros2_until(ros2, ('lifecycle', 'get', node, '--no-daemon', '--spin-time', '3'),
-                      lambda out: out.startswith(expected), tries=6).stdout
+    return ros2_until(ros2, ('lifecycle', 'get', node),
+                      lambda out: out.startswith(expected), tries=20).stdout
 
 
 def image_subscriptions(ros2: Ros2, node: str) -> set[str]:
     """The topics `node` subscribes to with an image type, as `ros2 node info` lists them."""
-    info = ros2.run('node', 'info', node, '--no-daemon', '--spin-time', '3').stdout
+    info = ros2.run('node', 'info', node).stdout
     subscribers = info.split('Subscribers:', 1)[-1].split('Publishers:', 1)[0]
     return {line.split(':', 1)[0].strip() for line in subscribers.splitlines()
             if 'sensor_msgs/msg/Image' in line}
+
+
+def subscription_becomes(ros2: Ros2, node: str, topic: str, expected: bool) -> bool:
+    """Whether `ros2 node info` comes to show `node` subscribed to `topic` (or not, as
+    `expected` says) within 10 s: a change of its subscriptions reaches the daemon's view of
+    the graph a moment later."""
+    for _ in range(20):
+        if (topic in image_subscriptions(ros2, node)) == expected:
+            return True
+        time.sleep(0.5)
+    return False
 
 
 def test_ros2_lifecycle_brings_an_unconfigured_planner_up_and_down(ros2: Ros2):
@@ -317,24 +328,22 @@ def test_ros2_lifecycle_brings_an_unconfigured_planner_up_and_down(ros2: Ros2):
     node = '/planner_node'
     camera = topics.CAMERA_IMAGE
     try:
-        nodes = ros2_until(ros2, ('lifecycle', 'nodes', '--no-daemon', '--spin-time', '3'),
-                           lambda out: node in out.split())
+        nodes = ros2_until(ros2, ('lifecycle', 'nodes'), lambda out: node in out.split(),
+                           tries=20)
         assert nodes.returncode == 0, nodes
         assert lifecycle_state(ros2, node, 'unconfigured').startswith('unconfigured [1]')
-        assert camera not in image_subscriptions(ros2, node)
+        assert subscription_becomes(ros2, node, camera, False)
         for transition, state in (('configure', 'inactive [2]'), ('activate', 'active [3]')):
-            done = ros2.run('lifecycle', 'set', node, transition, '--no-daemon',
-                            '--spin-time', '5', timeout=120)
+            done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
             assert 'Transitioning successful' in done.stdout, (done, launch.output())
             assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
-        assert camera in image_subscriptions(ros2, node)
+        assert subscription_becomes(ros2, node, camera, True)
         for transition, state in (('deactivate', 'inactive [2]'),
                                   ('cleanup', 'unconfigured [1]')):
-            done = ros2.run('lifecycle', 'set', node, transition, '--no-daemon',
-                            '--spin-time', '5', timeout=120)
+            done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
             assert 'Transitioning successful' in done.stdout, (done, launch.output())
             assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
-            assert camera not in image_subscriptions(ros2, node)
+            assert subscription_becomes(ros2, node, camera, False)
         launch.interrupt()
         assert launch.wait() == 0, launch.output()
         assert launch.left_behind() == []
