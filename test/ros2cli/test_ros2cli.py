@@ -319,31 +319,38 @@ def subscription_becomes(ros2: Ros2, node: str, topic: str, expected: bool) -> b
     return False
 
 
-def test_ros2_lifecycle_brings_an_unconfigured_planner_up_and_down(ros2: Ros2):
-    """autostart:=false leaves planner_node unconfigured for a lifecycle manager; the real
-    `ros2 lifecycle` configures and activates it (the camera subscribed only while active),
-    deactivates it (the subscription gone: no frame planned, no Path) and cleans it up."""
-    launch = ros2.start(*LAUNCH, 'start_segment:=false', 'visual_prompt:=raw',
-                        'backend:=kinematic', 'autostart:=false')
-    node = '/planner_node'
-    camera = topics.CAMERA_IMAGE
+def lifecycle_set(ros2: Ros2, launch: Ros2Process, node: str, transition: str,
+                  state: str) -> None:
+    """`ros2 lifecycle set NODE TRANSITION`, then `get` until it names `state`."""
+    done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
+    assert 'Transitioning successful' in done.stdout, (done, launch.output())
+    assert lifecycle_state(ros2, node, state.split(maxsplit=1)[0]).startswith(state)
+
+
+def test_ros2_lifecycle_brings_unconfigured_nodes_up_and_down(ros2: Ros2):
+    """autostart:=false leaves both nodes unconfigured for a lifecycle manager; the real
+    `ros2 lifecycle` configures and activates each (its image input subscribed only while
+    active: segment_node the camera, planner_node the overlay), deactivates it (the
+    subscription gone: no frame segmented or planned) and cleans it up."""
+    launch = ros2.start(*LAUNCH, 'backend:=kinematic', 'autostart:=false')
+    inputs = {'/segment_node': topics.CAMERA_IMAGE,
+              '/planner_node': '/' + topics.SEGMENTATION_OVERLAY}
     try:
-        nodes = ros2_until(ros2, ('lifecycle', 'nodes'), lambda out: node in out.split(),
-                           tries=20)
+        nodes = ros2_until(ros2, ('lifecycle', 'nodes'),
+                           lambda out: set(inputs) <= set(out.split()), tries=20)
         assert nodes.returncode == 0, nodes
-        assert lifecycle_state(ros2, node, 'unconfigured').startswith('unconfigured [1]')
-        assert subscription_becomes(ros2, node, camera, False)
-        for transition, state in (('configure', 'inactive [2]'), ('activate', 'active [3]')):
-            done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
-            assert 'Transitioning successful' in done.stdout, (done, launch.output())
-            assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
-        assert subscription_becomes(ros2, node, camera, True)
-        for transition, state in (('deactivate', 'inactive [2]'),
-                                  ('cleanup', 'unconfigured [1]')):
-            done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
-            assert 'Transitioning successful' in done.stdout, (done, launch.output())
-            assert lifecycle_state(ros2, node, state.split()[0]).startswith(state)
-            assert subscription_becomes(ros2, node, camera, False)
+        for node, topic in inputs.items():
+            assert lifecycle_state(ros2, node, 'unconfigured').startswith('unconfigured [1]')
+            assert subscription_becomes(ros2, node, topic, False)
+        for node, topic in inputs.items():
+            lifecycle_set(ros2, launch, node, 'configure', 'inactive [2]')
+            assert subscription_becomes(ros2, node, topic, False)
+            lifecycle_set(ros2, launch, node, 'activate', 'active [3]')
+            assert subscription_becomes(ros2, node, topic, True)
+        for node, topic in inputs.items():
+            lifecycle_set(ros2, launch, node, 'deactivate', 'inactive [2]')
+            assert subscription_becomes(ros2, node, topic, False)
+            lifecycle_set(ros2, launch, node, 'cleanup', 'unconfigured [1]')
         launch.interrupt()
         assert launch.wait() == 0, launch.output()
         assert launch.left_behind() == []
