@@ -104,6 +104,21 @@ def test_boxed_in_steer_and_stop_brake_at_the_vehicles_limit(guard: PlanGuard) -
         assert guarded.published_result is not None
 
 
+def test_the_feasible_stop_keeps_the_curvature_the_vehicle_drives(guard: PlanGuard) -> None:
+    """From odometry, not from the model's plan: a plan that swerves hard at its first step
+    would otherwise make the stop turn where the vehicle does not (issue 26)."""
+    boxed = labels_with((9.0, 10.0, -30.0, 30.0))
+    plan = plan_of([[(5.0, 0.02)] * 5] * 3)    # bends too little to miss the block
+    vehicle = VehicleSpec()
+    on_line = run(plan, guard, 'stop', boxed, vehicle=vehicle, speed_now_mps=5.0,
+                  curvature_now_per_m=0.0)
+    assert on_line.action == 'stop'
+    np.testing.assert_allclose(on_line.plan.trajectory, [[2.5, 0.0]] * 5, atol=1e-9)
+    planned = run(plan, guard, 'stop', boxed, vehicle=vehicle, speed_now_mps=5.0)
+    assert planned.action == 'stop'
+    assert planned.plan.trajectory[0][1] > 0.05     # the plan's own first curvature, as before
+
+
 def test_chains_mode_stops_when_the_path_fused_again_is_unsafe(guard: PlanGuard) -> None:
     # the fused path runs into the block; left and right chains avoid it, but their mean
     # (fused again) goes straight through it again

@@ -42,11 +42,13 @@ def labels_of(msg: Any) -> np.ndarray:
 @dataclass(frozen=True)
 class FramePlace:
     """Where a frame was taken: its timeline epoch, the ego pose at its stamp (odometry
-    frame; None without odometry) and the speed then (m/s; None: the plan's own)."""
+    frame; None without odometry), the speed then (m/s) and the curvature driven (1/m;
+    None: the plan's own), which the feasible stop starts from."""
 
     epoch: int
     pose: EgoPose | None
     speed_now_mps: float | None = None
+    curvature_now_per_m: float | None = None
 
 
 class NodeGuard:
@@ -102,7 +104,9 @@ class NodeGuard:
             return guard_plan(result, self.guard, cfg.guard_mode, labels=labels,
                               camera=camera, config=cfg, labels_error=error, memory=view,
                               vehicle=self.memory.vehicle,
-                              speed_now_mps=at.speed_now_mps if at is not None else None)
+                              speed_now_mps=at.speed_now_mps if at is not None else None,
+                              curvature_now_per_m=(at.curvature_now_per_m if at is not None
+                                                   else None))
 
     def status(self, name: str, mode: str, labels_topic: str) -> dict[str, Any]:
         """The plan guard's /diagnostics status: the tally's level, message and counts."""

@@ -72,7 +72,7 @@ class PlanWorker:
         started = time.perf_counter()
         result = planner.plan(images=images, history=history, stamp=frame.stamp)
         latency_ms = (time.perf_counter() - started) * 1e3
-        place = FramePlace(frame.epoch, work.pose, speed_now(history))
+        place = FramePlace(frame.epoch, work.pose, *motion_now(history))
         guarded = self._guard_plan(frame, result, planner.config, place)
         outcome, record = self.state.settle(frame, guarded, history, planner.config,
                                             latency_ms)
@@ -128,12 +128,13 @@ class PlanWorker:
             self.out.record(record)
 
 
-def speed_now(history: EgoHistory) -> float | None:
-    """The vehicle's speed at the frame's stamp (m/s): the history's last sample when it is
-    at the stamp, else None (the guard then takes the plan's first step)."""
+def motion_now(history: EgoHistory) -> tuple[float | None, float | None]:
+    """The vehicle's speed (m/s) and curvature (1/m) at the frame's stamp: the history's
+    last sample when it is at the stamp, else None (the guard then takes the plan's first
+    step)."""
     if history.times and abs(history.times[-1]) < 1e-6:
-        return float(history.speeds[-1])
-    return None
+        return float(history.speeds[-1]), float(history.curvatures[-1])
+    return None, None
 
 
 def close_planner(planner: Planner, logger: Any) -> None:

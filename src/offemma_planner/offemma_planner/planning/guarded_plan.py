@@ -177,7 +177,8 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
                labels: np.ndarray | None, camera: CameraModel | None,
                config: PlannerConfig, labels_error: str | None = None,
                memory: GroundMemory | None = None, vehicle: VehicleSpec | None = None,
-               speed_now_mps: float | None = None) -> GuardedPlan:
+               speed_now_mps: float | None = None,
+               curvature_now_per_m: float | None = None) -> GuardedPlan:
     """Apply the guard to a planned frame as `mode` says; never raises.
 
     chains: the unsafe chains are left out and the rest fused again by the planner's rule,
@@ -187,8 +188,9 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
     it, else the best of the fan of feasible alternatives, else the feasible stop. A frame
     that had no plan stays without one. labels_error: why the frame's labels message could
     not be read (the labels are then None). memory: the ground remembered and the obstacles
-    tracked (TraversabilityMemory.view() at this frame's stamp). speed_now_mps: the
-    vehicle's speed (from odometry); None: the fused path's first step.
+    tracked (TraversabilityMemory.view() at this frame's stamp). speed_now_mps and
+    curvature_now_per_m: the vehicle's speed and the curvature it drives (from odometry),
+    which the feasible stop starts from; None: the fused path's first step.
     """
     mode = GuardMode(mode)
     if mode is GuardMode.OFF:
@@ -221,11 +223,12 @@ def guard_plan(plan: PlanResult, guard: PlanGuard, mode: GuardMode | str, *,
     speed = speed_now_mps if speed_now_mps is not None and math.isfinite(speed_now_mps) \
         else speed_now_of(plan.trajectory, dt)
     first = actions_of(plan.trajectory, dt)[:1] if plan.trajectory is not None else []
+    curvature = curvature_now_per_m if curvature_now_per_m is not None \
+        and math.isfinite(curvature_now_per_m) else first[0][1] if first else 0.0
     decision = _Decision(plan)
 
     def stop(base: PlanResult, why: str) -> None:
-        alternative = feasible_stop(speed, first[0][1] if first else 0.0,
-                                    config.horizon_steps, dt, vehicle)
+        alternative = feasible_stop(speed, curvature, config.horizon_steps, dt, vehicle)
         decision.action, decision.steered_from = 'stop', why
         decision.published = replace(base, trajectory=alternative.trajectory, failure=None)
         decision.result = check([alternative.trajectory])[0]
