@@ -14,7 +14,7 @@ time: /clock jumping back between two cases is then no jump at all, only a new r
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +75,18 @@ def graph_nodes(args: Sequence[str]) -> tuple[str, ...]:
     """The lifecycle nodes offemma-graph runs with these arguments."""
     return tuple(n for n in LIFECYCLE_NODES if not ('--no-segment' in args
                                                      and n == 'segment_node'))
+
+
+@contextlib.contextmanager
+def shared_graph(log_path: Path, external: bool) -> Iterator[SharedGraph | None]:
+    """The graph several replays share for the block's length, stopped at its end; None
+    with --external-graph (the replays start no graph)."""
+    shared = None if external else SharedGraph(log_path)
+    try:
+        yield shared
+    finally:
+        if shared is not None:
+            shared.close()
 
 
 class RunStarter:

@@ -18,7 +18,7 @@ from typing import Any
 from offemma_msgs_py.config import load_yaml
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagIndex
-from offemma_planner.replay.graph_runs import SharedGraph
+from offemma_planner.replay.graph_runs import shared_graph
 from offemma_planner.replay.session import replay_one
 from offemma_planner.replay.settings import (
     EXIT_OK,
@@ -87,8 +87,7 @@ def run_matrix(settings: ReplaySettings, rows: list[RunSpec], index: BagIndex) -
     status = EXIT_OK
     # rows that start the same graph share it, each a new run on it (graph_runs); a row
     # that needs another graph stops this one and starts its own
-    shared = None if settings.external_graph else SharedGraph(settings.out / 'graph.log')
-    try:
+    with shared_graph(settings.out / 'graph.log', settings.external_graph) as shared:
         for spec in rows:
             code, row, report = replay_one(settings, spec, settings.out / spec.name, index,
                                            shared)
@@ -99,9 +98,6 @@ def run_matrix(settings: ReplaySettings, rows: list[RunSpec], index: BagIndex) -
             if code != EXIT_OK:
                 status = code
                 break
-    finally:
-        if shared is not None:
-            shared.close()
     horizons = settings.scoring.horizons
     markdown = rep.render_markdown(
         table_rows, horizons, 'offemma-replay matrix',

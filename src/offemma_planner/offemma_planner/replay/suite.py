@@ -23,7 +23,7 @@ from typing import Any
 from offemma_planner.evaluation import report as rep
 from offemma_planner.evaluation.bags import BagError, BagIndex, index_bags
 from offemma_planner.evaluation.scoring import aggregate
-from offemma_planner.replay.graph_runs import SharedGraph
+from offemma_planner.replay.graph_runs import SharedGraph, shared_graph
 from offemma_planner.replay.session import replay_one, row_of
 from offemma_planner.replay.settings import (
     EXIT_FAILED,
@@ -111,12 +111,11 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
     failed: dict[str, str] = {}
     status = EXIT_OK
     # one graph for every case, each case a new run on it (graph_runs)
-    shared = None if settings.external_graph else SharedGraph(out / 'graph.log')
     # a case's plots drawn on a thread of their own while the next case replays (the
     # replay process mostly waits on the graph meanwhile)
     drawing = ThreadPoolExecutor(max_workers=1, thread_name_prefix='case-plots')
     plots: list[Future[Any]] = []
-    try:
+    with shared_graph(out / 'graph.log', settings.external_graph) as shared, drawing:
         for case in manifest.cases:
             case_out = case_dir(out, case)
             code, reason = replay_case(settings, spec, manifest, case, case_out=case_out,
@@ -136,10 +135,6 @@ def replay_suite(settings: ReplaySettings, spec: RunSpec, out: Path, manifest: M
             if code != EXIT_OK:
                 status = code
                 break
-    finally:
-        if shared is not None:
-            shared.close()
-        drawing.shutdown(wait=True)
     for done in plots:
         done.result()   # a plot that failed fails the suite here, as it did in the loop
     scores = score_runs(manifest, runs)
