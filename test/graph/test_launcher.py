@@ -22,6 +22,7 @@ from std_msgs.msg import String
 from offemma_msgs_py import decode_reasoning, path_to_trajectory
 from offemma_msgs_py.qos import IMAGE_QOS, ODOMETRY_QOS, PLAN_QOS
 from offemma_planner.launcher import graph as launcher
+from offemma_planner.launcher.transport import check_dds_profile
 
 from .conftest import (
     GraphProcess,
@@ -183,6 +184,18 @@ def test_the_launcher_leaves_the_discovery_range_as_the_environment_has_it(
     assert Path(launcher.child_environment('shm')['FASTRTPS_DEFAULT_PROFILES_FILE']).name == \
         'fastdds_shm.xml'
     assert 'FASTRTPS_DEFAULT_PROFILES_FILE' not in launcher.child_environment('none')
+
+
+def test_a_dds_profile_that_is_not_there_is_refused_before_any_node_starts(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Fast DDS would only log that it cannot load the file and go on with its defaults."""
+    assert launcher.main(['--dds-profile', str(tmp_path / 'no.xml')]) == launcher.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and 'nor a Fast DDS profile file that exists' in err, err
+    mine = tmp_path / 'mine.xml'
+    mine.write_text('<profiles/>')
+    for ok in ('auto', 'shm', 'udp', 'none', str(mine)):
+        assert check_dds_profile(ok) == ok
 
 
 def test_no_profile_where_the_install_lacks_it(monkeypatch: pytest.MonkeyPatch,

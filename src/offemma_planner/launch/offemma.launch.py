@@ -32,7 +32,7 @@ from launch_ros.actions import Node
 from offemma_msgs_py import topics
 from offemma_msgs_py.config import config_path
 from offemma_planner.launcher.node_arguments import build_node_params
-from offemma_planner.launcher.transport import vehicle_transport_environment
+from offemma_planner.launcher.transport import check_dds_profile, vehicle_transport_environment
 from offemma_planner.node.params import planner_node_parameters
 
 ARGUMENTS = {
@@ -114,7 +114,7 @@ def _nodes(context, *_args, **_kwargs):
     remappings = [(topics.CAMERA_IMAGE, arg['camera_topic']),
                   (topics.ODOMETRY, arg['odometry_topic'])]
     # The discovery range as the environment has it; a Fast DDS profile unless one is set.
-    env = vehicle_transport_environment(os.environ, arg['dds_profile'])
+    env = vehicle_transport_environment(os.environ, check_dds_profile(arg['dds_profile']))
     actions = []
     for package, name in (('offemma_segment', 'segment_node'),
                           ('offemma_planner', 'planner_node')):

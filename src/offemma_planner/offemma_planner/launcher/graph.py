@@ -43,7 +43,11 @@ from offemma_planner.launcher.node_arguments import (
     parse_set,
 )
 from offemma_planner.launcher.readiness import wait_until_ready
-from offemma_planner.launcher.transport import child_environment, transport_environment
+from offemma_planner.launcher.transport import (
+    check_dds_profile,
+    child_environment,
+    transport_environment,
+)
 
 # The names the replay, the launch file and the tests import from here.
 __all__ = ['NODES', 'READY_LINE', 'UsageError', 'build_node_params', 'check_namespace',
@@ -231,6 +235,7 @@ def main(argv: list[str] | None = None) -> int:
         except FileNotFoundError as exc:
             raise UsageError(f'params file: {exc}') from None
         check_namespace(args.namespace)
+        check_dds_profile(args.dds_profile)
         sets = [parse_set(text) for text in args.sets]
         if args.no_autostart:   # both lifecycle nodes, segment_node where it runs
             sets.extend((name, 'autostart', 'false') for name in ('segment_node', 'planner_node')

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
+from pathlib import Path
 
 from offemma_msgs_py.config import config_dir
+from offemma_planner.core.errors import UsageError
 
 # Fast DDS profile the children get unless FASTRTPS_DEFAULT_PROFILES_FILE is already set:
 # shared memory with segments that hold whole raw camera frames (see the README, Transport).
@@ -58,6 +60,15 @@ def child_environment(profile: str = 'auto') -> dict[str, str]:
 #: The `dds_profile` choices of the launch file: auto picks by the discovery range.
 DDS_PROFILES = {'auto': None, 'shm': FASTDDS_PROFILE, 'udp': FASTDDS_NETWORK_PROFILE,
                 'none': ''}
+
+
+def check_dds_profile(profile: str) -> str:
+    """`profile` when it is one of DDS_PROFILES or a readable file; UsageError in one line
+    otherwise (Fast DDS would only log that it cannot load it and go on with its defaults)."""
+    if profile in DDS_PROFILES or Path(profile).is_file():
+        return profile
+    raise UsageError(f'dds_profile {profile!r}: neither {", ".join(DDS_PROFILES)} nor a '
+                     'Fast DDS profile file that exists')
 
 
 def vehicle_transport_environment(env: Mapping[str, str], profile: str = 'auto'
