@@ -21,9 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import random
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -31,6 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from command_runs import own_domain_environment, spread_row, tool
 from cpu_steal import cpu_times, format_stolen, stolen_percent
 
 REPO = Path(__file__).resolve().parents[1]
@@ -39,18 +37,12 @@ DEFAULT_BAG = REPO / 'bags' / 'rellis_like_arc.bag'
 STEPS = ('graph_started', 'replay_node', 'graph_ready', 'graph_matched', 'first_frame')
 
 
-def replay_command() -> list[str]:
-    script = Path(sys.executable).with_name('offemma-replay')
-    if script.exists():
-        return [str(script)]
-    return [sys.executable, '-m', 'offemma_planner.replay.cli']
-
-
 def one_run(bag: Path, extra: list[str], env: dict[str, str]) -> dict[str, Any]:
     """One replay: seconds since the command of each start step and of its exit."""
     with tempfile.TemporaryDirectory(prefix='bench-startup-') as tmp:
         out = Path(tmp) / 'out'
-        argv = [*replay_command(), str(bag), '--backend', 'kinematic', '--out', str(out),
+        argv = [*tool('offemma-replay', 'offemma_planner.replay.cli'), str(bag),
+                '--backend', 'kinematic', '--out', str(out),
                 '--no-progress', *extra]
         started = time.time()
         proc = subprocess.run(argv, env=env, capture_output=True, text=True, check=False)
@@ -73,9 +65,7 @@ def main() -> int:
     parser.add_argument('--json', type=Path, default=None, help='write the runs here too')
     parser.add_argument('extra', nargs='*', help='more offemma-replay arguments (after --)')
     args = parser.parse_args()
-    env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', str(random.randint(101, 200)))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = own_domain_environment()
     env.setdefault('OFFEMMA_CONFIG_DIR', str(REPO / 'config'))
     before = cpu_times()
     runs = []
@@ -89,20 +79,17 @@ def main() -> int:
             print(f'  {line}', file=sys.stderr)
     stolen = stolen_percent(before, cpu_times())
 
-    def row(name: str, values: list[float]) -> str:
-        return (f'| {name} | {statistics.median(values):.2f} | {min(values):.2f} | '
-                f'{max(values):.2f} |')
 
     print(f'{args.bag.name}, kinematic backend, {args.repeats} runs, CPU stolen '
           f'{format_stolen(stolen)} %, warnings {sum(len(r["warnings"]) for r in runs)}')
     print('| Seconds since the command | median | min | max |')
     print('|---|---|---|---|')
-    print(row('first frame sent', [r['first_frame_s'] for r in runs]))
-    print(row('exit', [r['exit_s'] for r in runs]))
+    print(spread_row('first frame sent', [r['first_frame_s'] for r in runs]))
+    print(spread_row('exit', [r['exit_s'] for r in runs]))
     for step in STEPS[:-1]:
         values = [r['steps_s'][step] for r in runs if step in r['steps_s']]
         if values:
-            print(row(f'step: {step}', values))
+            print(spread_row(f'step: {step}', values))
     if args.json is not None:
         args.json.write_text(json.dumps({'runs': runs, 'cpu_stolen_percent': stolen}, indent=1))
     return 0

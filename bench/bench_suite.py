@@ -19,24 +19,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import random
-import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from command_runs import own_domain_environment, spread_row, tool
 from cpu_steal import cpu_times, format_stolen, stolen_percent
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_BAG = REPO / 'bags' / 'rellis_like_arc.bag'
-
-
-def tool(name: str, module: str) -> list[str]:
-    script = Path(sys.executable).with_name(name)
-    return [str(script)] if script.exists() else [sys.executable, '-m', module]
 
 
 def timed(argv: list[str], env: dict[str, str]) -> float:
@@ -53,9 +46,7 @@ def main() -> int:
     parser.add_argument('--cases-per-type', type=int, default=3)
     parser.add_argument('--repeats', type=int, default=3)
     args = parser.parse_args()
-    env = dict(os.environ)
-    env.setdefault('ROS_DOMAIN_ID', str(random.randint(101, 200)))
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env = own_domain_environment()
     replay = tool('offemma-replay', 'offemma_planner.replay.cli')
     common = ['--backend', 'kinematic', '--no-progress']
     with tempfile.TemporaryDirectory(prefix='bench-suite-') as tmp:
@@ -82,20 +73,17 @@ def main() -> int:
                   f'{report["frames_total"]} frames in {wall:.1f} s)', file=sys.stderr)
         stolen = stolen_percent(before, cpu_times())
 
-    def row(name: str, values: list[float]) -> str:
-        return (f'| {name} | {statistics.median(values):.2f} | {min(values):.2f} | '
-                f'{max(values):.2f} |')
 
     print(f'{args.bag.name}, kinematic backend, {args.cases_per_type} cases a type, '
           f'{args.repeats} runs, CPU stolen {format_stolen(stolen)} %')
     print('| what | median | min | max |')
     print('|---|---|---|---|')
-    print(row('plain replay, frames/s (command wall time)', plain_fps))
-    print(row('plain replay, frames/s in the loop (throughput_fps)', loop_fps))
-    print(row('suite, frames/s (command wall time)', suite_fps))
-    print(row('suite, seconds', suite_s))
+    print(spread_row('plain replay, frames/s (command wall time)', plain_fps))
+    print(spread_row('plain replay, frames/s in the loop (throughput_fps)', loop_fps))
+    print(spread_row('suite, frames/s (command wall time)', suite_fps))
+    print(spread_row('suite, seconds', suite_s))
     ratios = [s / p for s, p in zip(suite_fps, plain_fps, strict=True)]
-    print(row('suite / plain (wall time)', ratios))
+    print(spread_row('suite / plain (wall time)', ratios))
     return 0
 
 
