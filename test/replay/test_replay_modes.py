@@ -59,6 +59,16 @@ def test_rate_mode_into_an_external_graph(tmp_path: Path, external_graph: GraphP
     assert not (out / 'graph.log').exists()    # nothing started by the replay
 
 
+def replay_matrix(bag: Path, matrix: Path, out: Path) -> subprocess.CompletedProcess[str]:
+    """offemma-replay BAG --matrix MATRIX --out OUT, which must succeed."""
+    result = subprocess.run(
+        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--matrix', str(matrix),
+         '--out', str(out), '--no-progress', '--timeout', '30'],
+        capture_output=True, text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result
+
+
 def test_matrix_rows_reach_the_graph(tmp_path: Path):
     bag = make_bag(tmp_path / 'arc.bag', BagSpec(fmt='ros1', frames=3, rate_hz=5.0,
                                                  **SMALL)).path
@@ -68,11 +78,7 @@ def test_matrix_rows_reach_the_graph(tmp_path: Path):
                       '  - {name: zs, method: zero-shot, vp: off}\n'
                       '  - {name: offemma, method: cot-sc, vp: on, samples: 3}\n')
     out = tmp_path / 'out'
-    result = subprocess.run(
-        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--matrix', str(matrix),
-         '--out', str(out), '--no-progress', '--timeout', '30'],
-        capture_output=True, text=True, timeout=300, check=False)
-    assert result.returncode == 0, result.stderr[-3000:]
+    result = replay_matrix(bag, matrix, out)
     rows = [line for line in result.stdout.splitlines() if '| kinematic |' in line]
     assert len(rows) == 2
     assert rows[0].startswith('| Zero-shot | kinematic |') and '| raw |' in rows[0]
@@ -98,11 +104,7 @@ def test_matrix_rows_of_one_graph_share_it_and_score_alike(tmp_path: Path):
     matrix.write_text('common: {backend: kinematic, vp: on, samples: 2}\n'
                       'rows:\n  - {name: first}\n  - {name: again}\n')
     out = tmp_path / 'out'
-    result = subprocess.run(
-        [sys.executable, '-m', 'offemma_planner.replay.cli', str(bag), '--matrix', str(matrix),
-         '--out', str(out), '--no-progress', '--timeout', '30'],
-        capture_output=True, text=True, timeout=300, check=False)
-    assert result.returncode == 0, result.stderr[-3000:]
+    replay_matrix(bag, matrix, out)
     assert (out / 'graph.log').read_text().count('$ ') == 1
     keys = ('index', 'stamp', 'status', 'failure', 'l2', 'l2_avg', 'pred')
     first, again = ([{k: f.get(k) for k in keys}

@@ -55,8 +55,7 @@ GRAPH_POLL_S = 0.02
 #: profiles announce every participant each 0.25 s (config/fastdds_*.xml).
 GRAPH_SETTLE_S = 0.25
 #: How long the camera reader's report is awaited before a probe writer asks again, and
-#: how often a probe is renewed after that (see confirm_camera_reader).
-CAMERA_REPORT_WAIT_S = 0.3
+#: again after each probe (see confirm_camera_reader).
 CAMERA_PROBE_EVERY_S = 0.3
 
 
@@ -338,7 +337,7 @@ class ReplayNode:
         if not self.config.segment_node and not self._segment_outputs_published():
             return True
         deadline = time.monotonic() + timeout_s
-        next_probe = time.monotonic() + CAMERA_REPORT_WAIT_S
+        next_probe = time.monotonic() + CAMERA_PROBE_EVERY_S
         try:
             with self._cond:
                 while not self._camera_reader_matched():
