@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 from offemma_msgs_py import decode_reasoning, sec_to_sec_nanosec, stamp_to_sec
+from offemma_msgs_py.service_calls import call_repeatable
 from offemma_planner.launcher.graph import READY_LINE
 
 START_TIMEOUT_S = 60.0
@@ -192,11 +193,36 @@ class RosProbe:
                 time.sleep(0.05)
         time.sleep(settle_s)
 
+    def call(self, srv_type: Any, name: str, request: Any, timeout: float = WAIT_S) -> Any:
+        """The reply of service `name` to a request that is safe to repeat, asked again
+        after a lost reply (offemma_msgs_py.service_calls)."""
+        client = self.node.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f'{name} not available'
+            answer = call_repeatable(client, request, timeout_s=timeout,
+                                     wait=wait_for_future)
+            assert answer is not None, f'{name} did not answer'
+            return answer
+        finally:
+            self.node.destroy_client(client)
+
     def close(self) -> None:
         self.context.try_shutdown()
         self._thread.join(timeout=5)
         self.executor.shutdown(timeout_sec=1)
         self.node.destroy_node()
+
+
+def wait_until(done: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not done() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return done()
+
+
+def wait_for_future(future: Any, seconds: float) -> bool:
+    """service_calls' wait while the probe's thread spins."""
+    return wait_until(future.done, seconds)
 
 
 def set_stamp(header: Any, stamp: float) -> None:

@@ -146,18 +146,10 @@ class Io:
         from rcl_interfaces.srv import SetParameters
         from rclpy.parameter import Parameter
 
-        client = self.probe.node.create_client(SetParameters, f'{NS}/planner_node/set_parameters')
-        try:
-            assert client.wait_for_service(timeout_sec=20)
-            future = client.call_async(SetParameters.Request(
-                parameters=[Parameter('guard.mode', value=mode).to_parameter_msg()]))
-            deadline = time.monotonic() + 20
-            while not future.done():
-                assert time.monotonic() < deadline, 'set_parameters did not answer'
-                time.sleep(0.02)
-            assert future.result().results[0].successful
-        finally:
-            self.probe.node.destroy_client(client)
+        answer = self.probe.call(SetParameters, f'{NS}/planner_node/set_parameters',
+                                 SetParameters.Request(parameters=[
+                                     Parameter('guard.mode', value=mode).to_parameter_msg()]))
+        assert answer.results[0].successful
 
 
 @pytest.fixture(scope='module')

@@ -113,17 +113,7 @@ class Io:
         return diag_status(array, PLANNER_STATUS)
 
     def call(self, srv_type, name: str, request):
-        client = self.probe.node.create_client(srv_type, name)
-        try:
-            assert client.wait_for_service(timeout_sec=20), f'{name} not available'
-            future = client.call_async(request)
-            deadline = time.monotonic() + 20
-            while not future.done():
-                assert time.monotonic() < deadline, f'{name} did not answer'
-                time.sleep(0.02)
-            return future.result()
-        finally:
-            self.probe.node.destroy_client(client)
+        return self.probe.call(srv_type, name, request)
 
     def set_param(self, name: str, value: bool | int | float | str):
         request = SetParameters.Request(

@@ -11,12 +11,22 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import pytest
 
-from .conftest import Collector, GraphProcess, RosProbe, diag_status, diag_values, make_image
+from offemma_msgs_py.service_calls import call_repeatable, change_state
+
+from .conftest import (
+    Collector,
+    GraphProcess,
+    RosProbe,
+    diag_status,
+    diag_values,
+    make_image,
+    wait_for_future,
+    wait_until,
+)
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -57,15 +67,9 @@ class NodeProcess:
             return -9
 
 
-def wait_until(done: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not done() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    return done()
-
-
 class Lifecycle:
-    """A node's lifecycle services, as `ros2 lifecycle` calls them."""
+    """A node's lifecycle services, as a lifecycle manager calls them (a lost reply asked
+    again, see offemma_msgs_py.service_calls)."""
 
     def __init__(self, probe: RosProbe, node: str) -> None:
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -74,27 +78,34 @@ class Lifecycle:
         self._get = probe.node.create_client(GetState, f'{node}/get_state')
         self._types = ChangeState, GetState
 
-    def set_async(self, transition: str) -> Any:
+    def _request(self, transition: str) -> Any:
         from lifecycle_msgs.msg import Transition
 
         assert self._change.wait_for_service(timeout_sec=60.0)
         request = self._types[0].Request()
         request.transition = Transition(
             id=getattr(Transition, f'TRANSITION_{transition.upper()}'))
-        return self._change.call_async(request)
+        return request
 
-    def set(self, transition: str) -> bool:
-        return bool(result_of(self.set_async(transition), 60.0).success)
+    def set_async(self, transition: str) -> Any:
+        """Ask once, not waiting for the reply (a configure the test interrupts)."""
+        return self._change.call_async(self._request(transition))
+
+    def set(self, transition: str, timeout: float = 60.0) -> bool:
+        made = change_state(self._get, self._change, self._types[1].Request(),
+                            self._request(transition), wait=wait_for_future, timeout_s=timeout)
+        assert made is not None, f'no answer to {transition}'
+        return made
 
     def state(self) -> str:
         assert self._get.wait_for_service(timeout_sec=60.0)
-        return str(result_of(self._get.call_async(self._types[1].Request()), 20.0)
-                   .current_state.label)
+        return str(result_of(self._get, self._types[1].Request()).current_state.label)
 
 
-def result_of(future: Any, timeout: float) -> Any:
-    assert wait_until(future.done, timeout), 'no answer from the service'
-    return future.result()
+def result_of(client: Any, request: Any, timeout: float = 20.0) -> Any:
+    answer = call_repeatable(client, request, wait=wait_for_future, timeout_s=timeout)
+    assert answer is not None, 'no answer from the service'
+    return answer
 
 
 def segment_command(*ros_args: str) -> list[str]:
@@ -153,7 +164,7 @@ def test_labels_are_published_only_while_active(probe: RosProbe) -> None:
 
         def set_parameter(name: str, value: ParameterValue) -> Any:
             request = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
-            return result_of(parameters.call_async(request), 20.0).results[0]
+            return result_of(parameters, request).results[0]
 
         alpha = set_parameter('overlay.alpha', ParameterValue(
             type=ParameterType.PARAMETER_DOUBLE, double_value=0.9))

@@ -50,9 +50,13 @@ def ros2_until(ros2: Ros2, args: tuple[str, ...], done: Callable[[str], bool],
                tries: int = 10) -> subprocess.CompletedProcess[str]:
     """Run a ros2 command until its output satisfies `done`: the daemon that the first
     command starts, and a process that just started, take a moment to discover the graph."""
-    result = None
+    result: object = None
     for _ in range(tries):
-        result = ros2.run(*args)
+        try:
+            result = ros2.run(*args, timeout=30.0)
+        except subprocess.TimeoutExpired as lost:   # a service reply lost (see lifecycle_set)
+            result = lost
+            continue
         if done(result.stdout):
             return result
         time.sleep(0.5)
@@ -321,9 +325,18 @@ def subscription_becomes(ros2: Ros2, node: str, topic: str, expected: bool) -> b
 
 def lifecycle_set(ros2: Ros2, launch: Ros2Process, node: str, transition: str,
                   state: str) -> None:
-    """`ros2 lifecycle set NODE TRANSITION`, then `get` until it names `state`."""
-    done = ros2.run('lifecycle', 'set', node, transition, timeout=120)
-    assert 'Transitioning successful' in done.stdout, (done, launch.output())
+    """`ros2 lifecycle set NODE TRANSITION`, then `get` until it names `state`.
+
+    The CLI waits for its reply without a deadline, and Fast DDS can drop the reply to a new
+    client on a loaded machine (offemma_msgs_py.service_calls says why): the transition is
+    made, the CLI never hears it. Such a CLI is ended by the timeout, and the node's state
+    alone then says whether the transition was made."""
+    try:
+        done = ros2.run('lifecycle', 'set', node, transition, timeout=60)
+    except subprocess.TimeoutExpired:
+        pass
+    else:
+        assert 'Transitioning successful' in done.stdout, (done, launch.output())
     assert lifecycle_state(ros2, node, state.split(maxsplit=1)[0]).startswith(state)
 
 

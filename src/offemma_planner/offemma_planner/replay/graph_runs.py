@@ -24,6 +24,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.signals import SignalHandlerOptions
 
+from offemma_msgs_py.service_calls import call_repeatable, change_state
 from offemma_planner.replay.errors import ReplayError
 from offemma_planner.replay.graph_process import GraphProcess
 
@@ -123,18 +124,27 @@ class RunStarter:
                 if not client.wait_for_service(timeout_sec=timeout_s):
                     raise ReplayError(f'{service} does not answer on {client.srv_name} '
                                       f'within {timeout_s:.0f} s: cannot start a new run')
-            state = _call(self._executor, get_state, GetState.Request(), timeout_s, service)
+            state = call_repeatable(get_state, GetState.Request(), wait=self._wait,
+                                    timeout_s=timeout_s)
+            if state is None:
+                raise ReplayError(f'{service}: no answer within {timeout_s:.0f} s')
             if state.current_state.id != State.PRIMARY_STATE_ACTIVE:
                 continue   # left inactive by its manager: not ours to bring up
             for transition in NEW_RUN:
-                answer = _call(self._executor, change,
-                               ChangeState.Request(transition=Transition(id=transition)),
-                               timeout_s, service)
-                if not answer.success:
+                made = change_state(get_state, change, GetState.Request(),
+                                    ChangeState.Request(transition=Transition(id=transition)),
+                                    wait=self._wait, timeout_s=timeout_s)
+                if made is None:
+                    raise ReplayError(f'{service}: no answer within {timeout_s:.0f} s')
+                if not made:
                     raise ReplayError(f'{service} refused the transition {transition} of a '
                                       'new run (see graph.log)')
             restarted.append(name)
         return restarted
+
+    def _wait(self, future: Any, seconds: float) -> bool:
+        self._executor.spin_until_future_complete(future, timeout_sec=seconds)
+        return bool(future.done())
 
     def close(self) -> None:
         with contextlib.suppress(Exception):
@@ -142,11 +152,3 @@ class RunStarter:
         with contextlib.suppress(Exception):
             rclpy.shutdown(context=self._context)
 
-
-def _call(executor: SingleThreadedExecutor, client: Any, request: Any, timeout_s: float,
-          service: str) -> Any:
-    future = client.call_async(request)
-    executor.spin_until_future_complete(future, timeout_sec=timeout_s)
-    if not future.done() or future.result() is None:
-        raise ReplayError(f'{service}: no answer within {timeout_s:.0f} s')
-    return future.result()
