@@ -36,4 +36,11 @@ sprites:                       # sizes in metres; radius: footprint disc; barrie
 output:
   image_scale: 1.0             # scale the camera images (and intrinsics) by this factor
   obstacles_topic: /offemma/scenario/obstacles   # visualization_msgs/MarkerArray, frame odom
-  labels_topic: /offemma/scenario/labels         # mono8, the legend's obstacle id where drawn
+  labels_topic: /offemma/scenario/labels         # mono8, each kind's label id where drawn
+  kind_labels:                 # the legend label each kind is drawn with there, as RELLIS-3D
+    rock: non_traversable      # and OFFSEG class them (rubble, log, barrier, pole: terrain;
+    barrier: non_traversable   # person, vehicle: obstacles, the class the guard tracks as
+    pole: non_traversable      # possibly moving)
+    person: obstacle
+    walker: obstacle
+    cart: obstacle

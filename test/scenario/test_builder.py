@@ -70,9 +70,15 @@ def test_rebuild_from_the_manifest_is_bit_for_bit(which: str, request, tmp_path:
 @pytest.mark.parametrize('which', ['suite', 'straight_suite'])
 def test_obstacle_is_drawn_where_the_camera_model_projects_it(which: str, request):
     manifest = load_manifest(request.getfixturevalue(which))
-    obstacle_id = load_legend().by_name('obstacle').id
+    legend = load_legend()
     whole = 0
+    kinds_seen = set()
     for case in manifest.cases:
+        # RELLIS-3D's classes: a rock, barrier or pole is terrain, a person or cart may move
+        group = 'obstacle' if case.obstacle.kind in ('person', 'walker', 'cart') \
+            else 'non_traversable'
+        obstacle_id = legend.by_name(group).id
+        kinds_seen.add(group)
         path = manifest.bag_path(case)
         index = index_bags([path])
         camera = camera_for(index, manifest.camera_mount, 1.0)
@@ -108,6 +114,7 @@ def test_obstacle_is_drawn_where_the_camera_model_projects_it(which: str, reques
                 tuple(centre))
             assert marker.header.frame_id == 'odom'
         assert drawn >= 1, case.case_id
+    assert len(kinds_seen) == 2 or which == 'straight_suite', kinds_seen
     if which == 'straight_suite':
         assert whole >= 1
 

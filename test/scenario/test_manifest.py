@@ -54,6 +54,10 @@ def edited(suite: Path, tmp_path: Path, edit) -> Path:
     (lambda d: d['cases'][0].update(bag='../elsewhere.bag'), 'inside the suite folder'),
     (lambda d: d['settings']['vehicle'].update(half_width_m=-1), 'half_width_m'),
     (lambda d: d.update(cases=[]), 'no cases'),
+    (lambda d: d['settings']['output']['kind_labels'].update(dragon='obstacle'),
+     'output.kind_labels must name kinds'),
+    (lambda d: d['settings']['output']['kind_labels'].update(pole='lava'),
+     "output.kind_labels.pole: 'lava' is not a label of the legend"),
 ])
 def test_bad_manifests_are_one_line_errors(suite: Path, tmp_path: Path, capsys, edit, message):
     path = edited(suite, tmp_path, edit)

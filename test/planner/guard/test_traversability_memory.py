@@ -162,3 +162,26 @@ def test_a_time_jump_back_or_a_bad_camera_is_not_added(legend: Legend, camera: C
     update = memory.update(scene(ground, pose, (8.0, 9.0, -0.5, 0.5)), broken, pose, 6.0)
     assert update.refused is not None and 'fx' in update.refused
     assert not (memory.to_occupancy().data == 100).any()
+
+
+def test_a_thin_pole_between_the_footprint_samples_is_under_the_footprint(
+        legend: Legend, camera: CameraModel, ground: tuple) -> None:
+    """Terrain the guard does not track (a pole is non-traversable, like a tree) is checked
+    on the whole rectangle: the samples across the footprint are 0.3 m apart, and a pole of
+    0.2 m between two of them would pass the samples of the image alone."""
+    non_traversable = legend.by_name('non_traversable').id
+    guard = PlanGuard(STATIC, legend)
+    memory = TraversabilityMemory(guard)
+    pole = (6.0, 6.2, 0.05, 0.25)            # between the samples at 0 and 0.3 m across
+    pose = Pose2D(0.0, 0.0, 0.0)
+    labels = scene(ground, pose, pole)
+    labels[labels == OBSTACLE] = non_traversable
+    assert (labels == non_traversable).any()
+    memory.update(labels, camera, pose, 0.0)
+    path = straight(2.0)
+    assert guard.check(labels, camera, path).verdict is not Verdict.UNSAFE   # the gap
+    judged = guard.check(labels, camera, path, memory=memory.view())
+    assert judged.verdict is Verdict.UNSAFE and 'non_traversable' in judged.reason
+    clear = integrate_actions([(2.0, 0.0)] * 5, 1.0) + np.array([0.0, 1.5])  # 1.5 m aside
+    assert guard.check(labels, camera, clear, memory=memory.view()).verdict \
+        is not Verdict.UNSAFE

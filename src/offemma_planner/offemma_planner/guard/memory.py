@@ -267,6 +267,30 @@ class MemoryView:
 
     def __init__(self, memory: TraversabilityMemory, pose: Pose2D, stamp: float) -> None:
         self.memory, self.pose, self.stamp = memory, pose, stamp
+        self._terrain: dict[int, np.ndarray] = {}
+
+    def terrain_near(self, points_base: np.ndarray, gap_m: float) -> np.ndarray:
+        """(n,) an unsafe terrain label (not a tracked class: the tracker checks those on
+        the rectangle) remembered in a cell within gap_m of each point, else 0. The
+        footprint samples are up to gap_m from any point of the rectangle, so a thin pole
+        between two samples is still under the footprint."""
+        memory = self.memory
+        radius = max(0, math.ceil(gap_m / memory.config.resolution_m - 1e-9))
+        if radius not in self._terrain:
+            fresh = memory.seen_s >= self.stamp - memory.config.fade_s
+            terrain = fresh & (memory.confidence > 0) & \
+                (memory._kinds[memory.unsafe_label] == _UNSAFE)
+            grid = np.where(terrain, memory.unsafe_label, 0).astype(np.uint8)
+            wide = grid.copy()
+            for dy in range(-radius, radius + 1):
+                for dx in range(-radius, radius + 1):
+                    if dy or dx:
+                        np.maximum(wide, _shifted(grid, dy, dx, 0), out=wide)
+            self._terrain[radius] = wide.reshape(-1)
+        cell = memory._cell_index(np.asarray(points_base, dtype=float).reshape(-1, 2),
+                                  self.pose)
+        return np.where(cell >= 0, self._terrain[radius][np.maximum(cell, 0)], 0).astype(
+            np.int64)
 
     def codes_at(self, points_base: np.ndarray) -> np.ndarray:
         memory = self.memory

@@ -152,6 +152,10 @@ class GroundMemory(Protocol):
         obstacle, or None."""
         ...
 
+    def terrain_near(self, points_base: np.ndarray, gap_m: float) -> np.ndarray:
+        """(n,) an unsafe terrain label remembered within gap_m of each point, else 0."""
+        ...
+
 
 class PlanGuard:
     """Checks trajectories against a labels image, with one config and one legend."""
@@ -197,6 +201,9 @@ class PlanGuard:
         self._traversable_codes = frozenset(np.flatnonzero(seen & traversable).tolist())
         half = config.half_width_m + config.margin_m
         self._lateral = np.linspace(-half, half, config.lateral_points)
+        # the farthest a point of the footprint rectangle is from its nearest sample
+        across = 2.0 * half / max(1, config.lateral_points - 1)
+        self._sample_gap_m = 0.5 * math.hypot(across, config.step_m)
 
     def camera_for(self, labels: np.ndarray) -> CameraModel:
         """The RELLIS camera scaled to the labels' size, on the configured mount (for when
@@ -284,6 +291,11 @@ class PlanGuard:
             known = remembered != NOT_REMEMBERED
             codes[index[known]] = remembered[known]
             codes[index[~known & hidden[index]]] = NOT_REMEMBERED
+            # unsafe terrain between the samples (a thin pole): the memory's cells near each
+            # sample, within the largest gap between a sample and a point of the rectangle
+            open_ = np.flatnonzero(valid & ~self._unsafe[codes])
+            near_unsafe = memory.terrain_near(flat[open_], self._sample_gap_m)
+            codes[open_[near_unsafe > 0]] = near_unsafe[near_unsafe > 0]
         codes[~valid] = PADDING
         return codes.reshape(shape)
 

@@ -282,7 +282,7 @@ def write_case(path: Path, case: Case, index: BagIndex, *, settings: ScenarioSet
     typestore = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_JAZZY)
     types = typestore_types(typestore)
     serialize = typestore.serialize_ros1 if ros1 else typestore.serialize_cdr
-    obstacle_id = load_legend().by_name('obstacle').id
+    obstacle_id = kind_label_id(settings, case.obstacle.kind)
     first, last = refs[0].stamp, refs[-1].stamp
     odom_from, odom_to = first - settings.lead_in_s - 1e-9, last + settings.tail_s + 1e-9
     track = index.odometry
@@ -340,6 +340,12 @@ def write_case(path: Path, case: Case, index: BagIndex, *, settings: ScenarioSet
         partial.rename(path)
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
+
+
+def kind_label_id(settings: ScenarioSettings, kind: str) -> int:
+    """The legend id a kind is drawn with in the labels topic (output.kind_labels, names
+    the settings checked against the legend)."""
+    return load_legend().by_name(settings.kind_labels.get(kind, 'obstacle')).id
 
 
 def span_of(case: Case, index: BagIndex) -> list[FrameRef]:

@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 
 from offemma_msgs_py.config import load_yaml
+from offemma_msgs_py.legend import load_legend
 from offemma_planner.core.vehicle import (
     DEFAULT_VEHICLE_FILE,
     VehicleSpec,
@@ -42,6 +43,12 @@ from offemma_planner.scenario.checks import (
 
 SCENE_TYPES = ('static', 'dynamic', 'sudden')
 KINDS = ('rock', 'barrier', 'pole', 'person', 'walker', 'cart')
+#: The legend label each kind is drawn with in a case's labels topic, as RELLIS-3D's
+#: ontology and OFFSEG's groups class them: rock (rubble, log), barrier and pole are
+#: non-traversable terrain; person and vehicle are obstacles, the class that may move.
+KIND_LABELS = {'rock': 'non_traversable', 'barrier': 'non_traversable',
+               'pole': 'non_traversable', 'person': 'obstacle', 'walker': 'obstacle',
+               'cart': 'obstacle'}
 FORMATS = ('ros1', 'mcap')
 MANIFEST_FILE = 'manifest.yaml'
 MANIFEST_VERSION = 1
@@ -219,6 +226,7 @@ class ScenarioSettings:
         'sudden': ('rock', 'barrier', 'person')})
     sprites: Mapping[str, Mapping[str, tuple[float, float]]] = field(default_factory=dict)
     person_label_ids: tuple[int, ...] = (17,)
+    kind_labels: Mapping[str, str] = field(default_factory=lambda: dict(KIND_LABELS))
     image_scale: float = 1.0
     obstacles_topic: str = '/offemma/scenario/obstacles'
     labels_topic: str = '/offemma/scenario/labels'
@@ -263,6 +271,8 @@ class ScenarioSettings:
                 lateral_offset_m=real(place, 'placement', 'lateral_offset_m'),
                 sudden_frames=whole(place, 'placement', 'sudden_frames'),
                 kinds=kinds or cls().kinds, sprites=sizes, person_label_ids=person_ids,
+                kind_labels={**KIND_LABELS, **{str(k): str(v) for k, v in
+                                               dict(output.get('kind_labels', {})).items()}},
                 image_scale=real(output, 'output', 'image_scale'),
                 obstacles_topic=str(output.get('obstacles_topic', cls.obstacles_topic)),
                 labels_topic=str(output.get('labels_topic', cls.labels_topic)))
@@ -310,6 +320,12 @@ class ScenarioSettings:
         for scene, names in self.kinds.items():
             if scene not in SCENE_TYPES or not names or not set(names) <= set(KINDS):
                 problems.append(f'placement.kinds.{scene} must list kinds of {KINDS}')
+        if not set(self.kind_labels) <= set(KINDS):
+            problems.append(f'output.kind_labels must name kinds of {KINDS}')
+        legend_names = {label.name for label in load_legend().labels}
+        problems += [f'output.kind_labels.{kind}: {name!r} is not a label of the legend '
+                     '(config/legend.yaml)' for kind, name in sorted(self.kind_labels.items())
+                     if name not in legend_names]
         if not 0 < self.image_scale <= 1.0:
             problems.append('output.image_scale must be in (0, 1]')
         if problems:
@@ -334,6 +350,7 @@ class ScenarioSettings:
                           'kinds': {k: list(v) for k, v in self.kinds.items()}},
             'sprites': sprites,
             'output': {'image_scale': self.image_scale,
+                       'kind_labels': dict(self.kind_labels),
                        'obstacles_topic': self.obstacles_topic,
                        'labels_topic': self.labels_topic},
         }
