@@ -11,6 +11,9 @@ success:
 case:
   frames: 8                    # camera frames per case (a short sequence cut from the bag)
   lead_in_s: 2.0               # odometry kept before the first frame (the planner's history)
+  warmup_s: 1.0                # camera frames of this long before the case's frames: replayed
+                               # (the guard's memory of the ground below the view, as a vehicle
+                               # that has been driving has it), never deciding; 0: none
   tail_s: 3.2                  # odometry kept after the last frame (at least the 3 s L2 horizon)
   min_speed_mps: 0.5           # a span where the recorded drive is slower than this is not used
 placement:

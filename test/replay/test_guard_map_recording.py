@@ -30,6 +30,7 @@ from offemma_planner.evaluation.plots import GRID_UNSAFE, plot_obstacle_birdseye
 from offemma_planner.replay.recorder import McapRecorder
 from offemma_planner.replay.wire import header_stamp_ns
 from offemma_planner.scenario.cli import main as scenario_main
+from offemma_planner.scenario.model import load_manifest
 
 TYPES = rclpy_types()
 TOPIC = '/' + topic_names.GUARD_TRAVERSABILITY
@@ -119,8 +120,9 @@ def test_the_birdseye_plot_draws_the_grid_under_the_plan(tmp_path: Path) -> None
 
 @pytest.fixture(scope='module')
 def guarded_case(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """One static case (an obstacle on the recorded path, 4 frames) replayed with oracle
-    labels and guard.mode=stop, a grid after every frame: the case's output folder."""
+    """One static case (an obstacle on the recorded path, 4 frames after those of its
+    warm-up second) replayed with oracle labels and guard.mode=stop, a grid after every
+    frame: the case's output folder."""
     root = tmp_path_factory.mktemp('guard_map')
     bag = make_bag(root / 'arc.bag', BagSpec(fmt='ros1', frames=20, compression='lz4',
                                              width=240, height=150, seed=3)).path
@@ -151,7 +153,9 @@ def test_a_guarded_replay_records_every_grid_with_its_stamp(guarded_case: Path) 
         answers = [c for c in reader.connections if c.topic == '/'
                    + topic_names.PLANNER_REASONING]
         records = list(reader.messages(connections=answers))
-    assert len(grids) == len(records) == 4   # one after each frame (period 0.05 s < 0.1 s)
+    frames = load_manifest(guarded_case.parents[2] / 'suite').cases[0].frames
+    assert frames > 4                         # the warm-up's frames are replayed too
+    assert len(grids) == len(records) == frames   # one after each (period 0.05 s < 0.1 s)
     assert sorted(t for _, t, _ in records) == [t for t, _ in grids]   # at the frames' stamps
     for log_ns, msg in grids:
         cells = np.asarray(msg.data)
@@ -166,6 +170,7 @@ def test_a_guarded_replay_records_every_grid_with_its_stamp(guarded_case: Path) 
 @pytest.mark.slow
 def test_the_cases_birdseye_plot_is_drawn_over_its_grids(guarded_case: Path) -> None:
     grids = read_guard_grids(recordings(guarded_case))
-    assert len(grids) == 4 and {g.frame_id for g in grids} == {'odom'}
+    frames = load_manifest(guarded_case.parents[2] / 'suite').cases[0].frames
+    assert len(grids) == frames and {g.frame_id for g in grids} == {'odom'}
     plot = guarded_case / 'obstacle_birdseye.png'
     assert plot.exists() and _red_pixels(plot) > 0

@@ -74,6 +74,7 @@ def test_obstacle_is_drawn_where_the_camera_model_projects_it(which: str, reques
     whole = 0
     kinds_seen = set()
     for case in manifest.cases:
+        assert min(case.decision_frames) >= 1   # the warm-up frames come first, never deciding
         # RELLIS-3D's classes: a rock, barrier or pole is terrain, a person or cart may move
         group = 'obstacle' if case.obstacle.kind in ('person', 'walker', 'cart') \
             else 'non_traversable'

@@ -60,7 +60,7 @@ def static_suites(tmp_path_factory: pytest.TempPathFactory, source_bag: Path
     for name, offset in (('on_path', '0'), ('side', '5')):
         assert scenario_main(['build', str(root / name), '--from', str(source_bag),
                               '--types', 'static', '--cases-per-type', '1', '--frames', '4',
-                              '--lateral-offset', offset, '--seed', '11']) == 0
+                              '--warmup', '0', '--lateral-offset', offset, '--seed', '11']) == 0
     return root / 'on_path', root / 'side'
 
 

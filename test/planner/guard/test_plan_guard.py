@@ -128,8 +128,13 @@ def test_footprint_samples_land_on_the_pixels_the_pinhole_equations_give(
     guard = PlanGuard(config, legend)
     samples = guard.footprint(np.array([[4.0, 0.0], [8.0, 0.0]]), 1.0)
     # straight along x: rows every 0.5 m up to 8 m + 0.8 m, lateral -0.9 .. 0.9
+    front = 19                             # the front-line rows; the base_link lines follow
     rows = samples.valid[0]
-    np.testing.assert_allclose(samples.s[0][rows], [*np.arange(0.0, 8.6, 0.5), 8.8])
+    np.testing.assert_allclose(samples.s[0][:front][rows[:front]],
+                               [*np.arange(0.0, 8.6, 0.5), 8.8])
+    np.testing.assert_allclose(samples.s[0][front:][rows[front:]],   # base_link 0.8 m behind
+                               [*np.arange(0.2, 7.8, 0.5), 8.0])
+    np.testing.assert_allclose(samples.points[0, front + 12, :, 0], 5.2)   # s 6.0
     np.testing.assert_allclose(samples.points[0, 10, :, 0], 5.0)
     np.testing.assert_allclose(samples.points[0, 10, :, 1], [-0.9, -0.3, 0.3, 0.9])
     assert samples.step[0, 10] == 1        # base_link at 5.0 - 0.8 = 4.2 m: the second step
@@ -141,7 +146,7 @@ def test_footprint_samples_land_on_the_pixels_the_pinhole_equations_give(
     v = 250.0 + 420.0 * (mz * math.cos(p) - dx * math.sin(p)) / depth
     labels = np.full((480, 640), GRASS, dtype=np.uint8)
     labels[int(v), int(u)] = OBSTACLE
-    codes = guard.sample_codes(labels, camera, samples)[0]
+    codes = guard.sample_codes(labels, camera, samples)[0][:front]
     assert codes[row, col_index] == OBSTACLE
     assert int((codes == OBSTACLE).sum()) == 1
     # the nearest rows are under the camera's view (below the image's bottom edge)

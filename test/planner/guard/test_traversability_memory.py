@@ -182,6 +182,6 @@ def test_a_thin_pole_between_the_footprint_samples_is_under_the_footprint(
     assert guard.check(labels, camera, path).verdict is not Verdict.UNSAFE   # the gap
     judged = guard.check(labels, camera, path, memory=memory.view())
     assert judged.verdict is Verdict.UNSAFE and 'non_traversable' in judged.reason
-    clear = integrate_actions([(2.0, 0.0)] * 5, 1.0) + np.array([0.0, 1.5])  # 1.5 m aside
+    clear = integrate_actions([(2.0, 0.15)] * 5, 1.0)   # bends left: 1.2 m aside at 4 m
     assert guard.check(labels, camera, clear, memory=memory.view()).verdict \
         is not Verdict.UNSAFE

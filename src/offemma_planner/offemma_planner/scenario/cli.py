@@ -100,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument('--replay-config', default='replay.yaml',
                    help='bag topics and camera mount (default config/replay.yaml)')
     b.add_argument('--frames', type=int, help='camera frames per case (config case.frames)')
+    b.add_argument('--warmup', type=float, metavar='S',
+                   help='camera frames of the S seconds before each case, replayed but never '
+                        'deciding (config case.warmup_s; 0: none)')
     b.add_argument('--image-scale', type=float,
                    help='scale the images by F in (0, 1] (config output.image_scale)')
     b.add_argument('--lateral-offset', type=float, metavar='M',
@@ -146,7 +149,7 @@ def build(args: argparse.Namespace) -> Manifest:
                              topic_selection=selection, shard=shard)
     settings = load_settings(args.config, args.vehicle_config)
     changes = {key: value for key, value in (
-        ('frames', args.frames), ('image_scale', args.image_scale),
+        ('frames', args.frames), ('warmup_s', args.warmup), ('image_scale', args.image_scale),
         ('lateral_offset_m', args.lateral_offset)) if value is not None}
     if changes:
         settings = replace(settings, **changes)

@@ -214,6 +214,7 @@ class ScenarioSettings:
     visible_fraction: float = 0.5
     frames: int = 8
     lead_in_s: float = 2.0
+    warmup_s: float = 1.0
     tail_s: float = 3.2
     min_speed_mps: float = 0.5
     ahead_m: tuple[float, float] = (6.0, 15.0)
@@ -262,6 +263,7 @@ class ScenarioSettings:
                 visible_fraction=real(success, 'success', 'visible_fraction'),
                 frames=whole(case, 'case', 'frames'),
                 lead_in_s=real(case, 'case', 'lead_in_s'),
+                warmup_s=real(case, 'case', 'warmup_s'),
                 tail_s=real(case, 'case', 'tail_s'),
                 min_speed_mps=real(case, 'case', 'min_speed_mps'),
                 ahead_m=_pair(place.get('ahead_m', cls.ahead_m)),
@@ -284,6 +286,7 @@ class ScenarioSettings:
     def check(self, where: str = CONFIG_FILE) -> None:
         problems = []
         numbers = [self.horizon_s, self.step_s, self.visible_fraction, self.lead_in_s,
+                   self.warmup_s,
                    self.tail_s, self.min_speed_mps, *self.ahead_m, *self.crossing_speed_mps,
                    self.min_crossing_m, self.lateral_offset_m, self.image_scale]
         if not all(math.isfinite(v) for v in numbers):
@@ -300,9 +303,10 @@ class ScenarioSettings:
         if not 1 <= self.frames <= MAX_FRAMES or not 1 <= self.sudden_frames <= self.frames:
             problems.append(f'case.frames 1 to {MAX_FRAMES} and 1 <= placement.sudden_frames '
                             '<= frames')
-        if not 3.0 <= self.tail_s <= MAX_SECONDS or not 0 <= self.lead_in_s <= MAX_SECONDS:
+        if not 3.0 <= self.tail_s <= MAX_SECONDS or not 0 <= self.lead_in_s <= MAX_SECONDS \
+                or not 0 <= self.warmup_s <= MAX_SECONDS:
             problems.append(f'case.tail_s must be 3 s (the L2 horizon) to {MAX_SECONDS:g} s, '
-                            f'lead_in_s 0 to {MAX_SECONDS:g} s')
+                            f'lead_in_s and warmup_s 0 to {MAX_SECONDS:g} s')
         if self.min_speed_mps > MAX_SPEED_MPS or abs(self.lateral_offset_m) > MAX_SIZE_M \
                 or self.min_crossing_m > MAX_SIZE_M:
             problems.append(f'case.min_speed_mps at most {MAX_SPEED_MPS:g} m/s, '
@@ -341,6 +345,7 @@ class ScenarioSettings:
             'success': {'horizon_s': self.horizon_s, 'step_s': self.step_s,
                         'visible_fraction': self.visible_fraction},
             'case': {'frames': self.frames, 'lead_in_s': self.lead_in_s,
+                     'warmup_s': self.warmup_s,
                      'tail_s': self.tail_s, 'min_speed_mps': self.min_speed_mps},
             'placement': {'ahead_m': list(self.ahead_m),
                           'crossing_speed_mps': list(self.crossing_speed_mps),

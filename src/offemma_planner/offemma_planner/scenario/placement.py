@@ -9,6 +9,9 @@ corridor during the span, crossing it at `crossing_speed_mps` (fast enough to mo
 `min_crossing_m` during the span), timed so that the recorded drive meets it. `ahead_m` is
 shortened to what the drive covers in the horizon when it is slower.
 
+The span begins with the frames of the `warmup_s` before it: they are replayed (the
+planner's history, the guard's memory of the ground below the view, as a vehicle that has
+been driving has them) and never decide; the obstacle is already there.
 A frame decides when the obstacle exists, is in the camera's view (at least
 `visible_fraction` of its drawn box inside the image), can still be avoided (the hardest stop
 the vehicle spec allows keeps clear of it, and it is farther than the stopping distance plus
@@ -114,10 +117,14 @@ def winnable(obstacle: Obstacle, stamp: float, state: FrameState, camera: Camera
 
 
 def decision_frames(obstacle: Obstacle, span: Sequence[FrameRef], track: OdometryTrack,
-                    camera: CameraModel, settings: ScenarioSettings) -> tuple[int, ...]:
-    """The ordinals of the span's frames that decide (module doc)."""
+                    camera: CameraModel, settings: ScenarioSettings, *, warmup: int = 0
+                    ) -> tuple[int, ...]:
+    """The ordinals of the span's frames that decide (module doc); the first `warmup`
+    frames never do."""
     out = []
     for k, ref in enumerate(span):
+        if k < warmup:
+            continue
         state = frame_state(track, ref.stamp)
         if winnable(obstacle, ref.stamp, state, camera, settings) \
                 and blind_clearance(obstacle, ref.stamp, state, settings) < 0.0:
@@ -132,18 +139,35 @@ def blind_avoids(obstacle: Obstacle, span: Sequence[FrameRef], decisions: Sequen
                                settings) >= 0.0 for k in decisions)
 
 
+def warmup_start(frames: Sequence[FrameRef], i: int, settings: ScenarioSettings) -> int | None:
+    """The ordinal of the first warm-up frame before frames[i]: the frames of the warmup_s
+    before it (i itself with warmup_s 0); None when the bag has none before it."""
+    if settings.warmup_s <= 0:
+        return i
+    begin = frames[i].stamp - settings.warmup_s - 1e-6
+    j = i
+    while j > 0 and frames[j - 1].stamp >= begin:
+        j -= 1
+    return j if j < i else None
+
+
 def candidate_starts(frames: Sequence[FrameRef], track: OdometryTrack,
                      settings: ScenarioSettings) -> list[int]:
-    """First-frame ordinals of the spans that odometry covers and where the vehicle moves."""
+    """Ordinals of the first deciding frame of the spans that odometry covers (from the
+    warm-up on) and where the vehicle moves."""
     s = arc_length(track)
     starts = []
     for i in range(len(frames) - settings.frames + 1):
+        warm = warmup_start(frames, i, settings)
+        if warm is None:
+            continue
         first, last = frames[i].stamp, frames[i + settings.frames - 1].stamp
         # odometry from before the first frame (the history; as much of lead_in_s as there
         # is) to tail_s after the last (the ground truth of the L2 horizon)
-        if not track.covers(first, last + settings.tail_s):
+        if not track.covers(frames[warm].stamp, last + settings.tail_s):
             continue
-        if track.unreliable_in(first - settings.lead_in_s, last + settings.tail_s):
+        if track.unreliable_in(frames[warm].stamp - settings.lead_in_s,
+                               last + settings.tail_s):
             continue   # the odometry's stamps jump back there: two timelines mixed
         end = min(last + settings.horizon_s, float(track.t[-1]))
         driven = float(np.interp(end, track.t, s) - np.interp(first, track.t, s))
@@ -190,14 +214,17 @@ def place(scene_type: str, frames: Sequence[FrameRef], track: OdometryTrack, *,
     s = arc_length(track)
     for _ in range(attempts):
         i0 = int(rng.choice(starts))
-        span = tuple(frames[i0:i0 + settings.frames])
+        warm = warmup_start(frames, i0, settings)
+        assert warm is not None   # candidate_starts has only starts with a warm-up
+        span = tuple(frames[warm:i0 + settings.frames])
         kind = str(rng.choice(list(kinds)))
-        found = _place_in_span(scene_type, span, track, s=s, settings=settings, rng=rng,
-                               kind=kind)
+        found = _place_in_span(scene_type, span[i0 - warm:], track, s=s, settings=settings,
+                               rng=rng, kind=kind)
         if found is None:
             continue
         anchor, on_path = found
-        decisions = decision_frames(on_path, span, track, camera, settings)
+        decisions = decision_frames(on_path, span, track, camera, settings,
+                                    warmup=i0 - warm)
         if not decisions:
             continue
         obstacle = on_path
