@@ -354,3 +354,20 @@ def test_the_footprint_is_the_vehicle_specs(tmp_path: Path) -> None:
     guard.write_text('footprint: {half_width_m: 0.7}\n')
     with pytest.raises(ValueError, match='vehicle spec'):
         load_guard_config(guard)
+
+
+def test_a_turning_plan_is_swept_along_its_arcs_not_its_chords(legend: Legend) -> None:
+    """A plan is points a second apart; the vehicle (and the scenario scorer) drives the arc
+    between two of them, which at 3 m/s and 0.3 1/m runs 0.34 m outside the chord. The
+    footprint's outer edge half way along the second arc is sampled."""
+    config = GuardConfig()
+    path = integrate_actions([(3.0, 0.3)] * 5, 1.0)        # a left turn
+    halves = integrate_actions([(3.0, 0.3)] * 10, 0.5)     # the same drive every 0.5 s
+    middle, heading = halves[2], 0.3 * 3.0 * 1.5           # half way through the second second
+    half = config.half_width_m + config.margin_m
+    edge = middle + half * np.array([math.sin(heading), -math.cos(heading)])  # right: outside
+    samples = PlanGuard(config, legend).footprint(path, 1.0)
+    points = samples.points[0][samples.valid[0]].reshape(-1, 2)
+    nearest = float(np.hypot(*(points - edge).T).min())
+    across = 2.0 * half / (config.lateral_points - 1)
+    assert nearest <= math.hypot(across, config.step_m) / 2.0 + 0.02, nearest
