@@ -47,7 +47,7 @@ tracking:
   static_speed_mps: 0.3    # a tracked region slower than this is left to the memory
   margin_m: 0.2            # clearance added around a moving region
   gate_m: 1.5              # association distance (plus speed times the time since seen)
-  min_hits: 2              # sightings before a region counts as tracked ...
+  min_hits: 3              # sightings before a region counts as tracked ...
   min_track_s: 0.5         # ... over at least this long
   keep_s: 3.0              # a track not seen for this long is dropped
   history: 6               # centroids the velocity is fitted to

@@ -93,7 +93,10 @@ def test_a_region_seen_once_may_move_at_the_worst_case_speed(setup: tuple) -> No
     assert once.verdict is Verdict.UNSAFE and 'seen once' in once.reason
     # grown at 1.5 m/s it meets the footprint before the front gets level with it (3.5 s)
     assert once.first_unsafe_t_s < (8.0 - 0.96) / 2.0
-    memory.update(beside, camera, pose, 1.0)            # seen again, a second on: standing
+    memory.update(beside, camera, pose, 1.0)            # seen twice: a velocity from two
+    twice = guard.check(beside, camera, path, memory=memory.view())   # positions is no fit
+    assert twice.verdict is Verdict.UNSAFE and 'up to 1.5 m/s' in twice.reason, twice.reason
+    memory.update(beside, camera, pose, 2.0)            # three times, two seconds: standing
     again = guard.check(beside, camera, path, memory=memory.view())
     assert again.verdict is not Verdict.UNSAFE, again.reason    # (step 1 is not remembered)
     assert 'not_remembered' in again.reason

@@ -54,7 +54,7 @@ class TrackingConfig:
     static_speed_mps: float = 0.3
     margin_m: float = 0.2
     gate_m: float = 1.5
-    min_hits: int = 2
+    min_hits: int = 3
     min_track_s: float = 0.5
     keep_s: float = 3.0
     history: int = 6
