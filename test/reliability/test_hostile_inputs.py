@@ -644,7 +644,7 @@ def scenario_suite(tmp_path_factory: pytest.TempPathFactory) -> Path:
     bag = make_bag(root / 'arc.bag', BagSpec(fmt='ros1', frames=20, compression='lz4',
                                              width=240, height=150, seed=3)).path
     assert scenario_main(['build', str(root / 'suite'), '--from', str(bag),
-                          '--cases-per-type', '1', '--seed', '7']) == 0
+                          '--cases-per-type', '1', '--seed', '7', '--warmup', '0']) == 0
     return root / 'suite'
 
 

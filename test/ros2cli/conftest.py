@@ -21,6 +21,10 @@ def ros2(tmp_path_factory: pytest.TempPathFactory, repo_root: Path) -> Iterator[
     install = colcon_workspace.build_workspace(
         tmp_path_factory.getbasetemp() / 'colcon_ws', repo_root)
     env = colcon_workspace.without_repo_config(os.environ)
+    # a replay run in this process earlier set its own Fast DDS profile in os.environ (from
+    # the checkout's config): the installed tools pick theirs
+    for variable in ('FASTRTPS_DEFAULT_PROFILES_FILE', 'FASTDDS_DEFAULT_PROFILES_FILE'):
+        env.pop(variable, None)
     if tools is not None:
         env['PATH'] = f'{tools / "bin"}{os.pathsep}{env.get("PATH", "")}'
         env['PYTHONPATH'] = os.pathsep.join(p for p in (str(tools), env.get('PYTHONPATH'))
