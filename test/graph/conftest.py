@@ -229,16 +229,25 @@ def set_stamp(header: Any, stamp: float) -> None:
     header.stamp.sec, header.stamp.nanosec = sec_to_sec_nanosec(stamp)
 
 
-def make_image(stamp: float, width: int = 480, height: int = 300,
-               encoding: str = 'rgb8') -> Any:
+def image_message(pixels: np.ndarray, stamp: float, encoding: str) -> Any:
+    """A sensor_msgs/Image of an (H, W) or (H, W, C) uint8 array, frame 'camera'."""
     from sensor_msgs.msg import Image
 
-    rng = np.random.default_rng(int(stamp * 1000) % 2**32)
-    msg = Image(height=height, width=width, encoding=encoding, is_bigendian=0, step=width * 3)
-    msg.data = rng.integers(0, 256, (height, width, 3), dtype=np.uint8).tobytes()
+    height, width = pixels.shape[:2]
+    channels = pixels.shape[2] if pixels.ndim == 3 else 1
+    msg = Image(height=height, width=width, encoding=encoding, is_bigendian=0,
+                step=width * channels)
+    msg.data = np.ascontiguousarray(pixels).tobytes()
     msg.header.frame_id = 'camera'
     set_stamp(msg.header, stamp)
     return msg
+
+
+def make_image(stamp: float, width: int = 480, height: int = 300,
+               encoding: str = 'rgb8') -> Any:
+    rng = np.random.default_rng(int(stamp * 1000) % 2**32)
+    return image_message(rng.integers(0, 256, (height, width, 3), dtype=np.uint8), stamp,
+                         encoding)
 
 
 def odometry_track(start: float, end: float, speed: float, yaw_rate: float,

@@ -28,12 +28,12 @@ from offemma_planner.guard.plan_guard import PlanGuard, load_guard_config
 from .conftest import (
     GraphProcess,
     RosProbe,
+    image_message,
     make_image,
     odometry_track,
     plan_until_answered,
     planned_record_stamp,
     serve_graph,
-    set_stamp,
 )
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
@@ -73,11 +73,7 @@ def labels_seen_from(x: float, stamp: float) -> Image:
     labels = np.where(on_ground, GRASS, SKY).astype(np.uint8)
     labels[on_ground & (bx + x >= BLOCK_X[0]) & (bx + x <= BLOCK_X[1])
            & (np.abs(by) <= 1.5)] = OBSTACLE
-    msg = Image(height=HEIGHT, width=WIDTH, encoding='mono8', is_bigendian=0, step=WIDTH)
-    msg.data = labels.tobytes()
-    msg.header.frame_id = 'camera'
-    set_stamp(msg.header, stamp)
-    return msg
+    return image_message(labels, stamp, 'mono8')
 
 
 class Drive:

@@ -35,13 +35,13 @@ from .conftest import (
     diag_status,
     diag_values,
     header_stamp,
+    image_message,
     level_of,
     make_image,
     odometry_track,
     plan_until_answered,
     planned_record_stamp,
     serve_graph,
-    set_stamp,
     stamp_of,
 )
 
@@ -84,14 +84,8 @@ def labels_image(stamp: float, obstacle: bool, encoding: str = 'mono8') -> Image
     labels = np.where(on_ground, GRASS, SKY).astype(np.uint8)
     if obstacle:
         labels[on_ground & (x >= 6.0) & (x <= 8.0) & (np.abs(y) <= 1.5)] = OBSTACLE
-    channels = 3 if encoding == 'rgb8' else 1
-    pixels = np.repeat(labels[..., None], channels, axis=2) if channels == 3 else labels
-    msg = Image(height=HEIGHT, width=WIDTH, encoding=encoding, is_bigendian=0,
-                step=WIDTH * channels)
-    msg.data = pixels.tobytes()
-    msg.header.frame_id = 'camera'
-    set_stamp(msg.header, stamp)
-    return msg
+    pixels = np.repeat(labels[..., None], 3, axis=2) if encoding == 'rgb8' else labels
+    return image_message(pixels, stamp, encoding)
 
 
 class Io:

@@ -100,7 +100,6 @@ class GuardConfig:
     # guard, the scenario scorer and the feasible stop
     half_width_m: float = 0.7
     front_m: float = 0.76
-    rear_m: float = 0.76
     margin_m: float = 0.2
     vehicle_file: str = DEFAULT_VEHICLE_FILE
     max_range_m: float = 30.0
@@ -142,7 +141,7 @@ class GuardConfig:
                 unsafe_labels=_names(data.get('unsafe_labels', default.unsafe_labels)),
                 unseen_labels=_names(data.get('unseen_labels', default.unseen_labels)),
                 half_width_m=vehicle.half_width_m, front_m=vehicle.front_m,
-                rear_m=vehicle.rear_m, margin_m=vehicle.margin_m, vehicle_file=vehicle_file,
+                margin_m=vehicle.margin_m, vehicle_file=vehicle_file,
                 max_range_m=float(data.get('max_range_m', default.max_range_m)),
                 step_m=float(sampling.get('step_m', default.step_m)),
                 lateral_points=int(sampling.get('lateral_points', default.lateral_points)),

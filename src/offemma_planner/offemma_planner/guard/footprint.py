@@ -80,7 +80,7 @@ def _arcs(xy: np.ndarray, pieces: int) -> np.ndarray:
 
 
 def sweep_footprints(trajectories: np.ndarray, dt_s: float, *, front_m: float, step_m: float,
-                 lateral: np.ndarray) -> FootprintSamples:
+                     lateral: np.ndarray) -> FootprintSamples:
     """Sweep the footprint along each (n, 2) path of a (T, n, 2) stack, from the origin,
     out to the front of the vehicle at the path's end. A path is driven as the scenario
     scorer and the kinematic model drive it: an arc from point to point, the heading
@@ -97,8 +97,9 @@ def sweep_footprints(trajectories: np.ndarray, dt_s: float, *, front_m: float, s
     rows = _joined(front_rows, base_rows)
     return replace(rows, step=rows.step // pieces)
 
+
 def _swept(xy: np.ndarray, dt_s: float, *, front_m: float, step_m: float,
-       lateral: np.ndarray) -> tuple[FootprintSamples, FootprintSamples]:
+           lateral: np.ndarray) -> tuple[FootprintSamples, FootprintSamples]:
     """The front-line rows along a polyline, and the base_link line of each row."""
     count, n = xy.shape[:2]
     path = np.zeros((count, n + 1, 2))
@@ -112,13 +113,12 @@ def _swept(xy: np.ndarray, dt_s: float, *, front_m: float, step_m: float,
     last = np.maximum.accumulate(np.where(seg_len > 1e-9, np.arange(n), -1), axis=1)
     heading = np.arctan2(seg[..., 1], seg[..., 0])[rows, np.maximum(last, 0)]
     heading[last < 0] = 0.0
-    front = front_m
-    end = cum[:, -1:] + front
+    end = cum[:, -1:] + front_m
     grid = np.arange(int(float(end.max()) / step_m + 1e-9) + 2) * step_m
     # rows every step_m up to the end, then one row at the end itself
     valid = (grid <= end + 1e-9) | (grid - step_m < end - 1e-9)
     s = np.minimum(grid, end)
-    base = np.maximum(s - front, 0.0)
+    base = np.maximum(s - front_m, 0.0)
     step = (cum[:, None, 1:-1] < base[..., None] - 1e-9).sum(axis=2)
     fraction = np.clip((base - cum[rows, step]) / np.maximum(seg_len[rows, step], 1e-9),
                        0.0, 1.0)
