@@ -54,6 +54,7 @@ def edited(suite: Path, tmp_path: Path, edit) -> Path:
     (lambda d: d['cases'][0].update(bag='../elsewhere.bag'), 'inside the suite folder'),
     (lambda d: d['settings']['vehicle'].update(half_width_m=-1), 'half_width_m'),
     (lambda d: d.update(cases=[]), 'no cases'),
+    (lambda d: d['settings']['case'].update(warmup_s=-1.0), 'lead_in_s and warmup_s 0 to 60 s'),
     (lambda d: d['settings']['output']['kind_labels'].update(dragon='obstacle'),
      'output.kind_labels must name kinds'),
     (lambda d: d['settings']['output']['kind_labels'].update(pole='lava'),
